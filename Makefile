@@ -1,0 +1,82 @@
+# drl_maca: two commands on a fresh clone --  `make demo` (main job) and `make test` (tests).
+# Both build the Python virtual environment .venv first when it is missing or out of date.
+# Linux x86_64, Python 3.11 (the PyPI ROS 2 Jazzy wheels are cp311); no GPU needed.
+
+SHELL := /bin/bash
+.DEFAULT_GOAL := help
+
+# Interpreter used to create .venv (only then); must be Python 3.11.
+PYTHON ?= $(shell command -v python3.11 2>/dev/null || echo python3)
+VENV := $(CURDIR)/.venv
+VPY := $(VENV)/bin/python
+# Re-run the installs when one of these changes (stamp lives inside .venv, so a deleted venv
+# is rebuilt from scratch).
+STAMP := $(VENV)/.drl_maca-installed
+STAMP_DEPS := requirements.txt requirements-nodeps.txt setup.py setup.cfg package.xml
+
+# Extra arguments for pytest, e.g. make test PYTEST_ARGS="test/test_package.py -x".
+PYTEST_ARGS ?= test
+
+# ---- environment of every recipe -------------------------------------------------------
+# The ROS 2 wheels install their ament index into <venv>/share/ament_index but do not set
+# AMENT_PREFIX_PATH, which ament_index_python (ros2 run, launch, get_package_share_directory)
+# needs. LD_LIBRARY_PATH is set by the wheels' start-up hook (ros_wheels_bootstrapper.pth
+# re-executes the venv's python), so always run the venv's python / scripts.
+export AMENT_PREFIX_PATH := $(VENV)
+export RMW_IMPLEMENTATION := rmw_fastrtps_cpp
+# UDP only: Fast DDS shared-memory transport fails in containers without a usable /dev/shm.
+export FASTDDS_BUILTIN_TRANSPORTS := UDPv4
+export PYTHONUNBUFFERED := 1
+# A DDS domain of our own per make run (0..101) so parallel runs do not see each other's nodes.
+ifeq ($(origin ROS_DOMAIN_ID),undefined)
+ROS_DOMAIN_ID := $(shell echo $$(( $$$$ % 102 )))
+endif
+export ROS_DOMAIN_ID
+# A sourced system ROS (/opt/ros/..., another Python) must not leak into the venv.
+ifdef ROS_DISTRO
+$(info note: ROS_DISTRO=$(ROS_DISTRO) is sourced in this shell; make uses the venv's ROS wheels and ignores PYTHONPATH/LD_LIBRARY_PATH)
+unexport PYTHONPATH LD_LIBRARY_PATH CMAKE_PREFIX_PATH COLCON_PREFIX_PATH
+endif
+
+.PHONY: help venv test demo bench clean distclean
+
+help:
+	@echo "make demo    run the demo (creates .venv on first use)"
+	@echo "make test    run the test suite (creates .venv on first use)"
+	@echo "make venv    create/update .venv from requirements*.txt and install drl_maca (editable)"
+	@echo "make bench   simulator benchmark: drl-maca bench sim --robots 58 --json"
+	@echo "make clean   remove build outputs (build/ install/ log/ out/ caches); keeps .venv"
+	@echo "make distclean  clean and also remove .venv"
+
+venv: $(STAMP)
+
+$(STAMP): $(STAMP_DEPS)
+	@if [ ! -x "$(VPY)" ]; then \
+	  "$(PYTHON)" -c 'import sys; sys.exit(sys.version_info[:2] != (3, 11))' || { \
+	    echo "error: $(PYTHON) is not Python 3.11; run make PYTHON=/path/to/python3.11" >&2; exit 1; }; \
+	  echo "creating $(VENV) with $(PYTHON)"; \
+	  "$(PYTHON)" -m venv "$(VENV)"; \
+	fi
+	@"$(VPY)" -c 'import sys; sys.exit(sys.version_info[:2] != (3, 11))' || { \
+	  echo "error: $(VENV) is not a Python 3.11 venv; remove it (make distclean) and retry" >&2; exit 1; }
+	"$(VPY)" -m pip install -r requirements.txt
+	"$(VPY)" -m pip install --no-deps -r requirements-nodeps.txt
+	"$(VPY)" -m pip install --no-deps --no-build-isolation -e .
+	"$(VPY)" -c 'import rclpy, drl_maca; print("venv ready: drl_maca", drl_maca.__version__)'
+	@touch "$@"
+
+test: $(STAMP)
+	"$(VPY)" -m pytest $(PYTEST_ARGS)
+
+demo: $(STAMP)
+	"$(VENV)/bin/drl-maca" demo
+
+bench: $(STAMP)
+	"$(VENV)/bin/drl-maca" bench sim --robots 58 --json
+
+clean:
+	rm -rf build install log out .pytest_cache *.egg-info
+	find . -path ./.venv -prune -o -name __pycache__ -type d -prune -exec rm -rf {} +
+
+distclean: clean
+	rm -rf "$(VENV)"

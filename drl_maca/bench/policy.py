@@ -1,0 +1,189 @@
+"""``drl-maca bench policy``: batched policy inference latency per backend.
+
+Times :meth:`drl_maca.rl.policy.LearnedPolicy.act` end to end (input checks, normalisation,
+network, clipping) for one batch of ``--robots`` observations, for each backend: torch eager,
+TorchScript (traced + frozen) and ONNX Runtime. The backends are run round-robin (one call of
+each per repeat) so that load from other processes on a shared machine affects all of them
+alike. Weights do not change the speed: without ``--model`` a randomly initialised network
+with a non-trivial normaliser is used.
+
+The paper reports 3 ms on an i7-7700 CPU for ten robots.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from typing import Optional
+
+ALL = ("torch", "torchscript", "onnx")
+PAPER_CPU_MS_10_ROBOTS = 3.0
+
+
+def _machine() -> dict:
+    try:
+        from drl_maca.bench import machine_info
+
+        return machine_info()
+    except Exception:  # dispatcher module missing: minimal description
+        import os
+        import platform
+
+        model = None
+        try:
+            with open("/proc/cpuinfo", encoding="utf-8") as f:
+                for line in f:
+                    if line.startswith("model name"):
+                        model = line.split(":", 1)[1].strip()
+                        break
+        except OSError:
+            pass
+        return {"cpu_model": model or platform.processor(), "cpu_count": os.cpu_count(),
+                "python": platform.python_version()}
+
+
+def _percentile(sorted_ms: list, q: float) -> float:
+    import numpy as np
+
+    return float(np.percentile(np.asarray(sorted_ms), q))
+
+
+def main(argv: Optional[list] = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="drl-maca bench policy",
+        description="Latency of batched policy inference (LearnedPolicy.act) per backend.")
+    parser.add_argument("--robots", type=int, default=10, help="batch size (default 10)")
+    parser.add_argument("--repeats", type=int, default=1000,
+                        help="timed calls per backend (default 1000)")
+    parser.add_argument("--warmup", type=int, default=50, help="untimed calls first (default 50)")
+    parser.add_argument("--backend", default="all", choices=("all", "auto") + ALL,
+                        help="backend(s) to time (default all; auto = what LearnedPolicy picks)")
+    parser.add_argument("--threads", type=int, default=None,
+                        help="intra-op threads (default: each backend's default)")
+    parser.add_argument("--model", default=None,
+                        help="model directory (default: random initial weights)")
+    parser.add_argument("--stochastic", action="store_true", help="time sampled actions")
+    parser.add_argument("--json", action="store_true", help="print one JSON object only")
+    args = parser.parse_args(argv)
+    if args.robots < 1 or args.repeats < 1 or args.warmup < 0:
+        parser.error("--robots and --repeats must be >= 1, --warmup >= 0")
+    if args.threads is not None and args.threads < 1:
+        parser.error("--threads must be >= 1")
+
+    import numpy as np
+    import torch
+
+    from drl_maca.rl.policy import LearnedPolicy
+
+    if args.model is None:
+        from drl_maca.rl.network import PolicyNet
+        from drl_maca.rl.normalizer import ObsNormalizer
+
+        rng = np.random.default_rng(0)
+        policy = PolicyNet(seed=0)
+        norm = ObsNormalizer(policy.num_beams, policy.frames)
+        norm.update(rng.uniform(0.0, 4.0, (64, policy.frames, policy.num_beams)),
+                    rng.normal(size=(64, 2)), rng.normal(size=(64, 2)))
+
+        def make(backend):
+            return LearnedPolicy.from_modules(policy, norm, deterministic=not args.stochastic,
+                                              backend=backend, threads=args.threads)
+    else:
+        def make(backend):
+            return LearnedPolicy(args.model, deterministic=not args.stochastic,
+                                 backend=backend, threads=args.threads)
+
+    names = ALL if args.backend == "all" else (args.backend,)
+    policies, init_s = {}, {}
+    for name in names:
+        t0 = time.perf_counter()
+        try:
+            policies[name] = make(name)
+        except RuntimeError as e:
+            print(f"drl-maca bench policy: backend {name} unavailable: {e}", file=sys.stderr)
+            continue
+        init_s[name] = time.perf_counter() - t0
+    if not policies:
+        return 1
+    any_pol = next(iter(policies.values()))
+    rng = np.random.default_rng(1)
+    n = args.robots
+    scans = rng.uniform(0.0, 4.0, (n, any_pol.frames, any_pol.num_beams)).astype(np.float32)
+    goal = np.stack([rng.uniform(0, 10, n), rng.uniform(-np.pi, np.pi, n)], 1).astype(np.float32)
+    vel = np.stack([rng.uniform(0, 1, n), rng.uniform(-1, 1, n)], 1).astype(np.float32)
+
+    for _ in range(args.warmup):
+        for pol in policies.values():
+            pol.act(scans, goal, vel)
+    times = {name: [] for name in policies}
+    clock = time.perf_counter
+    for _ in range(args.repeats):
+        for name, pol in policies.items():
+            t0 = clock()
+            pol.act(scans, goal, vel)
+            times[name].append((clock() - t0) * 1e3)
+
+    ref = None
+    if "torch" in policies and not args.stochastic:
+        ref = policies["torch"].act(scans, goal, vel)
+    results = {}
+    for name, pol in policies.items():
+        t = sorted(times[name])
+        r = {"backend": pol.backend, "median_ms": float(np.median(t)),
+             "p90_ms": _percentile(t, 90), "p99_ms": _percentile(t, 99), "min_ms": t[0],
+             "mean_ms": float(np.mean(t)), "init_s": init_s[name],
+             "per_robot_us": float(np.median(t)) * 1e3 / n}
+        if ref is not None:
+            r["max_abs_diff_vs_torch"] = float(np.max(np.abs(pol.act(scans, goal, vel) - ref)))
+        results[name] = r
+    if "torch" in results:
+        base = results["torch"]["median_ms"]
+        for r in results.values():
+            r["speedup_vs_torch_eager"] = base / r["median_ms"]
+
+    if args.backend == "all":
+        auto = LearnedPolicy.from_modules(any_pol.policy, any_pol.normalizer, backend="auto") \
+            if args.model is None else LearnedPolicy(args.model, backend="auto")
+        chosen = auto.backend if auto.backend in results else next(iter(results))
+    else:
+        chosen = next(iter(results))
+    try:
+        import onnxruntime
+
+        ort_version = onnxruntime.__version__
+    except Exception:
+        ort_version = None
+    report = {
+        "benchmark": "policy",
+        "robots": n,
+        "backend": results[chosen]["backend"],
+        "median_ms": results[chosen]["median_ms"],
+        "p90_ms": results[chosen]["p90_ms"],
+        "results": results,
+        "repeats": args.repeats,
+        "warmup": args.warmup,
+        "threads": args.threads,
+        "torch_threads": torch.get_num_threads(),
+        "deterministic": not args.stochastic,
+        "model": args.model or "random-init",
+        "onnxruntime": ort_version,
+        "paper_cpu_ms_10_robots": PAPER_CPU_MS_10_ROBOTS,
+        "machine": _machine(),
+    }
+    if args.json:
+        print(json.dumps(report))
+        return 0
+    print(f"policy inference, {n} robots, {args.repeats} repeats, threads={args.threads}")
+    print(f"{'backend':<12} {'median ms':>10} {'p90 ms':>8} {'p99 ms':>8} {'vs eager':>9}")
+    for name, r in results.items():
+        sp = r.get("speedup_vs_torch_eager")
+        print(f"{name:<12} {r['median_ms']:>10.3f} {r['p90_ms']:>8.3f} {r['p99_ms']:>8.3f} "
+              f"{(f'{sp:.2f}x' if sp else '-'):>9}")
+    print(f"auto backend: {report['backend']} ({report['median_ms']:.3f} ms median); "
+          f"paper: {PAPER_CPU_MS_10_ROBOTS} ms on an i7-7700 CPU for 10 robots")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,226 @@
+"""Every method the evaluation compares, behind one interface.
+
+``Controller.reset(sim, seed)`` once per episode (after ``sim.reset``), then per step
+``Controller.act(obs, state) -> actions (N, 2)`` with ``obs`` the simulator's
+:class:`~drl_maca.sim.Observation` (what a robot's own sensors give) and ``state`` the
+:class:`GroundTruth` (positions and velocities of everyone, what the paper gave NH-ORCA).
+Rows of robots that are not driven by the controller (non-cooperative robots, robots that have
+ended) are ignored by the simulator; controllers return zeros there.
+
+* :class:`LearnedController` -- the trained policy; uses only ``obs`` (sensor level).
+* :class:`NHORCAController` -- NH-ORCA (Alonso-Mora et al. 2013) on pyrvo, ground truth.
+* :class:`ORCAController` -- holonomic ORCA (pyrvo's own velocity) + a heading controller.
+* :class:`StraightController` -- turn to the goal and drive at full speed (the sanity floor).
+
+:func:`make_controller` builds one from a ``--policy`` string.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from .nh_orca import (NHORCAParams, NHORCAState, ORCAGroup, circle_polygon, nh_orca_step,
+                      polygon_segments, scenario_obstacles, unicycle_world_velocity)
+
+BASELINES = ("nh-orca", "orca", "straight")
+
+
+@dataclass
+class GroundTruth:
+    """Ground-truth state of every robot (robots on the leading axis, world frame)."""
+
+    pos: np.ndarray
+    """(N, 2) positions [m]."""
+    theta: np.ndarray
+    """(N,) headings [rad]."""
+    vel: np.ndarray
+    """(N, 2) world-frame velocity [m/s] estimated from the last command (v, w): speed v along
+    the heading advanced by half a step of rotation (collvoid's odometry model)."""
+    cmd: np.ndarray
+    """(N, 2) last executed command (v [m/s], w [rad/s])."""
+    radius: np.ndarray
+    """(N,) bounding radius of each footprint [m]."""
+    goal: np.ndarray
+    """(N, 2) goal positions [m]."""
+    active: np.ndarray
+    """(N,) bool: the robot still drives (not arrived, collided or timed out)."""
+    controlled: np.ndarray
+    """(N,) bool: driven by the controller (False for non-cooperative robots)."""
+    group: np.ndarray
+    """(N,) group (scenario) index; groups never interact."""
+    scenarios: list
+    """The current :class:`~drl_maca.sim.scenario.Scenario` of every group (obstacles)."""
+    dt: float
+    """Control period [s]."""
+    v_max: float
+    """Largest forward speed [m/s]."""
+    w_max: float
+    """Largest turning rate magnitude [rad/s]."""
+
+    @classmethod
+    def from_sim(cls, sim) -> "GroundTruth":
+        st, cfg = sim.state, sim.config
+        return cls(
+            pos=st.pos.copy(), theta=st.theta.copy(),
+            vel=unicycle_world_velocity(st.theta, st.vel_cmd[:, 0], st.vel_cmd[:, 1], cfg.dt),
+            cmd=st.vel_cmd.copy(), radius=st.radius.copy(), goal=st.goal.copy(),
+            active=sim.active.copy(), controlled=sim.controlled.copy(), group=sim.group.copy(),
+            scenarios=list(sim.scenarios), dt=float(cfg.dt), v_max=float(cfg.v_max),
+            w_max=float(cfg.w_max),
+        )
+
+
+class Controller:
+    """Base class: ``reset(sim, seed)`` per episode, ``act(obs, state) -> (N, 2)`` per step."""
+
+    name = "controller"
+
+    def reset(self, sim, seed: int = 0) -> None:
+        """Prepare for a new episode of ``sim`` (called right after ``sim.reset``)."""
+
+    def act(self, obs, state: GroundTruth) -> np.ndarray:
+        raise NotImplementedError
+
+    def settings(self) -> dict:
+        """Everything needed to reproduce this controller's results (stored in results.json)."""
+        return {"name": self.name}
+
+
+class StraightController(Controller):
+    """Turn towards the goal (``w = clip(angle / T)``) and drive at ``v_max cos(angle)`` (>= 0),
+    ignoring everyone. Uses only the robot's own goal observation."""
+
+    name = "straight"
+
+    def __init__(self, turn_time: float = 0.4):
+        if not turn_time > 0:
+            raise ValueError(f"turn_time must be > 0 s, got {turn_time!r}")
+        self.turn_time = float(turn_time)
+
+    def act(self, obs, state: GroundTruth) -> np.ndarray:
+        ang = np.asarray(obs.goal[:, 1], dtype=np.float64)
+        w = np.clip(ang / self.turn_time, -state.w_max, state.w_max)
+        v = state.v_max * np.maximum(np.cos(ang), 0.0)
+        act = np.stack([v, w], axis=1)
+        act[~(state.active & state.controlled)] = 0.0
+        return act
+
+    def settings(self) -> dict:
+        return {"name": self.name, "turn_time": self.turn_time}
+
+
+class LearnedController(Controller):
+    """The trained policy; every robot acts on its own observation only (sensor level)."""
+
+    def __init__(self, model_dir, deterministic: bool = True, seed: int = 0, threads: Optional[int] = None):
+        from drl_maca.rl.policy import LearnedPolicy
+
+        self.model_dir = str(model_dir)
+        self.deterministic = bool(deterministic)
+        self.policy = LearnedPolicy(model_dir, deterministic=deterministic, seed=seed, threads=threads)
+        self.name = Path(self.model_dir).name or "learned"
+
+    def reset(self, sim, seed: int = 0) -> None:
+        if not self.deterministic:
+            self.policy.reseed(seed)
+
+    def act(self, obs, state: GroundTruth) -> np.ndarray:
+        act = np.asarray(self.policy.act(obs.scans, obs.goal, obs.vel), dtype=np.float64)
+        act[~(state.active & state.controlled)] = 0.0
+        return act
+
+    def settings(self) -> dict:
+        return {"name": self.name, "model_dir": self.model_dir, "deterministic": self.deterministic,
+                "backend": getattr(self.policy, "backend", None)}
+
+
+class NHORCAController(Controller):
+    """NH-ORCA (see :mod:`drl_maca.eval.nh_orca`); one pyrvo simulator per group, ground truth
+    positions and velocities of every robot of the group (the paper's setting)."""
+
+    name = "nh-orca"
+
+    def __init__(self, params: Optional[NHORCAParams] = None):
+        self.params = params or NHORCAParams()
+        self._groups = []
+        self._states = []
+        self._rng = None
+
+    def reset(self, sim, seed: int = 0) -> None:
+        cfg = sim.config
+        self._rng = np.random.default_rng([int(seed), 0x0CA])
+        self._groups, self._states, self._index, self._segments = [], [], [], []
+        for g, sc in enumerate(sim.scenarios):
+            idx = np.flatnonzero(sim.group == g)
+            self._index.append(idx)
+            self._groups.append(ORCAGroup(len(idx), scenario_obstacles(sc), self.params, cfg.dt, cfg.v_max))
+            eps0 = np.full(len(idx), 0.0 if self.params.holonomic else self.params.max_error)
+            self._states.append(NHORCAState(eps=eps0, last_w=np.zeros(len(idx))))
+            self._segments.append(self._obstacle_segments(sc))
+        self._scenario_ids = [id(sc) for sc in sim.scenarios]
+
+    @staticmethod
+    def _obstacle_segments(sc) -> np.ndarray:
+        segs = [sc.all_segments()]
+        for c in np.asarray(sc.circles).reshape(-1, 3):
+            segs.append(polygon_segments(circle_polygon(c[0], c[1], c[2])))
+        return np.concatenate(segs, axis=0).reshape(-1, 4)
+
+    def act(self, obs, state: GroundTruth) -> np.ndarray:
+        if not self._groups or [id(sc) for sc in state.scenarios] != self._scenario_ids:
+            raise RuntimeError("NHORCAController: call reset(sim) after every sim.reset() (the scenarios changed)")
+        n = len(state.pos)
+        act = np.zeros((n, 2))
+        drive = state.active & state.controlled
+        for g, idx in enumerate(self._index):
+            if not np.any(drive[idx]):
+                continue
+            a, _ = nh_orca_step(
+                self._groups[g], self.params, self._states[g], state.pos[idx], state.theta[idx],
+                state.vel[idx], state.radius[idx], state.goal[idx], cooperative=drive[idx],
+                controlled=drive[idx], obstacle_segments=self._segments[g], v_max=state.v_max,
+                w_max=state.w_max, rng=self._rng)
+            act[idx] = a
+        return act
+
+    def settings(self) -> dict:
+        return {"name": self.name, **self.params.to_dict()}
+
+
+class ORCAController(NHORCAController):
+    """Holonomic ORCA: pyrvo's own new velocity for each robot (radius R + margin), tracked by a
+    heading controller ``w = clip(θ / T)``, ``v = |V| max(cos θ, 0)``. Reference only: the
+    robots are not holonomic, so ORCA's guarantees do not hold."""
+
+    name = "orca"
+
+    def __init__(self, params: Optional[NHORCAParams] = None):
+        import dataclasses
+
+        p = params or NHORCAParams()
+        super().__init__(dataclasses.replace(p, holonomic=True))
+
+
+def make_controller(spec: str, seed: int = 0, deterministic: bool = True, threads: Optional[int] = None,
+                    nh_params: Optional[NHORCAParams] = None) -> Controller:
+    """``nh-orca``, ``orca``, ``straight`` or a model directory -> a controller.
+
+    Raises FileNotFoundError (with the reason) for a path that is not a model directory."""
+    key = str(spec).strip()
+    if key.lower() == "nh-orca":
+        return NHORCAController(nh_params)
+    if key.lower() == "orca":
+        return ORCAController(nh_params)
+    if key.lower() == "straight":
+        return StraightController()
+    from drl_maca.rl.model_io import model_exists
+
+    if not model_exists(key):
+        raise FileNotFoundError(
+            f"--policy {spec!r}: not one of {', '.join(BASELINES)} and not a model directory "
+            "(a model directory holds model.json and the weights file written by the trainer, e.g. models/stage2)")
+    return LearnedController(key, deterministic=deterministic, seed=seed, threads=threads)

@@ -1,0 +1,280 @@
+"""Hyper-parameters of the multi-robot PPO trainer (paper Algorithm 1 and Table I).
+
+:class:`PPOConfig` holds every knob of training. The fields of the paper's Table I come first,
+with the paper's values as defaults; the fields after them are implementation choices the
+paper does not state (each says so). A config is built in three layers::
+
+    cfg = PPOConfig.for_stage(stage)          # Table I defaults, lr_theta of the stage
+    cfg = cfg.with_yaml("config/ppo_fast.yaml")  # a YAML file (flat mapping, field: value)
+    cfg = cfg.with_overrides(["t_max=4000"])  # command-line --set key=value
+
+Unknown keys and ill-typed values raise :class:`ConfigError` naming the key and what to do.
+
+Two update modes (field ``mode``):
+
+``"paper"``
+    Algorithm 1 as written: full-batch Adam steps on
+    ``L = surrogate - beta*KL - xi*max(0, KL - 2*KL_target)^2`` for up to ``epochs_policy``
+    epochs with the early stop ``KL > 4*KL_target``, then ``epochs_value`` full-batch value
+    epochs, then the adaptive-beta rule.
+``"fast"``
+    The same rollout and GAE, but the update is PPO-clip (Schulman et al. 2017, eq. 7) on
+    shuffled minibatches for fewer epochs, a per-epoch KL early stop at ``fast_kl_stop``, value
+    minibatch epochs interleaved with the policy epochs, gradient-norm clipping, and a larger
+    learning rate: it makes ~10x more parameter updates per sample-pass than full-batch Adam, so
+    it learns far more per CPU second (see ``drl_maca/rl/ppo.py`` for the measurement).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, fields
+from typing import Any, Iterable, Mapping, Optional
+
+MODES = ("paper", "fast")
+VALUE_TARGETS = ("return", "gae")
+
+
+class ConfigError(ValueError):
+    """A training configuration value or key is invalid; the message names the key."""
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """All hyper-parameters of :mod:`drl_maca.rl.trainer` (paper Algorithm 1, Table I)."""
+
+    # ---------------------------------------------------------------- paper, Table I
+    lam: float = 0.95
+    """GAE lambda (Table I: lambda in line 6 = 0.95)."""
+    gamma: float = 0.99
+    """Discount factor (Table I: gamma in lines 6 and 20 = 0.99)."""
+    t_max: int = 8000
+    """Samples per iteration: collect until the batch holds *more than* t_max valid robot-steps
+    (Table I: T_max in line 7 = 8000)."""
+    epochs_policy: int = 20
+    """Policy epochs per iteration, E_pi (Table I: E_phi in line 11 = 20; the table's
+    subscript is a typo for E_pi, the policy epochs of line 11)."""
+    beta_init: float = 1.0
+    """Initial KL-penalty coefficient beta (Table I: beta in line 12 = 1.0)."""
+    kl_target: float = 15e-4
+    """KL target (Table I: KL_target in line 12 = 15e-4)."""
+    xi: float = 50.0
+    """Weight of the squared hinge penalty on KL above 2*KL_target (Table I: xi in line 12
+    = 50.0)."""
+    lr_policy: float = 5e-5
+    """Adam learning rate of the policy in stage 1, lr_theta (Table I: 5e-5 first stage)."""
+    lr_policy_stage2: float = 2e-5
+    """Adam learning rate of the policy in stage 2, lr_theta (Table I: 2e-5 second stage)."""
+    epochs_value: int = 10
+    """Value-function epochs per iteration, E_V (Table I: E_V in line 19 = 10)."""
+    lr_value: float = 1e-3
+    """Adam learning rate of the value network, lr_phi (Table I: lr_phi in line 21 = 1e-3)."""
+    beta_high: float = 2.0
+    """beta grows (x alpha) when KL > beta_high * KL_target (Table I: beta_high in line 24
+    = 2.0)."""
+    alpha: float = 1.5
+    """Multiplicative step of the beta rule (Table I: alpha in lines 24 and 27 = 1.5)."""
+    beta_low: float = 0.5
+    """beta shrinks (/ alpha) when KL < beta_low * KL_target (Table I: beta_low in line 26
+    = 0.5)."""
+
+    # ---------------------------------------------------------------- not in the paper
+    mode: str = "paper"
+    """Update algorithm: ``"paper"`` (Algorithm 1, full batch, adaptive KL penalty) or
+    ``"fast"`` (minibatch PPO-clip, see module docstring). Not in the paper."""
+    value_target: str = "return"
+    """Regression target of the value loss: ``"return"`` = the discounted return of the paper's
+    L^V (line 20), bootstrapped with V where the trajectory was cut (time-outs and the end of
+    the batch); ``"gae"`` = the GAE lambda-return A + V (lower variance, what most PPO codes
+    use). Not in the paper beyond line 20's formula."""
+    normalize_advantages: bool = True
+    """Standardise advantages over the batch (zero mean, unit std) before the policy update.
+    Not in the paper; OpenAI baselines' PPO (which the paper's TensorFlow code follows) does it.
+    It makes the surrogate's scale independent of the reward scale, which is what lets the
+    fixed beta / KL_target of Table I mean the same thing for every reward design."""
+    minibatch_size: int = 1024
+    """Fast mode: samples per Adam step (0 = the whole batch). Paper mode always steps on the
+    whole batch (Algorithm 1) and ignores this. Not in the paper."""
+    chunk_size: int = 2048
+    """Samples per forward/backward chunk when a full-batch gradient is accumulated (limits
+    memory; does not change the maths). Not in the paper."""
+    clip_range: float = 0.2
+    """PPO-clip epsilon of fast mode (Schulman et al. 2017: 0.2). Unused in paper mode."""
+    fast_kl_stop: float = 0.02
+    """Fast mode: stop the policy epochs of an iteration once the mean KL[pi_old|pi] exceeds
+    this (the per-update trust region of PPO-clip codes, e.g. SB3's target_kl). Unused in paper
+    mode (which stops at 4 * kl_target, line 13)."""
+    max_grad_norm: float = 0.0
+    """Clip the global gradient norm of each Adam step to this (0 = no clipping, the paper).
+    Not in the paper."""
+    bf16: bool = False
+    """Run the update's forward/backward under CPU bfloat16 autocast (AMX). Weights, Adam
+    state, losses and the KL test stay fp32. Not in the paper; see ``drl-maca bench train``."""
+    seed: int = 0
+    """Seed of everything (network init, action sampling, scenario draws). Not in the paper."""
+    threads: int = 2
+    """torch intra-op threads (``torch.set_num_threads``). Not in the paper."""
+    checkpoint_every: int = 10
+    """Save the model directory DIR/model every this many iterations (and at the end). The
+    resume checkpoint DIR/checkpoint.pt is written after *every* iteration. Not in the paper."""
+
+    # ---------------------------------------------------------------- construction
+    def __post_init__(self):
+        self.validate()
+
+    def validate(self) -> "PPOConfig":
+        """Raise :class:`ConfigError` naming the first invalid field."""
+
+        def need(cond: bool, name: str, what: str):
+            if not cond:
+                raise ConfigError(f"{name}: {what} (got {getattr(self, name)!r})")
+
+        for f in fields(self):
+            v = getattr(self, f.name)
+            want = _field_type(f)
+            if want is bool:
+                need(isinstance(v, bool), f.name, "must be true or false")
+            elif want is int:
+                need(isinstance(v, int) and not isinstance(v, bool), f.name, "must be an integer")
+            elif want is float:
+                need(isinstance(v, (int, float)) and not isinstance(v, bool)
+                     and math.isfinite(float(v)), f.name, "must be a finite number")
+            elif want is str:
+                need(isinstance(v, str), f.name, "must be a string")
+        need(0.0 <= self.lam <= 1.0, "lam", "must be in [0, 1]")
+        need(0.0 <= self.gamma < 1.0, "gamma", "must be in [0, 1)")
+        need(self.t_max >= 1, "t_max", "must be >= 1 sample")
+        need(self.epochs_policy >= 0, "epochs_policy", "must be >= 0")
+        need(self.epochs_value >= 0, "epochs_value", "must be >= 0")
+        need(self.beta_init > 0, "beta_init", "must be > 0")
+        need(self.kl_target > 0, "kl_target", "must be > 0")
+        need(self.xi >= 0, "xi", "must be >= 0")
+        need(self.lr_policy > 0, "lr_policy", "must be > 0")
+        need(self.lr_policy_stage2 > 0, "lr_policy_stage2", "must be > 0")
+        need(self.lr_value > 0, "lr_value", "must be > 0")
+        need(self.alpha > 1.0, "alpha", "must be > 1 (the beta step factor)")
+        need(self.beta_high > self.beta_low > 0, "beta_high", "must be > beta_low > 0")
+        need(self.mode in MODES, "mode", f"must be one of {MODES}")
+        need(self.value_target in VALUE_TARGETS, "value_target", f"must be one of {VALUE_TARGETS}")
+        need(self.minibatch_size >= 0, "minibatch_size", "must be >= 0 (0 = full batch)")
+        need(self.chunk_size >= 1, "chunk_size", "must be >= 1")
+        need(0 < self.clip_range < 1, "clip_range", "must be in (0, 1)")
+        need(self.fast_kl_stop > 0, "fast_kl_stop", "must be > 0")
+        need(self.max_grad_norm >= 0, "max_grad_norm", "must be >= 0 (0 = off)")
+        need(self.seed >= 0, "seed", "must be >= 0")
+        need(self.threads >= 1, "threads", "must be >= 1")
+        need(self.checkpoint_every >= 1, "checkpoint_every", "must be >= 1 iteration")
+        return self
+
+    @classmethod
+    def for_stage(cls, stage: int) -> "PPOConfig":
+        """Table I defaults (stage 1 or 2 only differ in lr_theta, which both fields hold)."""
+        if stage not in (1, 2):
+            raise ConfigError(f"stage: must be 1 or 2, got {stage!r}")
+        return cls()
+
+    def policy_lr(self, stage: int) -> float:
+        """lr_theta of a stage: ``lr_policy`` (stage 1) or ``lr_policy_stage2`` (stage 2)."""
+        if stage not in (1, 2):
+            raise ConfigError(f"stage: must be 1 or 2, got {stage!r}")
+        return float(self.lr_policy if stage == 1 else self.lr_policy_stage2)
+
+    def replace(self, **changes) -> "PPOConfig":
+        """A copy with fields changed (validated; unknown names raise ConfigError)."""
+        return self.with_mapping(changes, source="replace()")
+
+    def with_mapping(self, mapping: Mapping[str, Any], source: str = "mapping") -> "PPOConfig":
+        """A copy with the fields of ``mapping`` set (type-checked, ints accepted for floats)."""
+        if not isinstance(mapping, Mapping):
+            raise ConfigError(f"{source}: expected a mapping of field: value, got "
+                              f"{type(mapping).__name__}")
+        known = {f.name: f for f in fields(self)}
+        changes = {}
+        for key, value in mapping.items():
+            if key not in known:
+                close = _close_names(str(key), known)
+                hint = f"; did you mean {close}?" if close else ""
+                raise ConfigError(
+                    f"{source}: unknown key {key!r}{hint} Valid keys: {', '.join(known)}")
+            changes[key] = _coerce(known[key], value, source)
+        try:
+            return dataclasses.replace(self, **changes)
+        except ConfigError as exc:
+            raise ConfigError(f"{source}: {exc}") from None
+
+    def with_yaml(self, path: str) -> "PPOConfig":
+        """A copy with the keys of a YAML file (a flat mapping ``field: value``) applied."""
+        import yaml
+
+        try:
+            with open(path, encoding="utf-8") as f:
+                data = yaml.safe_load(f)
+        except OSError as exc:
+            raise ConfigError(f"{path}: cannot read the config file: {exc}") from None
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"{path}: not valid YAML: {exc}") from None
+        if data is None:
+            data = {}
+        return self.with_mapping(data, source=str(path))
+
+    def with_overrides(self, items: Iterable[str]) -> "PPOConfig":
+        """A copy with ``key=value`` strings applied (values parsed as YAML scalars)."""
+        import yaml
+
+        out = {}
+        for item in items or ():
+            key, sep, text = str(item).partition("=")
+            key = key.strip()
+            if not sep or not key:
+                raise ConfigError(f"--set {item!r}: expected key=value, e.g. --set t_max=4000")
+            try:
+                value = yaml.safe_load(text) if text.strip() else ""
+            except yaml.YAMLError:
+                value = text
+            out[key] = value
+        return self.with_mapping(out, source="--set")
+
+    def to_dict(self) -> dict:
+        """Plain JSON-serialisable dict of every field."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> "PPOConfig":
+        """Inverse of :meth:`to_dict` (unknown keys raise ConfigError)."""
+        return cls().with_mapping(data, source="config dict")
+
+
+def _field_type(f: dataclasses.Field):
+    t = f.type
+    if isinstance(t, str):
+        t = {"float": float, "int": int, "bool": bool, "str": str}.get(t, t)
+    return t
+
+
+def _coerce(f: dataclasses.Field, value: Any, source: str):
+    want = _field_type(f)
+    if want is float and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if want is float and isinstance(value, str):
+        try:  # YAML 1.1 reads "5e-5" (no dot) as a string
+            return float(value)
+        except ValueError:
+            pass
+    ok = {
+        bool: isinstance(value, bool),
+        int: isinstance(value, int) and not isinstance(value, bool),
+        float: isinstance(value, float),
+        str: isinstance(value, str),
+    }.get(want, True)
+    if not ok:
+        raise ConfigError(
+            f"{source}: key {f.name!r} expects a {want.__name__}, got {value!r} "
+            f"({type(value).__name__})")
+    return value
+
+
+def _close_names(key: str, known) -> Optional[str]:
+    import difflib
+
+    m = difflib.get_close_matches(key, list(known), n=2, cutoff=0.6)
+    return " or ".join(repr(x) for x in m) if m else None

@@ -1,0 +1,200 @@
+"""ONNX export of the deterministic policy: ``drl-maca export-onnx MODEL_DIR [--out FILE]``.
+
+The graph is built directly with ``onnx.helper`` from the saved weights (no tracing, no
+exporter dependency). Inputs are the *raw* observations, the saved normaliser is explicit ops::
+
+    inputs : scans float32 [N, frames, beams] (m), goal float32 [N, 2], vel float32 [N, 2]
+    s = Clip((scans - scan_mean) / scan_std, -clip, clip)      (same for goal, vel)
+    Conv(k5,s2) Relu Conv(k3,s2) Relu Flatten Gemm(256) Relu Concat(goal, vel) Gemm(128) Relu
+    Gemm(2) -> [Sigmoid * v_max, Tanh * w_max] -> Min(hi) / Max(lo)
+    output : action float32 [N, 2]  (the clipped action mean)
+
+Non-finite input rows are *not* handled inside the graph (a NaN row gives a NaN action);
+:class:`drl_maca.rl.policy.LearnedPolicy` handles them before and after running it. The export
+is verified against the torch model on random and edge-case inputs (max |diff| <= 1e-5).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+#: ONNX opset and IR version written (old enough for the ONNX Runtime of ROS machines).
+OPSET = 17
+IR_VERSION = 8
+#: Tolerance of the post-export check (max absolute action difference).
+VERIFY_ATOL = 1e-5
+
+
+def build_onnx(policy, normalizer):
+    """``onnx.ModelProto`` of the deterministic actor of ``policy`` with ``normalizer`` folded in.
+
+    Args:
+        policy: a :class:`~drl_maca.rl.network.PolicyNet`.
+        normalizer: its :class:`~drl_maca.rl.normalizer.ObsNormalizer`.
+    """
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    sd = {k: v.detach().cpu().numpy().astype(np.float32) for k, v in policy.state_dict().items()}
+    p = normalizer.transform_params()
+    f32 = np.float32
+    inits = {
+        "scan_mean": p["scan"][0], "scan_std": p["scan"][1],
+        "goal_mean": p["goal"][0], "goal_std": p["goal"][1],
+        "vel_mean": p["vel"][0], "vel_std": p["vel"][1],
+        "clip_lo": np.array(-normalizer.clip, f32), "clip_hi": np.array(normalizer.clip, f32),
+        "conv1_w": sd["conv1.weight"], "conv1_b": sd["conv1.bias"],
+        "conv2_w": sd["conv2.weight"], "conv2_b": sd["conv2.bias"],
+        "fc1_w": sd["fc1.weight"], "fc1_b": sd["fc1.bias"],
+        "fc2_w": sd["fc2.weight"], "fc2_b": sd["fc2.bias"],
+        "head_w": sd["head.weight"], "head_b": sd["head.bias"],
+        "v_max": np.array([policy.v_max], f32), "w_max": np.array([policy.w_max], f32),
+        "act_lo": np.array([0.0, -policy.w_max], f32),
+        "act_hi": np.array([policy.v_max, policy.w_max], f32),
+        "sl_0": np.array([0], np.int64), "sl_1": np.array([1], np.int64),
+        "sl_2": np.array([2], np.int64),
+    }
+    n = helper.make_node
+    nodes = []
+    for g in ("scan", "goal", "vel"):
+        src = "scans" if g == "scan" else g
+        nodes += [n("Sub", [src, f"{g}_mean"], [f"{g}_c"]),
+                  n("Div", [f"{g}_c", f"{g}_std"], [f"{g}_z"]),
+                  n("Clip", [f"{g}_z", "clip_lo", "clip_hi"], [f"{g}_n"])]
+    nodes += [
+        n("Conv", ["scan_n", "conv1_w", "conv1_b"], ["c1"], kernel_shape=[5], strides=[2]),
+        n("Relu", ["c1"], ["r1"]),
+        n("Conv", ["r1", "conv2_w", "conv2_b"], ["c2"], kernel_shape=[3], strides=[2]),
+        n("Relu", ["c2"], ["r2"]),
+        n("Flatten", ["r2"], ["flat"], axis=1),
+        n("Gemm", ["flat", "fc1_w", "fc1_b"], ["h1"], transB=1),
+        n("Relu", ["h1"], ["r3"]),
+        n("Concat", ["r3", "goal_n", "vel_n"], ["cat"], axis=1),
+        n("Gemm", ["cat", "fc2_w", "fc2_b"], ["h2"], transB=1),
+        n("Relu", ["h2"], ["r4"]),
+        n("Gemm", ["r4", "head_w", "head_b"], ["out"], transB=1),
+        n("Slice", ["out", "sl_0", "sl_1", "sl_1"], ["out_v"]),
+        n("Slice", ["out", "sl_1", "sl_2", "sl_1"], ["out_w"]),
+        n("Sigmoid", ["out_v"], ["sig_v"]),
+        n("Mul", ["sig_v", "v_max"], ["mean_v"]),
+        n("Tanh", ["out_w"], ["tanh_w"]),
+        n("Mul", ["tanh_w", "w_max"], ["mean_w"]),
+        n("Concat", ["mean_v", "mean_w"], ["mean"], axis=1),
+        n("Min", ["mean", "act_hi"], ["mean_hi"]),
+        n("Max", ["mean_hi", "act_lo"], ["action"]),
+    ]
+    inputs = [
+        helper.make_tensor_value_info("scans", TensorProto.FLOAT,
+                                      ["N", policy.frames, policy.num_beams]),
+        helper.make_tensor_value_info("goal", TensorProto.FLOAT, ["N", 2]),
+        helper.make_tensor_value_info("vel", TensorProto.FLOAT, ["N", 2]),
+    ]
+    outputs = [helper.make_tensor_value_info("action", TensorProto.FLOAT, ["N", 2])]
+    graph = helper.make_graph(nodes, "drl_maca_policy", inputs, outputs,
+                              initializer=[numpy_helper.from_array(np.ascontiguousarray(v), k)
+                                           for k, v in inits.items()])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)],
+                              producer_name="drl_maca")
+    model.ir_version = IR_VERSION
+    model.doc_string = ("drl_maca deterministic policy (Long et al. 2018): raw scans [m], goal "
+                        "(dist m, angle rad), vel (v m/s, w rad/s) -> clipped action mean (v, w)")
+    onnx.checker.check_model(model)
+    return model
+
+
+def make_session(model_bytes: bytes, threads: Optional[int] = None):
+    """ONNX Runtime CPU session tuned for small batches (see drl-maca bench policy)."""
+    import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    so.inter_op_num_threads = 1
+    if threads is not None:
+        so.intra_op_num_threads = int(threads)
+    so.log_severity_level = 3
+    return ort.InferenceSession(model_bytes, sess_options=so, providers=["CPUExecutionProvider"])
+
+
+def verification_inputs(policy, normalizer, n: int = 16, seed: int = 0):
+    """Random and edge-case raw observations for checking a backend against torch."""
+    rng = np.random.default_rng(seed)
+    f, b = policy.frames, policy.num_beams
+    scans = rng.uniform(0.0, 4.0, (n, f, b)).astype(np.float32)
+    goal = np.stack([rng.uniform(0.0, 10.0, n), rng.uniform(-np.pi, np.pi, n)], 1)
+    vel = np.stack([rng.uniform(0.0, 1.0, n), rng.uniform(-1.0, 1.0, n)], 1)
+    goal, vel = goal.astype(np.float32), vel.astype(np.float32)
+    if n >= 4:  # extremes: all-zero scans, far goal, values far outside the clip range
+        scans[0] = 0.0
+        goal[1] = (1e3, 3.0)
+        scans[2] = 1e4
+        vel[3] = (-1e3, 1e3)
+    return scans, goal, vel
+
+
+def verify_session(session, policy, normalizer, n: int = 16, seed: int = 0) -> float:
+    """Max |onnx - torch| of the action over :func:`verification_inputs`."""
+    import torch
+
+    from .policy import DeterministicActor
+
+    actor = DeterministicActor(policy, normalizer).eval()
+    scans, goal, vel = verification_inputs(policy, normalizer, n, seed)
+    with torch.inference_mode():
+        ref = actor(torch.from_numpy(scans), torch.from_numpy(goal), torch.from_numpy(vel))
+    out = session.run(["action"], {"scans": scans, "goal": goal, "vel": vel})[0]
+    return float(np.max(np.abs(out - ref.numpy())))
+
+
+def export_onnx(model_dir, out=None) -> dict:
+    """Export ``model_dir`` to ONNX (default ``model_dir/policy.onnx``) and verify it.
+
+    Returns a dict with the output path, the verification error and the file size.
+    Raises :class:`~drl_maca.rl.model_io.ModelFormatError` for a bad model and
+    ``RuntimeError`` if the exported graph disagrees with torch by more than 1e-5.
+    """
+    from .model_io import _atomic_write, load_model
+
+    loaded = load_model(model_dir)
+    model = build_onnx(loaded.policy, loaded.normalizer)
+    data = model.SerializeToString()
+    err = verify_session(make_session(data), loaded.policy, loaded.normalizer)
+    if not err <= VERIFY_ATOL:
+        raise RuntimeError(f"ONNX export disagrees with torch: max |diff| = {err:.3g} > "
+                           f"{VERIFY_ATOL}")
+    out_path = Path(out) if out is not None else Path(model_dir) / "policy.onnx"
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    _atomic_write(out_path, data)
+    return {"out": str(out_path), "max_abs_diff": err, "bytes": len(data), "opset": OPSET}
+
+
+def main(argv: Optional[list] = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="drl-maca export-onnx",
+        description="Export a trained model's deterministic policy (normaliser included) to "
+                    "ONNX and verify it against torch.")
+    parser.add_argument("model_dir", help="model directory (model.json + model.safetensors)")
+    parser.add_argument("--out", default=None,
+                        help="output .onnx file (default MODEL_DIR/policy.onnx)")
+    args = parser.parse_args(argv)
+    from .model_io import ModelFormatError
+
+    try:
+        res = export_onnx(args.model_dir, args.out)
+    except ModelFormatError as e:
+        print(f"drl-maca export-onnx: {e}", file=sys.stderr)
+        return 2
+    except RuntimeError as e:
+        print(f"drl-maca export-onnx: {e}", file=sys.stderr)
+        return 1
+    print(f"wrote {res['out']} ({res['bytes']} bytes, opset {res['opset']}); "
+          f"max |onnx - torch| = {res['max_abs_diff']:.2e}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

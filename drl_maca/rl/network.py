@@ -1,0 +1,220 @@
+"""The paper's policy and value networks (Long et al., ICRA 2018, Sec. IV-B and IV-C).
+
+Both networks share one architecture (the *trunk*) but never share parameters (the paper
+found two separate networks to work better)::
+
+    scans (B, 3, 512) -> Conv1d(3->32, k=5, s=2) + ReLU -> Conv1d(32->32, k=3, s=2) + ReLU
+                      -> flatten (32 * 126 = 4032) -> Linear(4032->256) + ReLU
+    cat(features 256, goal 2, vel 2) -> Linear(260->128) + ReLU
+    policy head: Linear(128->2) -> [sigmoid(.) * v_max, tanh(.) * w_max]  (the action mean)
+    value head:  Linear(128->1), linear activation
+
+The policy's Gaussian has a state-independent log standard deviation (``PolicyNet.log_std``, a
+``(2,)`` parameter "updated solely during training"). All inputs must already be normalised
+(see :mod:`drl_maca.rl.normalizer`).
+
+Initialisation (not stated in the paper; standard on-policy practice, Andrychowicz et al. 2021,
+"What matters in on-policy RL"): orthogonal hidden layers with gain sqrt(2) and zero biases, the
+policy output layer with gain 0.01 so that the initial mean is ~(v_max / 2, 0) for every input,
+the value output with gain 1.
+
+``init_log_std`` defaults to ``log(0.5)`` for both action dimensions (std 0.5 m/s and
+0.5 rad/s). Reason: v lives in an interval of width 1 (``[0, 1]`` m/s) around an initial mean of
+0.5. With std 1 (log std 0, the usual PPO default for ``[-1, 1]`` actions) ~62 % of sampled
+translational velocities fall outside ``[0, 1]`` and are clipped by the simulator, so most
+exploration is wasted on the bounds and the log-probability of the executed action is far from
+the one PPO optimises. With std 0.5 ~32 % are clipped while the whole interval is still
+explored; the paper's tiny KL target (1.5e-3 per update) then shrinks it gradually.
+"""
+from __future__ import annotations
+
+import math
+from typing import Optional, Sequence, Union
+
+import torch
+from torch import nn
+
+#: Hidden sizes of the paper's network (Sec. IV-B).
+CONV1_CHANNELS = 32
+CONV1_KERNEL = 5
+CONV1_STRIDE = 2
+CONV2_CHANNELS = 32
+CONV2_KERNEL = 3
+CONV2_STRIDE = 2
+FC1_UNITS = 256
+FC2_UNITS = 128
+GOAL_DIM = 2
+VEL_DIM = 2
+ACTION_DIM = 2
+#: Default initial log standard deviation of the policy (std 0.5; see module docstring).
+DEFAULT_INIT_LOG_STD = math.log(0.5)
+
+
+def conv_output_length(length: int, kernel: int, stride: int) -> int:
+    """Output length of an unpadded, undilated 1-D convolution."""
+    return (length - kernel) // stride + 1
+
+
+def flatten_size(num_beams: int) -> int:
+    """Number of features after the two convolutions (32 * 126 = 4032 for 512 beams)."""
+    l1 = conv_output_length(num_beams, CONV1_KERNEL, CONV1_STRIDE)
+    l2 = conv_output_length(l1, CONV2_KERNEL, CONV2_STRIDE)
+    return CONV2_CHANNELS * l2
+
+
+def _check_dims(num_beams: int, frames: int) -> None:
+    if int(num_beams) != num_beams or num_beams < CONV1_KERNEL + CONV1_STRIDE * (CONV2_KERNEL - 1):
+        raise ValueError(
+            f"num_beams must be an integer >= {CONV1_KERNEL + CONV1_STRIDE * (CONV2_KERNEL - 1)} "
+            f"(the two convolutions need that many beams), got {num_beams!r}")
+    if int(frames) != frames or frames < 1:
+        raise ValueError(f"frames must be a positive integer, got {frames!r}")
+
+
+class _Trunk(nn.Module):
+    """Shared architecture (not parameters) of the policy and the value network."""
+
+    def __init__(self, num_beams: int, frames: int):
+        super().__init__()
+        _check_dims(num_beams, frames)
+        self.num_beams = int(num_beams)
+        self.frames = int(frames)
+        self.conv1 = nn.Conv1d(self.frames, CONV1_CHANNELS, CONV1_KERNEL, stride=CONV1_STRIDE)
+        self.conv2 = nn.Conv1d(CONV1_CHANNELS, CONV2_CHANNELS, CONV2_KERNEL, stride=CONV2_STRIDE)
+        self.fc1 = nn.Linear(flatten_size(self.num_beams), FC1_UNITS)
+        self.fc2 = nn.Linear(FC1_UNITS + GOAL_DIM + VEL_DIM, FC2_UNITS)
+
+    def features(self, scans: torch.Tensor, goal: torch.Tensor, vel: torch.Tensor) -> torch.Tensor:
+        """(B, 128) last hidden layer for normalised inputs."""
+        x = torch.relu(self.conv1(scans))
+        x = torch.relu(self.conv2(x))
+        x = torch.relu(self.fc1(x.flatten(1)))
+        x = torch.cat((x, goal, vel), dim=1)
+        return torch.relu(self.fc2(x))
+
+    def _init_trunk(self, generator: Optional[torch.Generator]) -> None:
+        for layer in (self.conv1, self.conv2, self.fc1, self.fc2):
+            nn.init.orthogonal_(layer.weight, gain=math.sqrt(2.0), generator=generator)
+            nn.init.zeros_(layer.bias)
+
+    def _trunk_architecture(self) -> dict:
+        return {
+            "num_beams": self.num_beams,
+            "frames": self.frames,
+            "conv1": {"channels": CONV1_CHANNELS, "kernel": CONV1_KERNEL, "stride": CONV1_STRIDE},
+            "conv2": {"channels": CONV2_CHANNELS, "kernel": CONV2_KERNEL, "stride": CONV2_STRIDE},
+            "flatten": flatten_size(self.num_beams),
+            "fc1": FC1_UNITS,
+            "fc2": FC2_UNITS,
+            "goal_dim": GOAL_DIM,
+            "vel_dim": VEL_DIM,
+        }
+
+
+def _generator(seed: Optional[int]) -> Optional[torch.Generator]:
+    if seed is None:
+        return None
+    g = torch.Generator()
+    g.manual_seed(int(seed))
+    return g
+
+
+class PolicyNet(_Trunk):
+    """Gaussian policy of the paper: mean from the network, state-independent log std.
+
+    Args:
+        num_beams: laser beams per frame (512).
+        frames: consecutive scan frames stacked as input channels (3).
+        v_max: translational speed bound [m/s]; mean v = sigmoid(.) * v_max in (0, v_max).
+        w_max: rotational speed bound [rad/s]; mean w = tanh(.) * w_max in (-w_max, w_max).
+        init_log_std: initial log std, a float (both dims) or a pair (v, w); default log(0.5).
+        seed: if given, parameters are initialised from a private ``torch.Generator`` seeded
+            with it (reproducible without touching torch's global RNG); otherwise from the
+            global RNG.
+    """
+
+    def __init__(self, num_beams: int = 512, frames: int = 3, v_max: float = 1.0,
+                 w_max: float = 1.0,
+                 init_log_std: Union[float, Sequence[float]] = DEFAULT_INIT_LOG_STD,
+                 seed: Optional[int] = None):
+        super().__init__(num_beams, frames)
+        if not (math.isfinite(v_max) and v_max > 0):
+            raise ValueError(f"v_max must be a finite positive speed [m/s], got {v_max!r}")
+        if not (math.isfinite(w_max) and w_max > 0):
+            raise ValueError(f"w_max must be a finite positive rate [rad/s], got {w_max!r}")
+        ls = torch.as_tensor(init_log_std, dtype=torch.float32).flatten()
+        if ls.numel() == 1:
+            ls = ls.repeat(ACTION_DIM)
+        if ls.numel() != ACTION_DIM or not bool(torch.isfinite(ls).all()):
+            raise ValueError(
+                f"init_log_std must be a finite float or a pair (v, w), got {init_log_std!r}")
+        self.v_max = float(v_max)
+        self.w_max = float(w_max)
+        self.init_log_std = [float(x) for x in ls]
+        self.head = nn.Linear(FC2_UNITS, ACTION_DIM)
+        self.log_std = nn.Parameter(ls.clone())
+        g = _generator(seed)
+        self._init_trunk(g)
+        nn.init.orthogonal_(self.head.weight, gain=0.01, generator=g)
+        nn.init.zeros_(self.head.bias)
+
+    def forward(self, scans: torch.Tensor, goal: torch.Tensor, vel: torch.Tensor) -> torch.Tensor:
+        """Action mean (B, 2) = (v, w) for normalised inputs (B, frames, beams), (B, 2), (B, 2)."""
+        out = self.head(self.features(scans, goal, vel))
+        v = torch.sigmoid(out[:, 0:1]) * self.v_max
+        w = torch.tanh(out[:, 1:2]) * self.w_max
+        return torch.cat((v, w), dim=1)
+
+    def distribution(self, scans: torch.Tensor, goal: torch.Tensor,
+                     vel: torch.Tensor) -> torch.distributions.Normal:
+        """Diagonal Gaussian N(mean, exp(log_std)); use :func:`log_prob` / :func:`entropy`."""
+        mean = self.forward(scans, goal, vel)
+        std = torch.exp(self.log_std).expand_as(mean)
+        return torch.distributions.Normal(mean, std, validate_args=False)
+
+    def architecture(self) -> dict:
+        """JSON-serialisable description used by :mod:`drl_maca.rl.model_io`."""
+        arch = self._trunk_architecture()
+        arch.update({"action_dim": ACTION_DIM, "v_max": self.v_max, "w_max": self.w_max,
+                     "mean_activation": ["sigmoid*v_max", "tanh*w_max"],
+                     "log_std": "state-independent parameter (2,)",
+                     "init_log_std": list(self.init_log_std)})
+        return arch
+
+
+class ValueNet(_Trunk):
+    """State-value network: the policy's architecture with one linear output unit.
+
+    Args:
+        num_beams: laser beams per frame (512).
+        frames: consecutive scan frames (3).
+        seed: optional private initialisation seed (see :class:`PolicyNet`).
+    """
+
+    def __init__(self, num_beams: int = 512, frames: int = 3, seed: Optional[int] = None):
+        super().__init__(num_beams, frames)
+        self.head = nn.Linear(FC2_UNITS, 1)
+        g = _generator(seed)
+        self._init_trunk(g)
+        nn.init.orthogonal_(self.head.weight, gain=1.0, generator=g)
+        nn.init.zeros_(self.head.bias)
+
+    def forward(self, scans: torch.Tensor, goal: torch.Tensor, vel: torch.Tensor) -> torch.Tensor:
+        """State value (B,) for normalised inputs."""
+        return self.head(self.features(scans, goal, vel)).squeeze(-1)
+
+    def architecture(self) -> dict:
+        """JSON-serialisable description used by :mod:`drl_maca.rl.model_io`."""
+        arch = self._trunk_architecture()
+        arch["output"] = 1
+        return arch
+
+
+def log_prob(dist: torch.distributions.Normal, actions: torch.Tensor) -> torch.Tensor:
+    """Log density (B,) of actions (B, 2) under a diagonal Gaussian, summed over dimensions."""
+    return dist.log_prob(actions).sum(dim=-1)
+
+
+def entropy(dist: torch.distributions.Normal) -> torch.Tensor:
+    """Entropy (B,) of a diagonal Gaussian, summed over dimensions."""
+    return dist.entropy().sum(dim=-1)

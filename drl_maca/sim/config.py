@@ -1,0 +1,72 @@
+"""Simulator configuration: robot, laser and reward constants of the paper (Sections III, IV-A)."""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Constants of the simulated robots, their laser and the reward (paper Sec. IV-A).
+
+    Validated at construction; every field has a unit.
+    """
+
+    dt: float = 0.1
+    """Control period [s]: one policy action per laser scan (paper: 10 Hz control)."""
+    v_max: float = 1.0
+    """Largest translational velocity [m/s]; v is clipped to [0, v_max] (paper: v in (0, 1))."""
+    w_max: float = 1.0
+    """Largest rotational velocity magnitude [rad/s]; w is clipped to [-w_max, w_max] (paper)."""
+    num_beams: int = 512
+    """Laser beams per scan (paper: 512)."""
+    fov: float = math.pi
+    """Laser field of view [rad], centred on the heading (paper: 180 degrees)."""
+    range_max: float = 4.0
+    """Laser maximum range [m]; beams without a hit read this value (paper: 4 m)."""
+    laser_offset: float = 0.08
+    """Laser mount position ahead of the robot centre along its heading [m] (paper: 'mounted on
+    the forepart of the robot'; 0.08 m is two thirds of the default 0.12 m radius)."""
+    frames: int = 3
+    """Consecutive scans stacked in an observation (paper: 3)."""
+    arrival_radius: float = 0.1
+    """A robot has arrived when ||p - g|| < arrival_radius [m] (paper eq. for (g)r)."""
+    r_arrival: float = 15.0
+    """Reward on arrival (paper: r_arrival = 15)."""
+    w_g: float = 2.5
+    """Weight of the progress reward per metre of approach (paper: omega_g = 2.5)."""
+    r_collision: float = -15.0
+    """Reward on a collision with a robot or an obstacle (paper: r_collision = -15)."""
+    w_w: float = -0.1
+    """Weight of the rotation penalty per rad/s (paper: omega_w = -0.1)."""
+    w_threshold: float = 0.7
+    """The rotation penalty applies when |w| > w_threshold [rad/s] (paper: 0.7)."""
+
+    def __post_init__(self):
+        def need(cond, field, msg):
+            if not cond:
+                raise ValueError(f"SimConfig.{field}: {msg} (got {getattr(self, field)!r})")
+
+        need(self.dt > 0 and math.isfinite(self.dt), "dt", "must be a positive number of seconds")
+        need(self.v_max > 0, "v_max", "must be > 0 m/s")
+        need(self.w_max > 0, "w_max", "must be > 0 rad/s")
+        need(isinstance(self.num_beams, int) and self.num_beams >= 2, "num_beams", "must be an integer >= 2")
+        need(0 < self.fov < 2 * math.pi, "fov", "must be in (0, 2*pi) rad")
+        need(self.range_max > 0, "range_max", "must be > 0 m")
+        need(isinstance(self.frames, int) and self.frames >= 1, "frames", "must be an integer >= 1")
+        need(self.arrival_radius > 0, "arrival_radius", "must be > 0 m")
+        need(self.w_threshold >= 0, "w_threshold", "must be >= 0 rad/s")
+
+    @property
+    def angle_increment(self) -> float:
+        """Angle between neighbouring beams [rad] (ROS LaserScan.angle_increment)."""
+        return self.fov / (self.num_beams - 1)
+
+    def beam_angles(self):
+        """Beam angles [rad] relative to the heading, from -fov/2 (right) to +fov/2 (left)."""
+        import numpy as np
+
+        return -0.5 * self.fov + self.angle_increment * np.arange(self.num_beams, dtype=np.float64)
+
+    def to_dict(self) -> dict:
+        return asdict(self)

@@ -1,0 +1,807 @@
+"""Named, seeded scenario generators: stage 1, the 7 stage-2 training scenarios, evaluation and
+generalization scenarios of Long et al. (ICRA 2018), sections IV-C and V.
+
+A generator is a callable ``gen(rng: np.random.Generator) -> Scenario``; every call draws a new,
+validated layout from ``rng`` (and only from ``rng``: same generator state, same scenario).
+Get one by name::
+
+    gen = get_generator("train_circle")              # default robot count
+    gen = get_generator("circle", num_robots=12)     # evaluation circle with 12 robots
+    gen = get_generator("random_eval", index=3)      # 4th of the 5 fixed random layouts
+    sc = gen(np.random.default_rng(0))
+
+Every scenario is built in its own frame around the origin: the simulator keeps groups apart,
+so scenarios never need to be laid out side by side in one big world.
+
+Conventions (full list of scenarios, sizes and robot counts: ``config/scenarios/README.md``):
+
+* Robots are discs of radius :data:`~drl_maca.sim.scenario.DEFAULT_RADIUS` (0.12 m) unless a
+  scenario says otherwise (``radius=`` changes it where a scenario takes it).
+* Time limit (:func:`time_limit_for`): ``ceil(max(floor, factor * L / V_MAX))`` seconds, with
+  ``L`` the longest nominal path of the scenario's robots (straight start -> goal, or through the
+  passage for the wall-gap and narrow-room scenarios) and ``V_MAX = 1 m/s``. Training scenarios
+  use factor 2, floor 15 s (timeouts only waste robot-time there); evaluation and
+  generalization scenarios use factor 3, floor 20 s.
+* Training scenarios (``random_open`` and ``train_*``) draw starts and goals in start / arrival
+  areas at every call, with headings uniform in [-pi, pi). Obstacles are fixed except in
+  ``train_random`` (the paper's scenario 7), whose obstacles are redrawn every episode.
+* Evaluation and generalization scenarios have a fixed nominal layout (coordinates rounded to
+  1e-6 m / rad so that the shipped YAML files reproduce them exactly); the rng only adds
+  Gaussian noise of std ``jitter`` (default 0.01: metres for x, y and radians for the heading)
+  to every start pose so that repeats differ. ``jitter=0`` gives the exact nominal layout (the
+  rng is then not used at all).
+"""
+from __future__ import annotations
+
+import copy
+import inspect
+import math
+from typing import Callable, Optional, Sequence
+
+import numpy as np
+
+from drl_maca.sim.scenario import DEFAULT_RADIUS, RobotSpec, Scenario, ScenarioError, ScenarioGenerator
+
+__all__ = [
+    "SCENARIOS",
+    "SCENARIO_KIND",
+    "DEFAULT_NUM_ROBOTS",
+    "STAGE1",
+    "STAGE2",
+    "BUILTIN_FILES",
+    "NamedGenerator",
+    "get_generator",
+    "stage1_generators",
+    "stage2_generators",
+    "time_limit_for",
+    "circle_radius",
+    "apply_jitter",
+    "V_MAX",
+    "DEFAULT_JITTER",
+    "MIN_SEPARATION",
+]
+
+#: Top speed [m/s] used by the time-limit rule (the paper's v_max).
+V_MAX = 1.0
+#: (factor, floor [s]) of the time-limit rule for training scenarios.
+TRAIN_TIME_RULE = (2.0, 15.0)
+#: (factor, floor [s]) of the time-limit rule for evaluation / generalization scenarios.
+EVAL_TIME_RULE = (3.0, 20.0)
+#: Default start-pose noise of evaluation scenarios: std [m] of x and y, std [rad] of theta.
+DEFAULT_JITTER = 0.01
+#: Minimum distance [m] between two sampled starts (and between two sampled goals).
+MIN_SEPARATION = 0.6
+#: Extra clearance [m] between a sampled start / goal footprint and any obstacle.
+OBSTACLE_MARGIN = 0.15
+#: Circle scenarios: arc length [m] per robot on the circle and smallest radius [m].
+CIRCLE_SPACING = 0.6
+CIRCLE_MIN_RADIUS = 4.0
+#: Nominal (evaluation) layouts are rounded to this many decimals (1 micrometre).
+NOMINAL_DECIMALS = 6
+
+_TWO_PI = 2.0 * math.pi
+
+
+# ----------------------------------------------------------------------------- small helpers
+def time_limit_for(path_lengths: Sequence[float], train: bool) -> float:
+    """Episode time limit [s]: ``ceil(max(floor, factor * max(path_lengths) / V_MAX))``.
+
+    ``train=True`` uses :data:`TRAIN_TIME_RULE` (2 x, at least 15 s), otherwise
+    :data:`EVAL_TIME_RULE` (3 x, at least 20 s).
+    """
+    factor, floor = TRAIN_TIME_RULE if train else EVAL_TIME_RULE
+    longest = float(max(path_lengths)) if len(path_lengths) else 0.0
+    return float(math.ceil(max(floor, factor * longest / V_MAX) - 1e-4))  # 1e-4: rounding slack
+
+
+def circle_radius(num_robots: int, spacing: float = CIRCLE_SPACING) -> float:
+    """Radius [m] of an evaluation circle: ``max(4.0, N * spacing / (2 pi))``, spacing 0.6 m."""
+    return max(CIRCLE_MIN_RADIUS, num_robots * spacing / _TWO_PI)
+
+
+def _wrap(a: float) -> float:
+    """Angle wrapped to [-pi, pi)."""
+    return (a + math.pi) % _TWO_PI - math.pi
+
+
+def _r(x: float) -> float:
+    """Round a nominal coordinate to NOMINAL_DECIMALS (and turn -0.0 into 0.0)."""
+    return round(float(x), NOMINAL_DECIMALS) + 0.0
+
+
+def _dist(a, b) -> float:
+    return float(math.hypot(a[0] - b[0], a[1] - b[1]))
+
+
+def _disc(start, goal, radius=DEFAULT_RADIUS) -> RobotSpec:
+    return RobotSpec(
+        start=(float(start[0]), float(start[1]), float(start[2])),
+        goal=(float(goal[0]), float(goal[1])),
+        radius=float(radius),
+    )
+
+
+def _rect_poly(x0: float, x1: float, y0: float, y1: float) -> list:
+    """Axis-aligned rectangle as a counter-clockwise polygon."""
+    return [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
+
+
+def _box(x0: float, x1: float, y0: float, y1: float) -> list:
+    """The 4 walls of an axis-aligned box as segments."""
+    return [(x0, y0, x1, y0), (x1, y0, x1, y1), (x1, y1, x0, y1), (x0, y1, x0, y0)]
+
+
+def _closed(points) -> list:
+    """Closed outline through ``points`` as wall segments."""
+    n = len(points)
+    return [(*points[k], *points[(k + 1) % n]) for k in range(n)]
+
+
+def apply_jitter(scenario: Scenario, rng: np.random.Generator, jitter: float) -> Scenario:
+    """A copy of ``scenario`` whose start poses got N(0, jitter^2) noise (x, y [m]; theta [rad]).
+
+    Goals and obstacles are unchanged. ``jitter == 0`` returns an exact deep copy without
+    touching ``rng``.
+    """
+    sc = copy.deepcopy(scenario)
+    if jitter == 0:
+        return sc
+    noise = rng.normal(0.0, jitter, size=(sc.num_robots, 3))
+    for r, e in zip(sc.robots, noise):
+        x, y, th = r.start
+        r.start = (float(x + e[0]), float(y + e[1]), _wrap(float(th + e[2])))
+    return sc
+
+
+def _check_jitter(jitter) -> float:
+    if isinstance(jitter, bool) or not isinstance(jitter, (int, float)) or not (math.isfinite(jitter) and jitter >= 0):
+        raise ValueError(f"jitter: expected a number >= 0 (std of the start noise, m and rad), got {jitter!r}")
+    if jitter > 0.2:
+        raise ValueError(f"jitter: {jitter} is too large for a fixed layout (use <= 0.2; the default is {DEFAULT_JITTER})")
+    return float(jitter)
+
+
+class _Obstacles:
+    """Obstacle set with a point clearance query (used while sampling starts and goals)."""
+
+    def __init__(self, segments=(), circles=(), polygons=()):
+        self.segments = np.asarray(segments, dtype=np.float64).reshape(-1, 4)
+        self.circles = np.asarray(circles, dtype=np.float64).reshape(-1, 3)
+        self.polygons = [np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in polygons]
+        edges = [self.segments] + [np.concatenate([p, np.roll(p, -1, axis=0)], axis=1) for p in self.polygons]
+        self._all = np.concatenate(edges, axis=0)
+
+    def clearance(self, p) -> float:
+        """Distance [m] from point p to the nearest obstacle surface; 0 inside a polygon."""
+        p = np.asarray(p, dtype=np.float64)
+        best = math.inf
+        if len(self._all):
+            a, b = self._all[:, :2], self._all[:, 2:]
+            ab = b - a
+            denom = np.einsum("ij,ij->i", ab, ab)
+            t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.where(denom > 0, denom, 1.0), 0.0, 1.0)
+            q = a + t[:, None] * ab
+            best = float(np.min(np.hypot(q[:, 0] - p[0], q[:, 1] - p[1])))
+        if len(self.circles):
+            best = min(best, float(np.min(np.hypot(self.circles[:, 0] - p[0], self.circles[:, 1] - p[1]) - self.circles[:, 2])))
+        for poly in self.polygons:
+            if _inside(p, poly):
+                return 0.0
+        return max(best, 0.0)
+
+
+def _inside(p, poly) -> bool:
+    inside = False
+    n = len(poly)
+    for k in range(n):
+        a, b = poly[k], poly[(k + 1) % n]
+        if (a[1] > p[1]) != (b[1] > p[1]):
+            if p[0] < a[0] + (p[1] - a[1]) * (b[0] - a[0]) / (b[1] - a[1]):
+                inside = not inside
+    return inside
+
+
+def _place(
+    rng: np.random.Generator,
+    n: int,
+    sample: Callable[[np.random.Generator, int], np.ndarray],
+    min_sep: float,
+    accept: Optional[Callable[[np.ndarray, int], bool]] = None,
+    what: str = "start",
+    scenario: str = "",
+    tries: int = 5000,
+) -> np.ndarray:
+    """Rejection-sample n points (one per robot, in order) at least ``min_sep`` apart.
+
+    ``sample(rng, i)`` proposes a point for robot i; ``accept(p, i)`` adds a per-robot test.
+    Raises ScenarioError (with a hint) if a robot cannot be placed within ``tries`` proposals.
+    """
+    pts = np.zeros((n, 2))
+    for i in range(n):
+        for _ in range(tries):
+            p = np.asarray(sample(rng, i), dtype=np.float64)
+            if i and float(np.min(np.hypot(pts[:i, 0] - p[0], pts[:i, 1] - p[1]))) < min_sep:
+                continue
+            if accept is not None and not accept(p, i):
+                continue
+            pts[i] = p
+            break
+        else:
+            raise ScenarioError(
+                f"{scenario}: could not place the {what} of robot {i} of {n} after {tries} tries "
+                f"(min separation {min_sep} m); use fewer robots or a larger area"
+            )
+    return pts
+
+
+def _in_rect(rect):
+    x0, x1, y0, y1 = rect
+    return lambda rng, i: rng.uniform((x0, y0), (x1, y1))
+
+
+class NamedGenerator:
+    """A seeded scenario generator: ``gen(rng) -> Scenario`` (validated).
+
+    Plain data (a module-level build function and its keyword parameters), so it pickles.
+
+    Attributes:
+        name: registry name the generator was made from.
+        num_robots: number of robots (non-cooperative ones included) of every scenario drawn.
+        params: keyword parameters passed to the build function.
+    """
+
+    __slots__ = ("name", "num_robots", "params", "_build")
+
+    def __init__(self, name: str, build: Callable, num_robots: int, /, **params):
+        self.name = name
+        self.num_robots = int(num_robots)
+        self.params = params
+        self._build = build
+
+    def __call__(self, rng) -> Scenario:
+        if isinstance(rng, (int, np.integer)) and not isinstance(rng, bool):
+            rng = np.random.default_rng(int(rng))
+        if not isinstance(rng, np.random.Generator):
+            raise TypeError(f"{self.name}: expected a numpy.random.Generator (or an int seed), got {type(rng).__name__}")
+        sc = self._build(rng, **self.params)
+        assert sc.num_robots == self.num_robots, (sc.num_robots, self.num_robots)
+        return sc.validate()
+
+    def __repr__(self) -> str:
+        args = ", ".join(f"{k}={v!r}" for k, v in self.params.items())
+        return f"NamedGenerator({self.name!r}, num_robots={self.num_robots}, {args})"
+
+
+# ============================================================================ stage 1
+def _build_random_open(rng, *, n, radius, side, min_trip, max_trip):
+    h = 0.5 * side
+    square = _in_rect((-h, h, -h, h))
+    starts = _place(rng, n, square, MIN_SEPARATION, what="start", scenario="random_open")
+    goals = _place(
+        rng, n, square, MIN_SEPARATION,
+        accept=lambda p, i: min_trip <= _dist(p, starts[i]) <= max_trip,
+        what="goal", scenario="random_open",
+    )
+    theta = rng.uniform(-math.pi, math.pi, n)
+    robots = [_disc((*starts[i], theta[i]), goals[i], radius) for i in range(n)]
+    lengths = [_dist(starts[i], goals[i]) for i in range(n)]
+    return Scenario("random_open", robots, time_limit=time_limit_for(lengths, train=True))
+
+
+def make_random_open(num_robots=None, *, radius=DEFAULT_RADIUS, side=None, min_trip=2.0, max_trip=8.0):
+    """Stage 1: no obstacles; starts and goals uniform in a square of side
+    ``max(8, 2.5 sqrt(N))`` m (11.2 m for 20 robots), starts and goals each >= 0.6 m apart,
+    each goal 2..8 m from its start, random headings. Default 20 robots."""
+    n = 20 if num_robots is None else num_robots
+    side = max(8.0, 2.5 * math.sqrt(n)) if side is None else float(side)
+    if not (0 < min_trip <= max_trip):
+        raise ValueError(f"need 0 < min_trip <= max_trip, got {min_trip}, {max_trip}")
+    return NamedGenerator("random_open", _build_random_open, n, n=n, radius=radius, side=side,
+                          min_trip=float(min_trip), max_trip=float(max_trip))
+
+
+# ============================================================================ stage 2 (Fig. 6)
+def _build_areas(rng, *, name, n, radius, segments, polygons, routes, via=None):
+    """Robot i takes route i % len(routes) = (start rect, goal rect); samples both, random heading.
+
+    ``via(start, goal)`` -> list of waypoints used only for the time-limit path length.
+    """
+    obst = _Obstacles(segments, (), polygons)
+    clear = radius + OBSTACLE_MARGIN
+    k = len(routes)
+    starts = _place(rng, n, lambda g, i: _in_rect(routes[i % k][0])(g, i), MIN_SEPARATION,
+                    accept=lambda p, i: obst.clearance(p) > clear, what="start", scenario=name)
+    goals = _place(rng, n, lambda g, i: _in_rect(routes[i % k][1])(g, i), MIN_SEPARATION,
+                   accept=lambda p, i: obst.clearance(p) > clear, what="goal", scenario=name)
+    theta = rng.uniform(-math.pi, math.pi, n)
+    robots = [_disc((*starts[i], theta[i]), goals[i], radius) for i in range(n)]
+    lengths = []
+    for s, g in zip(starts, goals):
+        pts = [s] + (via(s, g) if via is not None else []) + [g]
+        lengths.append(sum(_dist(pts[j], pts[j + 1]) for j in range(len(pts) - 1)))
+    return Scenario(name, robots, segments=segments, polygons=polygons,
+                    time_limit=time_limit_for(lengths, train=True))
+
+
+# Plus-shaped crossing: arms 3.2 m wide, 7 m from the centre to each closed end.
+CROSSING_HALF_WIDTH = 1.6
+CROSSING_ARM = 7.0
+
+
+def make_train_crossing(num_robots=None, *, radius=DEFAULT_RADIUS):
+    """Fig. 6 scenario 1: plus-shaped crossing corridors (arms 3.2 m wide, 14 m end to end,
+    closed ends); robots start in a 2 m deep area at the end of an arm and go to the area at the
+    opposite end (E<->W, N<->S, assigned round robin), so both flows meet in the crossing."""
+    n = 8 if num_robots is None else num_robots
+    w, a = CROSSING_HALF_WIDTH, CROSSING_ARM
+    outline = [(a, -w), (a, w), (w, w), (w, a), (-w, a), (-w, w), (-a, w), (-a, -w),
+               (-w, -w), (-w, -a), (w, -a), (w, -w)]
+    m = 0.4  # margin of the areas to the walls
+    east = (a - 2.4, a - m, -w + m, w - m)
+    west = (-a + m, -a + 2.4, -w + m, w - m)
+    north = (-w + m, w - m, a - 2.4, a - m)
+    south = (-w + m, w - m, -a + m, -a + 2.4)
+    routes = [(east, west), (west, east), (north, south), (south, north)]
+    return NamedGenerator("train_crossing", _build_areas, n, name="train_crossing", n=n, radius=radius,
+                          segments=_closed(outline), polygons=[], routes=routes)
+
+
+# "I"-shaped room: two 7 x 5 m chambers joined by a 2 m wide, 3 m long neck.
+NARROW_HALF_WIDTH = 3.5
+NARROW_HALF_HEIGHT = 6.5
+NECK_HALF_WIDTH = 1.0
+NECK_HALF_LENGTH = 1.5
+
+
+def _via_neck(s, g):
+    if (s[1] > 0) == (g[1] > 0):
+        return []
+    k = NECK_HALF_LENGTH if s[1] > 0 else -NECK_HALF_LENGTH
+    return [(0.0, k), (0.0, -k)]
+
+
+def make_train_narrow_room(num_robots=None, *, radius=DEFAULT_RADIUS):
+    """Fig. 6 scenario 2: an "I"-shaped room, two 7 x 5 m chambers joined by a neck 2 m wide
+    and 3 m long; half the robots go from the top chamber to the bottom one, half the other way."""
+    n = 6 if num_robots is None else num_robots
+    a, h, nw, nl = NARROW_HALF_WIDTH, NARROW_HALF_HEIGHT, NECK_HALF_WIDTH, NECK_HALF_LENGTH
+    outline = [(-a, -h), (a, -h), (a, -nl), (nw, -nl), (nw, nl), (a, nl), (a, h), (-a, h),
+               (-a, nl), (-nw, nl), (-nw, -nl), (-a, -nl)]
+    top = (-a + 0.5, a - 0.5, h - 2.5, h - 0.5)
+    bottom = (-a + 0.5, a - 0.5, -h + 0.5, -h + 2.5)
+    return NamedGenerator("train_narrow_room", _build_areas, n, name="train_narrow_room", n=n, radius=radius,
+                          segments=_closed(outline), polygons=[], routes=[(top, bottom), (bottom, top)],
+                          via=_via_neck)
+
+
+# Box 10 x 10 m with an internal wall at y = 0 that has a 1.6 m gap centred at x = 1.
+WALL_GAP_HALF = 5.0
+WALL_GAP_WIDTH = 1.6
+WALL_GAP_X = 1.0
+
+
+def _via_gap(s, g):
+    return [] if (s[1] > 0) == (g[1] > 0) else [(WALL_GAP_X, 0.0)]
+
+
+def make_train_wall_gap(num_robots=None, *, radius=DEFAULT_RADIUS):
+    """Fig. 6 scenario 3: a 10 x 10 m box split by an internal wall (y = 0) with one 1.6 m gap
+    centred at x = 1 m; half the robots cross from below to above, half the other way."""
+    n = 8 if num_robots is None else num_robots
+    b, gx, gw = WALL_GAP_HALF, WALL_GAP_X, 0.5 * WALL_GAP_WIDTH
+    segments = _box(-b, b, -b, b) + [(-b, 0.0, gx - gw, 0.0), (gx + gw, 0.0, b, 0.0)]
+    below = (-b + 0.5, b - 0.5, -b + 0.5, -1.2)
+    above = (-b + 0.5, b - 0.5, 1.2, b - 0.5)
+    return NamedGenerator("train_wall_gap", _build_areas, n, name="train_wall_gap", n=n, radius=radius,
+                          segments=segments, polygons=[], routes=[(below, above), (above, below)],
+                          via=_via_gap)
+
+
+def _build_train_circle(rng, *, n, radius, r_min, r_max, offset):
+    r = float(rng.uniform(r_min, r_max))
+
+    def sample(g, i):
+        a = g.uniform(-math.pi, math.pi)
+        rr = r + g.uniform(-offset, offset)
+        return np.array([rr * math.cos(a), rr * math.sin(a)])
+
+    starts = _place(rng, n, sample, MIN_SEPARATION, what="start", scenario="train_circle")
+    theta = rng.uniform(-math.pi, math.pi, n)
+    robots = [_disc((*starts[i], theta[i]), -starts[i], radius) for i in range(n)]
+    lengths = [2.0 * math.hypot(*s) for s in starts]
+    return Scenario("train_circle", robots, time_limit=time_limit_for(lengths, train=True))
+
+
+def make_train_circle(num_robots=None, *, radius=DEFAULT_RADIUS, r_min=None, r_max=None, offset=0.3):
+    """Fig. 6 scenario 4: open circle; every episode draws a radius uniform in
+    [r_min, r_max] (default [max(3, 0.8 N / 2 pi), that + 3] m = [3, 6] m for 12 robots), random
+    angles, a random radial offset in +-0.3 m per robot; goals are the exact antipodes of the
+    starts through the centre."""
+    n = 12 if num_robots is None else num_robots
+    r_min = max(3.0, 0.8 * n / _TWO_PI) if r_min is None else float(r_min)
+    r_max = r_min + 3.0 if r_max is None else float(r_max)
+    if not (0 < r_min <= r_max) or not (0 <= offset < r_min):
+        raise ValueError(f"need 0 < r_min <= r_max and 0 <= offset < r_min, got {r_min}, {r_max}, {offset}")
+    return NamedGenerator("train_circle", _build_train_circle, n, n=n, radius=radius,
+                          r_min=r_min, r_max=r_max, offset=float(offset))
+
+
+SWAP_CORRIDOR_LENGTH = 12.0
+SWAP_CORRIDOR_WIDTH = 3.0
+
+
+def make_train_swap_corridor(num_robots=None, *, radius=DEFAULT_RADIUS):
+    """Fig. 6 scenario 5: a closed corridor 3 m wide and 12 m long; two groups start in 2 m
+    long areas at the two ends and swap ends."""
+    n = 6 if num_robots is None else num_robots
+    hl, hw = 0.5 * SWAP_CORRIDOR_LENGTH, 0.5 * SWAP_CORRIDOR_WIDTH
+    left = (-hl + 0.4, -hl + 2.4, -hw + 0.4, hw - 0.4)
+    right = (hl - 2.4, hl - 0.4, -hw + 0.4, hw - 0.4)
+    return NamedGenerator("train_swap_corridor", _build_areas, n, name="train_swap_corridor", n=n, radius=radius,
+                          segments=_box(-hl, hl, -hw, hw), polygons=[], routes=[(left, right), (right, left)])
+
+
+#: The 12 short walls of ``train_cluttered`` (room 10 x 14 m); every gap between two of them or
+#: between one and the room walls is >= 1.0 m.
+CLUTTER_WALLS = [
+    (-3.6, -3.0, -2.4, -3.0), (-0.6, -3.0, 0.6, -3.0), (2.4, -3.0, 3.6, -3.0),
+    (-4.0, -1.4, -3.2, -0.6), (-1.5, -1.6, -1.5, -0.4), (1.5, -1.6, 1.5, -0.4), (3.2, -0.6, 4.0, -1.4),
+    (-3.6, 1.0, -2.4, 1.0), (-0.6, 1.0, 0.6, 1.0), (2.4, 1.0, 3.6, 1.0),
+    (-1.5, 2.4, -1.5, 3.6), (1.5, 2.4, 1.5, 3.6),
+]
+CLUTTER_HALF_WIDTH = 5.0
+CLUTTER_HALF_HEIGHT = 7.0
+
+
+def make_train_cluttered(num_robots=None, *, radius=DEFAULT_RADIUS):
+    """Fig. 6 scenario 6: a 10 x 14 m room whose middle band holds 12 short walls (0.8-1.2 m,
+    horizontal, vertical and diagonal); half the robots cross from the bottom area
+    (y in [-6.5, -4.5]) to the top one (y in [4.5, 6.5]), half the other way."""
+    n = 8 if num_robots is None else num_robots
+    hw, hh = CLUTTER_HALF_WIDTH, CLUTTER_HALF_HEIGHT
+    bottom = (-hw + 0.5, hw - 0.5, -hh + 0.5, -hh + 2.5)
+    top = (-hw + 0.5, hw - 0.5, hh - 2.5, hh - 0.5)
+    return NamedGenerator("train_cluttered", _build_areas, n, name="train_cluttered", n=n, radius=radius,
+                          segments=_box(-hw, hw, -hh, hh) + CLUTTER_WALLS, polygons=[],
+                          routes=[(bottom, top), (top, bottom)])
+
+
+def _random_obstacles(rng, n_obs, half, gap):
+    """n_obs obstacles, each a disc (r 0.25-0.5 m) or a rotated square (side 0.5-1.0 m), centres
+    uniform in [-half, half]^2, any two at least ``gap`` apart (by bounding circles)."""
+    placed = []  # (x, y, bounding radius, kind, size, angle)
+    for k in range(n_obs):
+        for _ in range(5000):
+            if rng.random() < 0.5:
+                kind, size, ang = "disc", float(rng.uniform(0.25, 0.5)), 0.0
+                bound = size
+            else:
+                kind, size, ang = "square", float(rng.uniform(0.5, 1.0)), float(rng.uniform(0.0, 0.5 * math.pi))
+                bound = size / math.sqrt(2.0)
+            c = rng.uniform(-half, half, 2)
+            if all(math.hypot(c[0] - q[0], c[1] - q[1]) >= bound + q[2] + gap for q in placed):
+                placed.append((float(c[0]), float(c[1]), bound, kind, size, ang))
+                break
+        else:
+            raise ScenarioError(f"random obstacles: could not place obstacle {k} of {n_obs}; use fewer")
+    circles, polygons = [], []
+    for x, y, _, kind, size, ang in placed:
+        if kind == "disc":
+            circles.append((x, y, size))
+        else:
+            h = 0.5 * size
+            ca, sa = math.cos(ang), math.sin(ang)
+            polygons.append([(x + ca * px - sa * py, y + sa * px + ca * py)
+                             for px, py in ((h, h), (-h, h), (-h, -h), (h, -h))])
+    return circles, polygons
+
+
+def _random_layout(rng, *, name, n, radius, n_obs, robot_half, obs_half, min_trip, gap, train):
+    circles, polygons = _random_obstacles(rng, n_obs, obs_half, gap)
+    obst = _Obstacles((), circles, polygons)
+    clear = radius + OBSTACLE_MARGIN + 0.05
+    area = _in_rect((-robot_half, robot_half, -robot_half, robot_half))
+    starts = _place(rng, n, area, MIN_SEPARATION, accept=lambda p, i: obst.clearance(p) > clear,
+                    what="start", scenario=name)
+    goals = _place(rng, n, area, MIN_SEPARATION,
+                   accept=lambda p, i: obst.clearance(p) > clear and _dist(p, starts[i]) >= min_trip,
+                   what="goal", scenario=name)
+    theta = rng.uniform(-math.pi, math.pi, n)
+    lengths = [_dist(starts[i], goals[i]) for i in range(n)]
+    return starts, goals, theta, circles, polygons, time_limit_for(lengths, train=train)
+
+
+def _build_train_random(rng, *, n, radius, n_obs, robot_half, obs_half, min_trip):
+    starts, goals, theta, circles, polygons, tl = _random_layout(
+        rng, name="train_random", n=n, radius=radius, n_obs=n_obs, robot_half=robot_half,
+        obs_half=obs_half, min_trip=min_trip, gap=1.0, train=True)
+    robots = [_disc((*starts[i], theta[i]), goals[i], radius) for i in range(n)]
+    return Scenario("train_random", robots, circles=circles, polygons=polygons, time_limit=tl)
+
+
+def make_train_random(num_robots=None, *, radius=DEFAULT_RADIUS, num_obstacles=9, min_trip=6.0):
+    """Fig. 6 scenario 7: every episode draws 9 obstacles (discs r 0.25-0.5 m or rotated squares
+    of side 0.5-1.0 m, centres in [-4, 4]^2 m, >= 1 m apart) and starts / goals in [-6, 6]^2 m
+    (no walls), each goal >= 6 m from its start. Default 10 robots."""
+    n = 10 if num_robots is None else num_robots
+    return NamedGenerator("train_random", _build_train_random, n, n=n, radius=radius, n_obs=int(num_obstacles),
+                          robot_half=6.0, obs_half=4.0, min_trip=float(min_trip))
+
+
+# ============================================================================ evaluation
+def _circle_robots(n, r, specs=None):
+    """Nominal circle: robot k at angle 2 pi k / n, goal = exact antipode, heading to the goal."""
+    robots = []
+    for k in range(n):
+        a = _TWO_PI * k / n
+        sx, sy = _r(r * math.cos(a)), _r(r * math.sin(a))
+        gx, gy = -sx + 0.0, -sy + 0.0
+        th = _r(_wrap(math.atan2(gy - sy, gx - sx)))
+        spec = RobotSpec(start=(sx, sy, th), goal=(gx, gy))
+        if specs is not None:
+            for key, val in specs[k % len(specs)].items():
+                setattr(spec, key, val)
+        robots.append(spec)
+    return robots
+
+
+def _build_fixed(rng, *, scenario, jitter):
+    return apply_jitter(scenario, rng, jitter)
+
+
+def _fixed(name, scenario, jitter) -> NamedGenerator:
+    scenario.validate()
+    return NamedGenerator(name, _build_fixed, scenario.num_robots, scenario=scenario, jitter=_check_jitter(jitter))
+
+
+def make_circle(num_robots=None, *, jitter=DEFAULT_JITTER, radius=DEFAULT_RADIUS, name="circle"):
+    """Evaluation circle (Table I): N robots (default 20) uniformly on a circle of radius
+    ``max(4.0, N * 0.6 / (2 pi))`` m, robot k at angle 2 pi k / N, each going to its antipode
+    and facing it."""
+    n = 20 if num_robots is None else num_robots
+    r = circle_radius(n)
+    robots = _circle_robots(n, r, specs=[{"radius": float(radius)}])
+    lengths = [_dist(rb.start, rb.goal) for rb in robots]
+    return _fixed(name, Scenario(name, robots, time_limit=time_limit_for(lengths, train=False)), jitter)
+
+
+def make_circle100(num_robots=None, *, jitter=DEFAULT_JITTER, radius=DEFAULT_RADIUS):
+    """Generalization (Fig. 10): the circle with 100 robots (radius 9.549 m by the circle rule)."""
+    return make_circle(100 if num_robots is None else num_robots, jitter=jitter, radius=radius, name="circle100")
+
+
+RANDOM_EVAL_SEED = 1000
+RANDOM_EVAL_COUNT = 5
+
+
+def make_random_eval(num_robots=None, *, index=0, jitter=DEFAULT_JITTER, radius=DEFAULT_RADIUS):
+    """Evaluation random scenarios (Fig. 7): 5 fixed layouts, ``index`` 0..4 drawn once from seed
+    1000 + index: 15 robots with starts / goals in [-5, 5]^2 m, each goal >= 4 m from its
+    start, 8 obstacles (discs / rotated squares as in ``train_random``, centres in
+    [-3.5, 3.5]^2 m, >= 1 m apart), random headings. Named ``random_eval_<index>``."""
+    n = 15 if num_robots is None else num_robots
+    if isinstance(index, bool) or not isinstance(index, (int, np.integer)) or not 0 <= index < RANDOM_EVAL_COUNT:
+        raise ValueError(f"random_eval: index must be an integer 0..{RANDOM_EVAL_COUNT - 1}, got {index!r}")
+    name = f"random_eval_{int(index)}"
+    lay = np.random.default_rng(RANDOM_EVAL_SEED + int(index))
+    starts, goals, theta, circles, polygons, _ = _random_layout(
+        lay, name=name, n=n, radius=radius, n_obs=8, robot_half=5.0, obs_half=3.5, min_trip=4.0,
+        gap=1.0, train=False)
+    robots = [_disc((_r(s[0]), _r(s[1]), _r(t)), (_r(g[0]), _r(g[1])), radius) for s, g, t in zip(starts, goals, theta)]
+    circles = [tuple(_r(v) for v in c) for c in circles]
+    polygons = [[(_r(x), _r(y)) for x, y in p] for p in polygons]
+    lengths = [_dist(rb.start, rb.goal) for rb in robots]
+    sc = Scenario(name, robots, circles=circles, polygons=polygons, time_limit=time_limit_for(lengths, train=False))
+    return _fixed("random_eval", sc, jitter)
+
+
+def _fixed_count(name, num_robots, default):
+    if num_robots is not None and num_robots != default:
+        raise ValueError(f"{name}: the layout has {default} robots; num_robots={num_robots} is not supported")
+    return default
+
+
+# Group blocks: 2 columns (along the travel direction) x 3 rows, 0.8 m apart.
+GROUP_PITCH = 0.8
+GROUP_NEAR = 3.6  # distance [m] of a block's front column from the centre
+
+
+def make_group_swap(num_robots=None, *, jitter=DEFAULT_JITTER, radius=DEFAULT_RADIUS):
+    """Evaluation group swap (Fig. 8): two groups of 6 robots in 2 x 3 blocks (0.8 m pitch),
+    front columns at x = -3.6 and +3.6 m, facing each other; every robot goes to the mirror
+    position (-x, y), i.e. the start of the robot opposite it."""
+    _fixed_count("group_swap", num_robots, 12)
+    robots = []
+    for side, th in ((-1.0, 0.0), (1.0, math.pi)):
+        for col in (GROUP_NEAR + GROUP_PITCH, GROUP_NEAR):
+            for row in (-1, 0, 1):
+                x, y = _r(side * col), _r(row * GROUP_PITCH)
+                robots.append(_disc((x, y, _r(_wrap(th))), (-x + 0.0, y), radius))
+    lengths = [_dist(rb.start, rb.goal) for rb in robots]
+    return _fixed("group_swap", Scenario("group_swap", robots, time_limit=time_limit_for(lengths, train=False)), jitter)
+
+
+def make_group_crossing(num_robots=None, *, jitter=DEFAULT_JITTER, radius=DEFAULT_RADIUS):
+    """Evaluation group crossing (Fig. 8): group A (6 robots, 2 x 3 block left of the centre)
+    drives +x, group B (6 robots, block below the centre) drives +y; every robot's goal is 8 m
+    straight ahead, so the two flows cross at right angles in the central 1.6 x 1.6 m square."""
+    _fixed_count("group_crossing", num_robots, 12)
+    robots = []
+    travel = 2.0 * GROUP_NEAR + GROUP_PITCH  # 8.0 m
+    for col in (GROUP_NEAR + GROUP_PITCH, GROUP_NEAR):
+        for row in (-1, 0, 1):
+            x, y = _r(-col), _r(row * GROUP_PITCH)
+            robots.append(_disc((x, y, 0.0), (_r(x + travel), y), radius))
+    for col in (GROUP_NEAR + GROUP_PITCH, GROUP_NEAR):
+        for row in (-1, 0, 1):
+            x, y = _r(row * GROUP_PITCH), _r(-col)
+            robots.append(_disc((x, y, _r(0.5 * math.pi)), (x, _r(y + travel)), radius))
+    lengths = [_dist(rb.start, rb.goal) for rb in robots]
+    return _fixed("group_crossing", Scenario("group_crossing", robots, time_limit=time_limit_for(lengths, train=False)), jitter)
+
+
+CORRIDOR_LENGTH = 10.0
+CORRIDOR_WIDTH = 2.2
+
+
+def make_corridor(num_robots=None, *, jitter=DEFAULT_JITTER, radius=DEFAULT_RADIUS):
+    """Evaluation corridor (Fig. 7a): a closed corridor 10 m long and 2.2 m wide with two
+    0.8 x 0.6 m blocks standing on opposite walls (upper wall at x = -1.5 m, lower wall at
+    x = +1.5 m; each leaves a 1.6 m passage); 3 robots at each end (x = -/+4.3 m, y = -0.6, 0,
+    0.6) exchange ends, each going to the mirror position (-x, y)."""
+    _fixed_count("corridor", num_robots, 6)
+    hl, hw = 0.5 * CORRIDOR_LENGTH, 0.5 * CORRIDOR_WIDTH
+    polygons = [_rect_poly(-1.9, -1.1, hw - 0.6, hw), _rect_poly(1.1, 1.9, -hw, -hw + 0.6)]
+    robots = []
+    for x, th in ((-4.3, 0.0), (4.3, math.pi)):
+        for y in (-0.6, 0.0, 0.6):
+            robots.append(_disc((x, y, _r(th)), (-x + 0.0, y), radius))
+    lengths = [_dist(rb.start, rb.goal) for rb in robots]
+    sc = Scenario("corridor", robots, segments=_box(-hl, hl, -hw, hw), polygons=polygons,
+                  time_limit=time_limit_for(lengths, train=False))
+    return _fixed("corridor", sc, jitter)
+
+
+# ============================================================================ generalization
+#: The footprints of the heterogeneous team, cycled around the circle (Fig. 9a).
+HETEROGENEOUS_SHAPES = [
+    {"shape": "disc", "radius": 0.12},
+    {"shape": "rect", "size": (0.3, 0.3)},
+    {"shape": "disc", "radius": 0.2},
+    {"shape": "rect", "size": (0.4, 0.25)},
+]
+
+
+def make_heterogeneous(num_robots=None, *, jitter=DEFAULT_JITTER):
+    """Generalization (Fig. 9a): N robots (default 8) on a circle of radius 4 m (the circle rule)
+    going to their antipodes, footprints cycling disc r 0.12 m, square 0.3 m, disc r 0.2 m,
+    rectangle 0.4 x 0.25 m (length along the heading); antipodal robots share a footprint when N
+    is a multiple of 8."""
+    n = 8 if num_robots is None else num_robots
+    robots = _circle_robots(n, circle_radius(n), specs=HETEROGENEOUS_SHAPES)
+    lengths = [_dist(rb.start, rb.goal) for rb in robots]
+    sc = Scenario("heterogeneous", robots, time_limit=time_limit_for(lengths, train=False))
+    return _fixed("heterogeneous", sc, jitter)
+
+
+#: The two non-cooperative agents: (start x, y, theta), goal (x, y). They drive straight at 0.8 m/s
+#: along y = -0.8 (left to right) and y = +0.8 (right to left) through the circle.
+NONCOOP_AGENTS = [((-5.0, -0.8, 0.0), (7.0, -0.8)), ((5.0, 0.8, math.pi), (-7.0, 0.8))]
+
+
+def make_noncooperative(num_robots=None, *, jitter=DEFAULT_JITTER, radius=DEFAULT_RADIUS, speed=0.8):
+    """Generalization (Fig. 9b): ``num_robots`` cooperative robots (default 6) on a circle of
+    radius 4 m going to their antipodes, plus 2 non-cooperative 0.4 x 0.3 m rectangles
+    (``noncooperative=True``, 0.8 m/s) that cross the circle in straight lines, one along
+    y = -0.8 m from x = -5 to x = 7, one along y = 0.8 m from x = 5 to x = -7. The scenario has
+    ``num_robots + 2`` robots; the non-cooperative ones are the last two."""
+    n = 6 if num_robots is None else num_robots
+    robots = _circle_robots(n, circle_radius(n), specs=[{"radius": float(radius)}])
+    for (sx, sy, th), (gx, gy) in NONCOOP_AGENTS:
+        robots.append(RobotSpec(start=(sx, sy, _r(th)), goal=(gx, gy), shape="rect", size=(0.4, 0.3),
+                                noncooperative=True, speed=float(speed)))
+    lengths = [_dist(rb.start, rb.goal) for rb in robots]
+    sc = Scenario("noncooperative", robots, time_limit=time_limit_for(lengths, train=False))
+    return _fixed("noncooperative", sc, jitter)
+
+
+# ============================================================================ registry
+#: name -> factory ``factory(num_robots=None, **kwargs) -> ScenarioGenerator``.
+SCENARIOS: dict = {
+    "random_open": make_random_open,
+    "train_crossing": make_train_crossing,
+    "train_narrow_room": make_train_narrow_room,
+    "train_wall_gap": make_train_wall_gap,
+    "train_circle": make_train_circle,
+    "train_swap_corridor": make_train_swap_corridor,
+    "train_cluttered": make_train_cluttered,
+    "train_random": make_train_random,
+    "circle": make_circle,
+    "random_eval": make_random_eval,
+    "group_swap": make_group_swap,
+    "group_crossing": make_group_crossing,
+    "corridor": make_corridor,
+    "heterogeneous": make_heterogeneous,
+    "noncooperative": make_noncooperative,
+    "circle100": make_circle100,
+}
+
+#: name -> "stage1" | "train" | "eval" | "generalization".
+SCENARIO_KIND: dict = {
+    "random_open": "stage1",
+    **{k: "train" for k in SCENARIOS if k.startswith("train_")},
+    **{k: "eval" for k in ("circle", "random_eval", "group_swap", "group_crossing", "corridor")},
+    **{k: "generalization" for k in ("heterogeneous", "noncooperative", "circle100")},
+}
+
+#: name -> number of robots of the default layout (non-cooperative robots included).
+DEFAULT_NUM_ROBOTS: dict = {
+    "random_open": 20, "train_crossing": 8, "train_narrow_room": 6, "train_wall_gap": 8,
+    "train_circle": 12, "train_swap_corridor": 6, "train_cluttered": 8, "train_random": 10,
+    "circle": 20, "random_eval": 15, "group_swap": 12, "group_crossing": 12, "corridor": 6,
+    "heterogeneous": 8, "noncooperative": 8, "circle100": 100,
+}
+
+#: Stage 1 (paper IV-C): 20 robots in the obstacle-free random scenario.
+STAGE1 = [("random_open", 20)]
+#: Stage 2 (paper IV-C, Fig. 6 order 1..7): 58 robots in all.
+STAGE2 = [
+    ("train_crossing", 8),
+    ("train_narrow_room", 6),
+    ("train_wall_gap", 8),
+    ("train_circle", 12),
+    ("train_swap_corridor", 6),
+    ("train_cluttered", 8),
+    ("train_random", 10),
+]
+
+#: The fixed layouts shipped as ``config/scenarios/<file>.yaml``: (file stem, name, kwargs).
+BUILTIN_FILES = [
+    ("circle", "circle", {}),
+    *[(f"random_eval_{k}", "random_eval", {"index": k}) for k in range(RANDOM_EVAL_COUNT)],
+    ("group_swap", "group_swap", {}),
+    ("group_crossing", "group_crossing", {}),
+    ("corridor", "corridor", {}),
+    ("heterogeneous", "heterogeneous", {}),
+    ("noncooperative", "noncooperative", {}),
+    ("circle100", "circle100", {}),
+]
+
+
+def get_generator(name: str, num_robots: Optional[int] = None, **kwargs) -> ScenarioGenerator:
+    """The seeded generator of the registered scenario ``name``.
+
+    Args:
+        name: a key of :data:`SCENARIOS`.
+        num_robots: robot count (None: the scenario's default, :data:`DEFAULT_NUM_ROBOTS`).
+            Fixed group layouts (group_swap, group_crossing, corridor) accept only their own count;
+            for ``noncooperative`` it counts the cooperative robots (2 non-cooperative ones are
+            added).
+        **kwargs: scenario options (``jitter``, ``index``, ``radius``, ... see the factory's doc).
+
+    Raises:
+        ValueError: unknown name (the message lists the valid ones), bad robot count or option.
+    """
+    if name not in SCENARIOS:
+        raise ValueError(f"unknown scenario {name!r}; valid names: {', '.join(SCENARIOS)}")
+    factory = SCENARIOS[name]
+    params = inspect.signature(factory).parameters
+    bad = [k for k in kwargs if k not in params or k in ("num_robots", "name")]
+    if bad:
+        allowed = [k for k in params if k not in ("num_robots", "name")]
+        raise ValueError(f"scenario {name!r} does not take {', '.join(map(repr, bad))}; it takes: {', '.join(allowed) or 'nothing'}")
+    if num_robots is not None:
+        if isinstance(num_robots, bool) or not isinstance(num_robots, (int, np.integer)) or num_robots < 1:
+            raise ValueError(f"num_robots: expected a positive integer, got {num_robots!r}")
+        num_robots = int(num_robots)
+    return factory(num_robots, **kwargs)
+
+
+def stage1_generators() -> list:
+    """``[random_open(20)]``: the stage-1 training set."""
+    return [get_generator(name, n) for name, n in STAGE1]
+
+
+def stage2_generators() -> list:
+    """The 7 stage-2 training generators in :data:`STAGE2` order (58 robots)."""
+    return [get_generator(name, n) for name, n in STAGE2]

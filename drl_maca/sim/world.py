@@ -1,0 +1,332 @@
+"""The batched multi-robot simulator (pure numpy/numba; never imports rclpy).
+
+One :class:`MultiRobotSim` holds many robots in several independent *groups* (one scenario each;
+groups never see or touch each other). All state lives in arrays with robots on the leading axis;
+a step runs in numbered phases:
+
+1. actions -> commands (clip to the bounds; non-cooperative robots drive themselves)
+2. dynamics (exact unicycle integration over dt)
+3. collisions and goals (footprint contact tests, arrival)
+4. rewards (the paper's three terms, kept apart)
+5. dones (terminated: arrival / collision; truncated: time limit) and outcomes
+6. observations (raycast, 3-scan stack, goal in polar coordinates, velocity)
+7. auto-reset of finished groups (train mode only)
+
+Episode handling (documented choice): a robot that ends stops and stays where it is, as an
+obstacle for the others (an arrived robot sits on its goal). In ``mode="train"`` a group is
+re-drawn from its generator once all of its policy-driven robots have ended or its time limit has
+passed; in ``mode="eval"`` nothing is reset.
+"""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple, Sequence
+
+import numpy as np
+
+from . import kernels
+from .config import SimConfig
+from .scenario import MAX_POLY_VERTICES, Scenario, ScenarioError
+
+OUTCOME_NONE, OUTCOME_ARRIVED, OUTCOME_ROBOT_COLLISION, OUTCOME_OBSTACLE_COLLISION, OUTCOME_TIMEOUT = range(5)
+OUTCOME_NAMES = ("none", "arrived", "robot_collision", "obstacle_collision", "timeout")
+REWARD_TERMS = ("arrival", "progress", "collision", "rotation")
+
+
+class Observation(NamedTuple):
+    """Per-robot observation of the paper (Sec. IV-A), robots on the leading axis."""
+
+    scans: np.ndarray
+    """(N, frames, beams) float32 ranges [m], oldest frame first, newest last."""
+    goal: np.ndarray
+    """(N, 2) float32 goal in the robot's polar frame: distance [m], angle [rad] (left positive)."""
+    vel: np.ndarray
+    """(N, 2) float32 current velocity: last executed (v [m/s], w [rad/s])."""
+
+    def copy(self) -> "Observation":
+        return Observation(self.scans.copy(), self.goal.copy(), self.vel.copy())
+
+
+class WorldState:
+    """Arrays describing all robots (robots on the leading axis) and the static obstacles."""
+
+    def __init__(self, n: int):
+        self.pos = np.zeros((n, 2))
+        """(N, 2) robot centres [m]."""
+        self.theta = np.zeros(n)
+        """(N,) headings [rad] in (-pi, pi]."""
+        self.vel_cmd = np.zeros((n, 2))
+        """(N, 2) last executed command (v [m/s], w [rad/s])."""
+        self.goal = np.zeros((n, 2))
+        """(N, 2) goal positions [m]."""
+        self.start = np.zeros((n, 3))
+        """(N, 3) start poses of the current episode."""
+        self.shape = np.zeros(n, dtype=np.int8)
+        """(N,) 0 = disc, 1 = convex polygon."""
+        self.radius = np.zeros(n)
+        """(N,) disc radius, or the bounding radius of a polygon footprint [m]."""
+        self.poly_local = np.zeros((n, MAX_POLY_VERTICES, 2))
+        """(N, V, 2) body-frame polygon vertices (ccw)."""
+        self.nverts = np.zeros(n, dtype=np.int64)
+        """(N,) number of polygon vertices (0 for discs)."""
+        self.polyw = np.zeros((n, MAX_POLY_VERTICES, 2))
+        """(N, V, 2) world-frame polygon vertices."""
+        self.noncoop_speed = np.zeros(n)
+        """(N,) cruise speed of non-cooperative robots [m/s] (0 for policy-driven ones)."""
+        self.prev_dist = np.zeros(n)
+        """(N,) distance to the goal before the last step [m]."""
+        self.path_length = np.zeros(n)
+        """(N,) distance travelled in the current episode [m]."""
+        self.steps = np.zeros(n, dtype=np.int64)
+        """(N,) steps driven in the current episode (until the robot ended)."""
+        self.segments = np.zeros((0, 4))
+        self.seg_start = np.zeros(1, dtype=np.int64)
+        self.circles = np.zeros((0, 3))
+        self.circ_start = np.zeros(1, dtype=np.int64)
+
+
+class MultiRobotSim:
+    """Many differential-drive robots with 2-D lasers, in independent scenario groups.
+
+    Args:
+        scenarios: one entry per group: a fixed :class:`Scenario` or a generator
+            ``rng -> Scenario`` (re-drawn at every group reset). A generator must always return
+            the same number of robots.
+        seed: seed of the simulator's random generator (scenario draws). Same seed, same
+            trajectory, bit for bit.
+        mode: ``"train"`` (auto-reset finished groups) or ``"eval"`` (freeze ended robots).
+        config: robot, laser and reward constants.
+    """
+
+    def __init__(self, scenarios: Sequence, seed: int = 0, mode: str = "train", config: SimConfig | None = None):
+        if mode not in ("train", "eval"):
+            raise ValueError(f"mode must be 'train' or 'eval', got {mode!r}")
+        if isinstance(scenarios, Scenario) or callable(scenarios):
+            scenarios = [scenarios]
+        scenarios = list(scenarios)
+        if not scenarios:
+            raise ValueError("scenarios: give at least one Scenario or scenario generator")
+        for k, s in enumerate(scenarios):
+            if not (isinstance(s, Scenario) or callable(s)):
+                raise TypeError(f"scenarios[{k}]: expected a Scenario or a callable rng -> Scenario, got {type(s).__name__}")
+        self.config = config or SimConfig()
+        self.mode = mode
+        self._sources = scenarios
+        self.rng = np.random.default_rng(seed)
+        self.beam_angles = self.config.beam_angles()
+        # Draw once to learn the sizes.
+        first = [self._draw(g) for g in range(len(scenarios))]
+        counts = [sc.num_robots for sc in first]
+        self.num_groups = len(scenarios)
+        self.num_robots = int(sum(counts))
+        self.grp_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        self.group = np.repeat(np.arange(self.num_groups, dtype=np.int32), counts)
+        self.state = WorldState(self.num_robots)
+        self.scenarios: list = first
+        self.group_names = [sc.name for sc in first]
+        self.controlled = np.ones(self.num_robots, dtype=bool)
+        self.active = np.zeros(self.num_robots, dtype=bool)
+        self.outcome = np.zeros(self.num_robots, dtype=np.int8)
+        self.group_steps = np.zeros(self.num_groups, dtype=np.int64)
+        self.group_limit = np.zeros(self.num_groups, dtype=np.int64)
+        n, cfg = self.num_robots, self.config
+        self._scan_new = np.zeros((n, cfg.num_beams), dtype=np.float64)
+        self._no_rows = np.zeros(n, dtype=bool)
+        self._hit_robot = np.zeros(n, dtype=bool)
+        self._hit_obst = np.zeros(n, dtype=bool)
+        self.episode_counts = np.zeros((self.num_groups, len(OUTCOME_NAMES)), dtype=np.int64)
+        """(G, 5) cumulative outcome counts per group (columns as OUTCOME_NAMES)."""
+        self._pending = first
+        self._obs = None
+
+    # ------------------------------------------------------------------ scenario handling
+    def _draw(self, g: int) -> Scenario:
+        src = self._sources[g]
+        sc = src if isinstance(src, Scenario) else src(self.rng)
+        if not isinstance(sc, Scenario):
+            raise TypeError(f"scenario generator {g} returned {type(sc).__name__}, expected Scenario")
+        return sc
+
+    def _load_group(self, g: int, sc: Scenario) -> None:
+        lo, hi = int(self.grp_start[g]), int(self.grp_start[g + 1])
+        if sc.num_robots != hi - lo:
+            raise ScenarioError(
+                f"group {g} ({sc.name}): generator returned {sc.num_robots} robots, expected {hi - lo}; "
+                "a generator must keep its robot count"
+            )
+        st = self.state
+        for k, r in enumerate(sc.robots):
+            i = lo + k
+            st.pos[i] = r.start[:2]
+            st.theta[i] = math.atan2(math.sin(r.start[2]), math.cos(r.start[2]))
+            st.start[i] = (r.start[0], r.start[1], st.theta[i])
+            st.goal[i] = r.goal
+            poly = r.polygon()
+            if poly is None:
+                st.shape[i], st.radius[i], st.nverts[i] = 0, r.radius, 0
+            else:
+                st.shape[i], st.nverts[i] = 1, len(poly)
+                st.poly_local[i, : len(poly)] = poly
+                st.radius[i] = r.bounding_radius()
+            self.controlled[i] = not r.noncooperative
+            st.noncoop_speed[i] = r.speed if r.noncooperative else 0.0
+            if r.noncooperative:  # drive straight at the goal
+                st.theta[i] = math.atan2(r.goal[1] - r.start[1], r.goal[0] - r.start[0])
+        st.vel_cmd[lo:hi] = 0.0
+        st.path_length[lo:hi] = 0.0
+        st.steps[lo:hi] = 0
+        st.prev_dist[lo:hi] = np.hypot(*(st.goal[lo:hi] - st.pos[lo:hi]).T)
+        self.active[lo:hi] = True
+        self.outcome[lo:hi] = OUTCOME_NONE
+        self.group_steps[g] = 0
+        self.group_limit[g] = int(math.ceil(sc.time_limit / self.config.dt - 1e-9))
+        self.scenarios[g] = sc
+
+    def _rebuild_obstacles(self) -> None:
+        segs = [sc.all_segments() for sc in self.scenarios]
+        circs = [sc.circles for sc in self.scenarios]
+        st = self.state
+        st.segments = np.ascontiguousarray(np.concatenate(segs, axis=0).reshape(-1, 4), dtype=np.float64)
+        st.seg_start = np.concatenate([[0], np.cumsum([len(s) for s in segs])]).astype(np.int64)
+        st.circles = np.ascontiguousarray(np.concatenate(circs, axis=0).reshape(-1, 3), dtype=np.float64)
+        st.circ_start = np.concatenate([[0], np.cumsum([len(c) for c in circs])]).astype(np.int64)
+
+    # ------------------------------------------------------------------ public API
+    def reset(self, seed: int | None = None) -> Observation:
+        """Start a new episode in every group; returns the first observation."""
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
+            self._pending = None
+        draws = self._pending if self._pending is not None else [self._draw(g) for g in range(self.num_groups)]
+        self._pending = None
+        for g, sc in enumerate(draws):
+            self._load_group(g, sc)
+        self._rebuild_obstacles()
+        self._update_footprints()
+        rows = np.ones(self.num_robots, dtype=bool)
+        self._observe(rows, fresh=rows)
+        return self._obs
+
+    @property
+    def all_done(self) -> bool:
+        """True when no robot acts any more (eval mode: the episode is over)."""
+        return not bool(np.any(self.active & self.controlled))
+
+    def step(self, actions: np.ndarray):
+        """Advance every group by one control period; see docs/sim_api.md for the returns."""
+        if self._obs is None:
+            raise RuntimeError("call reset() before step()")
+        cfg, st, n = self.config, self.state, self.num_robots
+        actions = np.ascontiguousarray(actions, dtype=np.float64)
+        if actions.shape != (n, 2):
+            raise ValueError(f"actions: expected shape ({n}, 2) (v, w per robot), got {actions.shape}")
+        acting = self.active.copy()
+        driven = acting & self.controlled
+        bad = driven & ~np.all(np.isfinite(actions), axis=1)
+        if np.any(bad):
+            idx = np.flatnonzero(bad)
+            raise ValueError(f"actions: non-finite (NaN/inf) command for robots {idx[:10].tolist()}; "
+                             "every active robot needs a finite (v, w)")
+
+        # 1-2. actions -> commands, dynamics
+        cmd = np.empty((n, 2))
+        kernels.dynamics_phase(actions, acting, self.controlled, st.noncoop_speed, cfg.v_max, cfg.w_max,
+                               cfg.dt, st.pos, st.theta, st.vel_cmd, st.path_length, st.steps, cmd)
+        self._update_footprints()
+
+        # 3. collisions (footprint contacts; frozen robots are obstacles too)
+        kernels.contacts(acting, st.pos, st.shape, st.radius, st.polyw, st.nverts, self.group,
+                         self.grp_start, st.segments, st.seg_start, st.circles, st.circ_start,
+                         self._hit_robot, self._hit_obst)
+
+        # 4-5. goals, rewards, dones
+        self.group_steps += 1
+        time_up = (self.group_steps >= self.group_limit)[self.group]
+        terms = {k: np.empty(n, dtype=np.float32) for k in REWARD_TERMS}
+        reward = np.empty(n, dtype=np.float32)
+        terminated = np.empty(n, dtype=bool)
+        truncated = np.empty(n, dtype=bool)
+        outcome = np.empty(n, dtype=np.int8)
+        kernels.reward_phase(acting, self.controlled, st.pos, st.goal, st.prev_dist, cmd,
+                             self._hit_robot, self._hit_obst, time_up, cfg.arrival_radius,
+                             cfg.r_arrival, cfg.w_g, cfg.r_collision, cfg.w_w, cfg.w_threshold,
+                             terms["arrival"], terms["progress"], terms["collision"], terms["rotation"],
+                             reward, terminated, truncated, outcome)
+        ended = terminated | truncated
+        self.outcome[ended] = outcome[ended]
+        self.active &= ~ended
+        counted = ended & self.controlled
+        if np.any(counted):
+            np.add.at(self.episode_counts, (self.group[counted], outcome[counted]), 1)
+
+        # 6. observations (robots that acted this step; frozen rows keep their last observation)
+        self._observe(acting, fresh=None)
+        obs = self._obs
+        info = {
+            "valid": driven,
+            "outcome": np.where(self.controlled, outcome, OUTCOME_NONE).astype(np.int8),
+            "reward_terms": terms,
+            "final_obs": obs,
+            "reset_groups": np.zeros(0, dtype=np.int64),
+        }
+
+        # 7. auto-reset of finished groups (train mode)
+        if self.mode == "train":
+            busy = np.zeros(self.num_groups, dtype=bool)
+            np.logical_or.at(busy, self.group, self.active & self.controlled)
+            finished = np.flatnonzero(~busy | (self.group_steps >= self.group_limit))
+            if len(finished):
+                info["final_obs"] = obs.copy()
+                rows = np.zeros(n, dtype=bool)
+                for g in finished:
+                    self._load_group(int(g), self._draw(int(g)))
+                    rows[self.grp_start[g]:self.grp_start[g + 1]] = True
+                self._rebuild_obstacles()
+                self._update_footprints()
+                self._observe(rows, fresh=rows)
+                info["reset_groups"] = finished.astype(np.int64)
+        return self._obs, reward, terminated & self.controlled, truncated & self.controlled, info
+
+    # ------------------------------------------------------------------ internals
+    def _update_footprints(self) -> None:
+        st = self.state
+        kernels.transform_polygons(st.pos, st.theta, st.shape, st.poly_local, st.nverts, st.polyw)
+
+    def laser_origin(self):
+        """(N, 2) laser positions [m] and (N,) headings [rad]."""
+        st, off = self.state, self.config.laser_offset
+        c, s = np.cos(st.theta), np.sin(st.theta)
+        return np.stack([st.pos[:, 0] + off * c, st.pos[:, 1] + off * s], axis=1), st.theta
+
+    def _observe(self, rows: np.ndarray, fresh: np.ndarray | None) -> None:
+        """Recompute the observation rows in ``rows``; ``fresh`` rows restart their scan stack.
+
+        A new Observation is built each time (returned arrays are never mutated later)."""
+        cfg, st = self.config, self.state
+        kernels.raycast(cfg.laser_offset, st.theta, rows, st.pos, st.shape, st.radius,
+                        st.polyw, st.nverts, self.group, self.grp_start, st.segments, st.seg_start,
+                        st.circles, st.circ_start, self.beam_angles[0], cfg.angle_increment,
+                        cfg.range_max, self._scan_new)
+        n = self.num_robots
+        old = self._obs
+        if old is None:
+            old_scans = np.zeros((n, cfg.frames, cfg.num_beams), dtype=np.float32)
+            goal = np.zeros((n, 2), dtype=np.float32)
+        else:
+            old_scans = old.scans
+            goal = old.goal.copy()
+        scans = np.empty((n, cfg.frames, cfg.num_beams), dtype=np.float32)
+        vel = np.empty((n, 2), dtype=np.float32)
+        if fresh is None:
+            fresh = self._no_rows
+        kernels.observe_phase(rows, fresh, self._scan_new, old_scans, scans, st.pos, st.theta,
+                              st.goal, st.vel_cmd, goal, vel)
+        self._obs = Observation(scans, goal, vel)
+
+    def robot_state(self) -> dict:
+        """Copies of the ground-truth arrays (for baselines, metrics, recording)."""
+        st = self.state
+        return {"pos": st.pos.copy(), "theta": st.theta.copy(), "vel": st.vel_cmd.copy(),
+                "goal": st.goal.copy(), "radius": st.radius.copy(), "active": self.active.copy(),
+                "controlled": self.controlled.copy(), "outcome": self.outcome.copy(),
+                "group": self.group.copy()}
