@@ -155,12 +155,13 @@ def main(argv: Optional[list] = None) -> int:
     _say(f"scenario {scenario.name!r}: {n} robots, time limit {scenario.time_limit:g} s")
 
     policy = None
-    policy_name = "go-to-goal controller"
+    policy_name = short_name = "go-to-goal controller"
     if args.policy in ("auto", "learned"):
         model_dir = args.model if args.model is not None else paths.default_model_dir()
         try:
             policy = load_learned_policy(model_dir)
             policy_name = f"learned policy {model_dir} (deterministic)"
+            short_name = f"learned policy {model_dir.name}"
         except Exception as exc:  # any reason the model cannot be used: say it, then fall back
             if args.policy == "learned":
                 print(f"drl-maca demo: cannot use the learned policy: {exc}", file=sys.stderr)
@@ -211,7 +212,7 @@ def main(argv: Optional[list] = None) -> int:
             _say("the simulator exposes no robot poses (sim.robot_state()); no trajectory plot")
         else:
             try:
-                title = f"{scenario.name}, {n} robots, {policy_name}: {arrived}/{total} arrived"
+                title = f"{scenario.name}, {n} robots, {short_name}: {arrived}/{total} arrived"
                 write_plot(scenario, np.stack(traj), outcome, args.out, title)
             except Exception as exc:  # plotting is optional
                 _say(f"could not write the trajectory plot: {type(exc).__name__}: {exc}")

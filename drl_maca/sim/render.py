@@ -115,18 +115,26 @@ def draw_scenario(scenario: Scenario, ax=None, title: Optional[str] = None):
     Obstacles black; each robot's footprint at its start pose in its colour with a heading tick;
     its goal as a cross plus a circle of the robot's size; a dashed start -> goal line.
     """
-    ax = _new_axes(ax)
+    ax = _new_axes(ax, figsize=_figsize(scenario))
     _draw_obstacles(ax, scenario)
     colors = _colors(scenario.num_robots)
-    for r, col in zip(scenario.robots, colors):
-        sx, sy, _ = r.start
+    for r, col in zip(scenario.robots, colors):  # robots first, goals on top (a goal is often
+        sx, sy, _ = r.start                      # another robot's start)
         gx, gy = r.goal
         ax.plot([sx, gx], [sy, gy], ls="--", lw=0.8, color=col, alpha=0.7)
-        ax.plot([gx], [gy], marker="x", ms=6, mew=1.6, color=col)
-        ax.add_patch(_goal_ring(r, gx, gy, col))
         _draw_robot(ax, r, r.start, col)
+    for r, col in zip(scenario.robots, colors):
+        gx, gy = r.goal
+        ax.add_patch(_goal_ring(r, gx, gy, col))
+        ax.plot([gx], [gy], marker="x", ms=6, mew=1.6, color=col, zorder=4)
     _finish(ax, scenario, title)
     return ax
+
+
+def _figsize(scenario: Scenario, extra_xy=None, width: float = 7.0):
+    lo, hi = _extent(scenario, extra_xy)
+    ratio = float((hi[1] - lo[1]) / max(hi[0] - lo[0], 1e-9))
+    return (width, min(max(width * ratio + 0.6, 3.0), 10.0))
 
 
 def _goal_ring(robot, gx, gy, color):
@@ -155,7 +163,7 @@ def draw_trajectories(scenario: Scenario, traj_xy_theta: np.ndarray, ax=None, ou
         outcome = np.asarray(outcome).reshape(-1)
         if outcome.shape[0] != scenario.num_robots:
             raise ValueError(f"outcome: expected {scenario.num_robots} codes, got {outcome.shape[0]}")
-    ax = _new_axes(ax)
+    ax = _new_axes(ax, figsize=_figsize(scenario, traj[:, :, :2].reshape(-1, 2)))
     _draw_obstacles(ax, scenario)
     colors = _colors(scenario.num_robots)
     n_coll = 0

@@ -37,6 +37,7 @@ __all__ = [
     "scenario_from_dict",
     "resolve_scenario",
     "export_builtin",
+    "check_goals_apart",
     "FileScenarioGenerator",
 ]
 
@@ -259,7 +260,25 @@ def _from_dict(data: Any) -> Scenario:
         polygons.append([_vec(v, 2, f"obstacles.polygons[{k}][{j}]") for j, v in enumerate(verts)])
     sc = Scenario(name=name, robots=robots, segments=np.array(segments).reshape(-1, 4),
                   circles=np.array(circles).reshape(-1, 3), polygons=polygons, time_limit=time_limit)
-    return sc.validate()
+    sc.validate()
+    check_goals_apart(sc)
+    return sc
+
+
+def check_goals_apart(scenario: Scenario) -> None:
+    """Raise ScenarioError if two goals are so close that the two robots could not both stand
+    on them (centres <= the sum of their bounding radii): in evaluation an arrived robot stays
+    on its goal, so such a layout could never be completed."""
+    goals = np.array([r.goal for r in scenario.robots], dtype=np.float64)
+    bound = np.array([r.bounding_radius() for r in scenario.robots])
+    d = np.hypot(goals[:, None, 0] - goals[None, :, 0], goals[:, None, 1] - goals[None, :, 1])
+    bad = np.argwhere(np.triu(d <= bound[:, None] + bound[None, :], k=1))
+    if len(bad):
+        i, j = (int(v) for v in bad[0])
+        raise ScenarioError(
+            f"robots[{j}].goal: overlaps robots[{i}].goal (centres {d[i, j]:.3f} m apart, "
+            f"footprints need > {bound[i] + bound[j]:.3f} m); two robots cannot both arrive"
+        )
 
 
 def load_scenario_file(path: Union[str, os.PathLike]) -> Scenario:
@@ -358,6 +377,7 @@ def save_scenario_file(scenario: Scenario, path: Union[str, os.PathLike], header
     exactly the same numbers. ``header`` is written as ``#`` comment lines at the top.
     """
     scenario.validate()
+    check_goals_apart(scenario)
     path = Path(path)
     text = _yaml().dump(scenario_to_dict(scenario), Dumper=_dumper_class(), sort_keys=False,
                         default_flow_style=False, width=10_000, allow_unicode=True)

@@ -124,7 +124,8 @@ class MultiRobotSim:
         self.state = WorldState(self.num_robots)
         self.scenarios: list = first
         self.group_names = [sc.name for sc in first]
-        self.controlled = np.ones(self.num_robots, dtype=bool)
+        # Non-cooperative robots keep their role across episodes (a generator's contract).
+        self.controlled = np.array([not r.noncooperative for sc in first for r in sc.robots], dtype=bool)
         self.active = np.zeros(self.num_robots, dtype=bool)
         self.outcome = np.zeros(self.num_robots, dtype=np.int8)
         self.group_steps = np.zeros(self.num_groups, dtype=np.int64)
@@ -168,7 +169,9 @@ class MultiRobotSim:
                 st.shape[i], st.nverts[i] = 1, len(poly)
                 st.poly_local[i, : len(poly)] = poly
                 st.radius[i] = r.bounding_radius()
-            self.controlled[i] = not r.noncooperative
+            if self.controlled[i] == r.noncooperative:
+                raise ScenarioError(f"group {g} ({sc.name}): robots[{k}] changed between cooperative and "
+                                    "non-cooperative across episodes; a generator must keep each robot's role")
             st.noncoop_speed[i] = r.speed if r.noncooperative else 0.0
             if r.noncooperative:  # drive straight at the goal
                 st.theta[i] = math.atan2(r.goal[1] - r.start[1], r.goal[0] - r.start[0])

@@ -1,0 +1,307 @@
+"""Model directory format drl_maca.model/1: round trip and every corruption case."""
+import hashlib
+import json
+import os
+import pickle
+import struct
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import load as st_load
+from safetensors.torch import save as st_save
+
+from drl_maca.rl.model_io import (FORMAT, JSON_FILE, WEIGHTS_FILE, LoadedModel, ModelFormatError,
+                                  load_model, model_exists, save_model)
+from drl_maca.rl.network import PolicyNet, ValueNet
+from drl_maca.rl.normalizer import ObsNormalizer
+
+META = {"config": {"stage": 1, "lr": 5e-5}, "robot_steps": np.int64(123456),
+        "wall_time_s": 12.5, "iterations": 3, "git_commit": "abc123", "machine": {"cpu": "x"}}
+
+
+def _parts(seed=0, v_max=1.0):
+    rng = np.random.default_rng(seed)
+    policy = PolicyNet(v_max=v_max, seed=seed)
+    with torch.no_grad():
+        policy.log_std.copy_(torch.tensor([-0.9, -1.2]))
+    value = ValueNet(seed=seed + 1)
+    norm = ObsNormalizer()
+    norm.update(rng.uniform(0, 4, (40, 3, 512)), rng.normal(size=(40, 2)),
+                rng.normal(size=(40, 2)))
+    return policy, value, norm
+
+
+@pytest.fixture
+def saved(tmp_path):
+    policy, value, norm = _parts()
+    d = tmp_path / "model"
+    save_model(d, policy, value, norm, META)
+    return d, policy, value, norm
+
+
+def _rewrite_weights(d, tensors):
+    """Replace the weights with ``tensors`` and make model.json's size/checksum match."""
+    data = st_save(tensors, metadata={"format": FORMAT})
+    _replace_weights_bytes(d, data)
+
+
+def _replace_weights_bytes(d, data):
+    (d / WEIGHTS_FILE).write_bytes(data)
+    info = json.loads((d / JSON_FILE).read_text())
+    info["weights"]["bytes"] = len(data)
+    info["weights"]["sha256"] = hashlib.sha256(data).hexdigest()
+    (d / JSON_FILE).write_text(json.dumps(info))
+
+
+def _tensors(d):
+    return dict(st_load((d / WEIGHTS_FILE).read_bytes()))
+
+
+def test_round_trip_is_bit_exact(saved):
+    d, policy, value, norm = saved
+    assert sorted(os.listdir(d)) == [JSON_FILE, WEIGHTS_FILE]  # no pickle, no temp files left
+    m = load_model(d)
+    assert isinstance(m, LoadedModel) and m.path == d
+    for a, b in ((policy, m.policy), (value, m.value)):
+        sa, sb = a.state_dict(), b.state_dict()
+        assert sa.keys() == sb.keys()
+        for k in sa:
+            assert sa[k].dtype == sb[k].dtype and torch.equal(sa[k], sb[k]), k
+    for k, v in norm.state_dict().items():
+        assert np.array_equal(v, m.normalizer.state_dict()[k]), k
+    assert m.normalizer.count == 40 and not m.normalizer.frozen
+    assert m.policy.v_max == 1.0 and not m.policy.training
+    assert m.meta["robot_steps"] == 123456 and m.meta["git_commit"] == "abc123"
+    assert m.meta["config"] == {"stage": 1, "lr": 5e-5}
+    x = (torch.randn(3, 3, 512), torch.randn(3, 2), torch.randn(3, 2))
+    assert torch.equal(policy.eval()(*x), m.policy(*x))
+
+
+def test_model_json_contents(saved):
+    d, policy, value, norm = saved
+    info = json.loads((d / JSON_FILE).read_text())
+    assert info["format"] == "drl_maca.model/1"
+    arch = info["architecture"]
+    assert (arch["num_beams"], arch["frames"], arch["fc1"], arch["fc2"]) == (512, 3, 256, 128)
+    assert arch["conv1"] == {"channels": 32, "kernel": 5, "stride": 2}
+    assert arch["conv2"] == {"channels": 32, "kernel": 3, "stride": 2}
+    assert arch["flatten"] == 4032 and arch["v_max"] == 1.0 and arch["w_max"] == 1.0
+    assert arch["value_net"]["output"] == 1
+    assert info["action_bounds"] == {"v": [0.0, 1.0], "w": [-1.0, 1.0]}
+    laser = info["laser"]
+    assert laser["beams"] == 512 and laser["range_max"] == 4.0
+    assert laser["fov_rad"] == pytest.approx(np.pi) and "offset" in laser
+    assert info["normalizer"]["clip"] == 10.0
+    assert info["normalizer"]["granularity"].startswith("scan:per_beam_shared_by_frames")
+    raw = (d / WEIGHTS_FILE).read_bytes()
+    assert info["weights"]["sha256"] == hashlib.sha256(raw).hexdigest()
+    assert info["weights"]["bytes"] == len(raw)
+    assert info["training"]["wall_time_s"] == 12.5
+    names = set(_tensors(d))
+    assert "policy.log_std" in names and "value.head.weight" in names
+    assert "normalizer.scan_mean" in names and _tensors(d)["normalizer.scan_mean"].dtype == \
+        torch.float64
+
+
+def test_laser_argument_and_value_optional(tmp_path):
+    policy, _, norm = _parts(v_max=0.5)
+    laser = {"beams": 512, "fov_rad": 3.0, "range_max": 6.0, "offset": 0.1}
+    save_model(tmp_path, policy, None, norm, {}, laser=laser)
+    m = load_model(tmp_path)
+    assert m.value is None and m.laser == laser and m.policy.v_max == 0.5
+    assert m.info["action_bounds"]["v"] == [0.0, 0.5]
+    with pytest.raises(ValueError, match="laser beams"):
+        save_model(tmp_path / "x", policy, None, norm, {}, laser={"beams": 256})
+
+
+def test_save_overwrites_and_model_exists(tmp_path, saved):
+    d, *_ = saved
+    assert model_exists(d) and not model_exists(tmp_path / "nothing")
+    policy, value, norm = _parts(seed=5)
+    save_model(d, policy, value, norm, {"iterations": 9})
+    m = load_model(d)
+    assert m.meta == {"iterations": 9}
+    assert torch.equal(m.policy.fc1.weight, policy.fc1.weight)
+    assert sorted(os.listdir(d)) == [JSON_FILE, WEIGHTS_FILE]
+
+
+def test_save_rejects_bad_inputs(tmp_path):
+    policy, value, norm = _parts()
+    with torch.no_grad():
+        policy.fc2.bias[3] = float("nan")
+    with pytest.raises(ValueError, match="policy.fc2.bias"):
+        save_model(tmp_path, policy, value, norm, {})
+    policy, value, _ = _parts()
+    with pytest.raises(ValueError, match="normaliser"):
+        save_model(tmp_path, policy, value, ObsNormalizer(num_beams=256), {})
+    with pytest.raises(ValueError, match="JSON"):
+        save_model(tmp_path, policy, value, _parts()[2], {"bad": object()})
+    assert not model_exists(tmp_path)
+
+
+# ---------------------------------------------------------------------------- corruption
+def test_missing_directory_and_files(tmp_path, saved):
+    d, *_ = saved
+    assert issubclass(ModelFormatError, ValueError)
+    with pytest.raises(ModelFormatError, match="does not exist"):
+        load_model(tmp_path / "nope")
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(ModelFormatError, match="not a directory"):
+        load_model(tmp_path / "file")
+    (d / WEIGHTS_FILE).rename(d / "w")
+    with pytest.raises(ModelFormatError, match="model.safetensors is missing"):
+        load_model(d)
+    (d / "w").rename(d / WEIGHTS_FILE)
+    (d / JSON_FILE).unlink()
+    with pytest.raises(ModelFormatError, match="model.json is missing"):
+        load_model(d)
+
+
+def test_truncated_weights(saved):
+    d, *_ = saved
+    raw = (d / WEIGHTS_FILE).read_bytes()
+    (d / WEIGHTS_FILE).write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(ModelFormatError, match="truncated"):
+        load_model(d)
+    (d / WEIGHTS_FILE).write_bytes(raw[:5])
+    with pytest.raises(ModelFormatError, match="truncated"):
+        load_model(d)
+    # truncated inside the header, even with a matching checksum
+    _replace_weights_bytes(d, raw[:100])
+    with pytest.raises(ModelFormatError, match="truncated"):
+        load_model(d)
+
+
+def test_flipped_bytes(saved):
+    d, *_ = saved
+    raw = bytearray((d / WEIGHTS_FILE).read_bytes())
+    raw[-1000] ^= 0xFF  # inside a weight tensor: same size, different content
+    (d / WEIGHTS_FILE).write_bytes(bytes(raw))
+    with pytest.raises(ModelFormatError, match="checksum mismatch"):
+        load_model(d)
+    # flipped inside the JSON header with a matching checksum: unparseable safetensors
+    raw = bytearray(st_save({"policy.log_std": torch.zeros(2)}))
+    raw[9] = ord("#")  # the first key's opening quote
+    _replace_weights_bytes(d, bytes(raw))
+    with pytest.raises(ModelFormatError, match="cannot be parsed as safetensors"):
+        load_model(d)
+
+
+def test_json_problems(saved):
+    d, *_ = saved
+    text = (d / JSON_FILE).read_text()
+    info = json.loads(text)
+    info["format"] = "drl_maca.model/2"
+    (d / JSON_FILE).write_text(json.dumps(info))
+    with pytest.raises(ModelFormatError, match="'drl_maca.model/2' is not supported"):
+        load_model(d)
+    (d / JSON_FILE).write_text(text[:-20])
+    with pytest.raises(ModelFormatError, match="not valid JSON"):
+        load_model(d)
+    info = json.loads(text)
+    info["architecture"]["num_beams"] = 256
+    (d / JSON_FILE).write_text(json.dumps(info))
+    with pytest.raises(ModelFormatError, match="architecture.flatten = 4032.*1984"):
+        load_model(d)
+    del info["architecture"]["flatten"]
+    (d / JSON_FILE).write_text(json.dumps(info))
+    with pytest.raises(ModelFormatError, match=r"policy.fc1.weight has shape \(256, 4032\).*"
+                                               r"needs \(256, 1984\)"):
+        load_model(d)
+    info = json.loads(text)
+    info["architecture"]["v_max"] = -1
+    (d / JSON_FILE).write_text(json.dumps(info))
+    with pytest.raises(ModelFormatError, match="v_max"):
+        load_model(d)
+
+
+def test_missing_unexpected_wrong_shape_wrong_dtype_nan(saved):
+    d, *_ = saved
+    good = _tensors(d)
+    t = dict(good)
+    del t["policy.fc1.weight"]
+    _rewrite_weights(d, t)
+    with pytest.raises(ModelFormatError, match=r"missing tensors \['policy.fc1.weight'\]"):
+        load_model(d)
+    t = dict(good)
+    del t["normalizer.scan_var"]
+    _rewrite_weights(d, t)
+    with pytest.raises(ModelFormatError, match="scan_var"):
+        load_model(d)
+    t = dict(good)
+    t["policy.fc1.bias"] = torch.zeros(255)
+    _rewrite_weights(d, t)
+    with pytest.raises(ModelFormatError, match=r"policy.fc1.bias has shape \(255,\)"):
+        load_model(d)
+    t = dict(good)
+    t["policy.head.bias"] = t["policy.head.bias"].double()
+    _rewrite_weights(d, t)
+    with pytest.raises(ModelFormatError, match="dtype"):
+        load_model(d)
+    t = dict(good)
+    w = t["value.fc2.weight"].clone()
+    w[0, 0] = float("nan")
+    t["value.fc2.weight"] = w
+    _rewrite_weights(d, t)
+    with pytest.raises(ModelFormatError, match="value.fc2.weight contains NaN"):
+        load_model(d)
+    t = dict(good)
+    m = t["normalizer.goal_mean"].clone()
+    m[1] = float("inf")
+    t["normalizer.goal_mean"] = m
+    _rewrite_weights(d, t)
+    with pytest.raises(ModelFormatError, match="goal_mean"):
+        load_model(d)
+    t = dict(good)
+    t["policy.extra"] = torch.zeros(1)
+    _rewrite_weights(d, t)
+    with pytest.raises(ModelFormatError, match="unexpected tensors"):
+        load_model(d)
+    _rewrite_weights(d, good)
+    assert load_model(d).normalizer.count == 40  # the helper itself produces loadable files
+
+
+class _Boom:
+    """Unpickling this creates a marker file: proof that nothing was unpickled."""
+
+    def __init__(self, path):
+        self.path = path
+
+    def __reduce__(self):
+        return (open, (self.path, "w"))
+
+
+def test_pickle_named_safetensors_is_rejected_without_unpickling(saved, tmp_path, monkeypatch):
+    d, policy, *_ = saved
+    marker = tmp_path / "unpickled"
+    payload = pickle.dumps({"policy.fc1.weight": _Boom(str(marker))}, protocol=4)
+    _replace_weights_bytes(d, payload)  # checksum even matches
+    with pytest.raises(ModelFormatError, match="pickle.*never loads pickled"):
+        load_model(d)
+    assert not marker.exists()
+    torch.save(policy.state_dict(), d / WEIGHTS_FILE)  # torch.save zip archive
+    _replace_weights_bytes(d, (d / WEIGHTS_FILE).read_bytes())
+    with pytest.raises(ModelFormatError, match="zip"):
+        load_model(d)
+    payload0 = pickle.dumps([1, 2, 3], protocol=0)  # text protocol: no \x80 magic
+    _replace_weights_bytes(d, payload0)
+    with pytest.raises(ModelFormatError, match="not a safetensors file"):
+        load_model(d)
+
+
+def test_loading_never_calls_pickle_or_torch_load(saved, monkeypatch):
+    d, *_ = saved
+
+    def forbidden(*a, **k):
+        raise AssertionError("load_model must not unpickle")
+
+    monkeypatch.setattr(torch, "load", forbidden)
+    monkeypatch.setattr(pickle, "load", forbidden)
+    monkeypatch.setattr(pickle, "loads", forbidden)
+    monkeypatch.setattr(pickle, "Unpickler", forbidden)
+    m = load_model(d)
+    assert m.policy.fc1.weight.shape == (256, 4032)
+    raw = (d / WEIGHTS_FILE).read_bytes()
+    (hlen,) = struct.unpack("<Q", raw[:8])
+    assert raw[8:9] == b"{" and 8 + hlen < len(raw)  # a safetensors file
