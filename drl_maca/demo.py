@@ -59,7 +59,7 @@ def goal_controller(obs):
     return np.stack([v, w], axis=1).astype(np.float32)
 
 
-def load_learned_policy(model_dir: Path) -> Callable:
+def load_learned_policy(model_dir: Path, cfg) -> Callable:
     """``obs -> actions (N, 2)`` from ``drl_maca.rl.policy.LearnedPolicy`` (deterministic).
 
     Raises FileNotFoundError / ImportError / others with the reason when it cannot be used.
@@ -69,6 +69,12 @@ def load_learned_policy(model_dir: Path) -> Callable:
     from drl_maca.rl.policy import LearnedPolicy
 
     policy = LearnedPolicy(model_dir, deterministic=True)
+    want = (cfg.frames, cfg.num_beams)
+    if (policy.frames, policy.num_beams) != want:
+        raise ValueError(
+            f"the model expects scans of (frames, beams) = {(policy.frames, policy.num_beams)}, "
+            f"the simulator produces {want}"
+        )
 
     def run(obs):
         return policy.act(obs.scans, obs.goal, obs.vel)
@@ -159,7 +165,7 @@ def main(argv: Optional[list] = None) -> int:
     if args.policy in ("auto", "learned"):
         model_dir = args.model if args.model is not None else paths.default_model_dir()
         try:
-            policy = load_learned_policy(model_dir)
+            policy = load_learned_policy(model_dir, cfg)
             policy_name = f"learned policy {model_dir} (deterministic)"
             short_name = f"learned policy {model_dir.name}"
         except Exception as exc:  # any reason the model cannot be used: say it, then fall back

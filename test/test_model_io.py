@@ -1,4 +1,6 @@
 """Model directory format drl_maca.model/1: round trip and every corruption case."""
+import copy
+import functools
 import hashlib
 import json
 import os
@@ -21,6 +23,12 @@ META = {"config": {"stage": 1, "lr": 5e-5}, "robot_steps": np.int64(123456),
 
 
 def _parts(seed=0, v_max=1.0):
+    """Fresh copies of (policy, value, normaliser); built once per arguments (QR init is slow)."""
+    return copy.deepcopy(_build_parts(seed, v_max))
+
+
+@functools.lru_cache(maxsize=None)
+def _build_parts(seed, v_max):
     rng = np.random.default_rng(seed)
     policy = PolicyNet(v_max=v_max, seed=seed)
     with torch.no_grad():

@@ -347,7 +347,7 @@ def load_model(directory, map_location="cpu") -> LoadedModel:
     w_max = _arch_float(arch, "w_max", jpath)
     try:
         policy = PolicyNet(num_beams=num_beams, frames=frames, v_max=v_max, w_max=w_max,
-                           init_log_std=arch.get("init_log_std", 0.0), seed=0)
+                           init_log_std=arch.get("init_log_std", 0.0), _skip_init=True)
     except ValueError as e:
         raise ModelFormatError(f"{jpath}: invalid architecture: {e}") from e
     for key in ("fc1", "fc2", "flatten"):
@@ -358,7 +358,7 @@ def load_model(directory, map_location="cpu") -> LoadedModel:
     _load_net_state(policy, "policy", tensors, wpath)
     value = None
     if arch.get("value_net") is not None or any(k.startswith("value.") for k in tensors):
-        value = ValueNet(num_beams=num_beams, frames=frames, seed=0)
+        value = ValueNet(num_beams=num_beams, frames=frames, _skip_init=True)
         _load_net_state(value, "value", tensors, wpath)
 
     ncfg = info["normalizer"]

@@ -136,7 +136,7 @@ class PolicyNet(_Trunk):
     def __init__(self, num_beams: int = 512, frames: int = 3, v_max: float = 1.0,
                  w_max: float = 1.0,
                  init_log_std: Union[float, Sequence[float]] = DEFAULT_INIT_LOG_STD,
-                 seed: Optional[int] = None):
+                 seed: Optional[int] = None, *, _skip_init: bool = False):
         super().__init__(num_beams, frames)
         if not (math.isfinite(v_max) and v_max > 0):
             raise ValueError(f"v_max must be a finite positive speed [m/s], got {v_max!r}")
@@ -153,6 +153,8 @@ class PolicyNet(_Trunk):
         self.init_log_std = [float(x) for x in ls]
         self.head = nn.Linear(FC2_UNITS, ACTION_DIM)
         self.log_std = nn.Parameter(ls.clone())
+        if _skip_init:  # weights are about to be loaded (model_io): skip the QR decompositions
+            return
         g = _generator(seed)
         self._init_trunk(g)
         nn.init.orthogonal_(self.head.weight, gain=0.01, generator=g)
@@ -191,9 +193,12 @@ class ValueNet(_Trunk):
         seed: optional private initialisation seed (see :class:`PolicyNet`).
     """
 
-    def __init__(self, num_beams: int = 512, frames: int = 3, seed: Optional[int] = None):
+    def __init__(self, num_beams: int = 512, frames: int = 3, seed: Optional[int] = None, *,
+                 _skip_init: bool = False):
         super().__init__(num_beams, frames)
         self.head = nn.Linear(FC2_UNITS, 1)
+        if _skip_init:
+            return
         g = _generator(seed)
         self._init_trunk(g)
         nn.init.orthogonal_(self.head.weight, gain=1.0, generator=g)

@@ -6,7 +6,8 @@ observation normaliser and returns clipped actions for a batch of robots. Backen
 ``"torch"``
     eager PyTorch under ``torch.inference_mode`` (the reference).
 ``"torchscript"``
-    the same graph traced and frozen with ``torch.jit`` (fuses nothing big; small gain).
+    the same graph traced and frozen with ``torch.jit`` (deprecated by PyTorch; kept for the
+    benchmark comparison, never chosen by ``"auto"``).
 ``"onnx"``
     an ONNX graph built from the weights (:func:`drl_maca.rl.export.build_onnx`) run by ONNX
     Runtime; checked against torch (max |diff| <= 1e-5) when the policy is created.
@@ -109,7 +110,7 @@ class LearnedPolicy:
                                  if k != "granularity"})
         state.load_state_dict(normalizer.state_dict())
         pol = PolicyNet(policy.num_beams, policy.frames, policy.v_max, policy.w_max,
-                        init_log_std=policy.init_log_std, seed=0)
+                        init_log_std=policy.init_log_std, _skip_init=True)
         pol.load_state_dict(policy.state_dict())
         self._init(pol.eval(), state, laser or {}, meta or {}, deterministic, seed, backend,
                    threads)
@@ -167,10 +168,14 @@ class LearnedPolicy:
         self._run = self._run_onnx
 
     def _setup_torchscript(self):
+        import warnings
+
         ex = (torch.zeros(2, self.frames, self.num_beams), torch.zeros(2, 2), torch.zeros(2, 2))
-        with torch.inference_mode():
-            traced = torch.jit.trace(self._actor, ex, check_trace=False)
-        self._script = torch.jit.freeze(traced.eval())
+        with warnings.catch_warnings():  # torch.jit is deprecated; kept as a bench comparison
+            warnings.simplefilter("ignore", DeprecationWarning)
+            with torch.inference_mode():
+                traced = torch.jit.trace(self._actor, ex, check_trace=False)
+            self._script = torch.jit.freeze(traced.eval())
         self._run = self._run_script
 
     # ------------------------------------------------------------------ backends

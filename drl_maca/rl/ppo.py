@@ -249,7 +249,7 @@ class PPOLearner:
                 kl_terms.append(gaussian_kl(old_mean[s], old_log_std, mean, log_std).sum())
             surr = torch.stack(surr_terms).sum() / n
             kl = torch.stack(kl_terms).sum() / n
-            if float(kl) > 4.0 * cfg.kl_target:  # line 13: stop before stepping
+            if float(kl.detach()) > 4.0 * cfg.kl_target:  # line 13: stop before stepping
                 early = 1
                 break
             hinge = torch.clamp(kl - 2.0 * cfg.kl_target, min=0.0)
@@ -259,8 +259,8 @@ class PPOLearner:
             self._clip_grad(params)
             self.opt_policy.step()
             epochs += 1
-            loss_val = float(loss)
-            surr_val = float(surr)
+            loss_val = float(loss.detach())
+            surr_val = float(surr.detach())
         return {"policy_loss": loss_val, "surrogate": surr_val, "policy_epochs": float(epochs),
                 "early_stop": float(early)}
 
@@ -292,7 +292,7 @@ class PPOLearner:
                 loss.backward()
                 self._clip_grad(params)
                 self.opt_policy.step()
-                losses.append(float(loss))
+                losses.append(float(loss.detach()))
                 with torch.no_grad():
                     kl_sum += float(gaussian_kl(old_mean[idx], old_log_std, mean,
                                                 log_std.detach()).sum())
@@ -335,6 +335,6 @@ class PPOLearner:
                     loss.backward()
                     self._clip_grad(params)
                     self.opt_value.step()
-                    losses.append(float(loss))
+                    losses.append(float(loss.detach()))
         return {"value_loss": float(np.mean(losses)) if losses else float("nan"),
                 "value_epochs": float(cfg.epochs_value)}

@@ -54,10 +54,15 @@ def _ray_segment(cx, cy, px, py, qx, qy):
     den = cx * ey - cy * ex
     if abs(den) < 1e-12:
         return math.inf
-    t = (px * ey - py * ex) / den
-    s = (px * cy - py * cx) / den
-    if t >= 0.0 and s >= 0.0 and s <= 1.0:
-        return t
+    tn = px * ey - py * ex  # t * den
+    sn = px * cy - py * cx  # s * den
+    if den < 0.0:
+        den = -den
+        tn = -tn
+        sn = -sn
+    # hit iff t >= 0 and 0 <= s <= 1 (one division, only for hits)
+    if tn >= 0.0 and sn >= 0.0 and sn <= den:
+        return tn / den
     return math.inf
 
 

@@ -83,7 +83,11 @@ class RobotSpec:
         poly = self.polygon()
         if poly is None:
             return float(self.radius)
-        return float(_point_polygon_distance(np.zeros(2), poly))
+        origin = np.zeros(2)
+        if not _point_in_polygon(origin, poly):  # centre outside its own footprint
+            return 0.0
+        n = len(poly)
+        return float(min(_point_segment_distance(origin, poly[k], poly[(k + 1) % n]) for k in range(n)))
 
 
 @dataclass

@@ -19,7 +19,6 @@ with the file name and the path of the offending field, e.g.
 """
 from __future__ import annotations
 
-import copy
 import difflib
 import math
 import os
@@ -172,6 +171,24 @@ def _check_keys(d: dict, allowed, path: str, required=()):
             raise _FieldError(where, "missing required field")
 
 
+def _check_defaults(defaults: dict) -> None:
+    """Type-check the values of ``defaults`` even if no robot uses them."""
+    if "shape" in defaults and (not isinstance(defaults["shape"], str) or defaults["shape"] not in SHAPES):
+        raise _FieldError("defaults.shape", f"must be one of {', '.join(SHAPES)}, got {defaults['shape']!r}")
+    if "radius" in defaults:
+        _number(defaults["radius"], "defaults.radius", positive=True)
+    if "size" in defaults:
+        _vec(defaults["size"], 2, "defaults.size")
+    if "vertices" in defaults:
+        for k, v in enumerate(_list(defaults["vertices"], "defaults.vertices", allow_none=False)):
+            _vec(v, 2, f"defaults.vertices[{k}]")
+    if "noncooperative" in defaults and not isinstance(defaults["noncooperative"], bool):
+        v = defaults["noncooperative"]
+        raise _FieldError("defaults.noncooperative", f"expected true or false, got {_type_name(v)} {v!r}")
+    if "speed" in defaults:
+        _number(defaults["speed"], "defaults.speed", positive=True)
+
+
 def _robot(d: dict, defaults: dict, path: str) -> RobotSpec:
     d = _mapping(d, path, allow_none=False)
     _check_keys(d, ROBOT_KEYS, path, ROBOT_REQUIRED)
@@ -239,6 +256,7 @@ def _from_dict(data: Any) -> Scenario:
             if k in ("start", "goal"):
                 hint = " (start and goal are per robot)"
             raise _FieldError(f"defaults.{k}", f"unknown key{hint}; allowed keys: {', '.join(DEFAULT_KEYS)}")
+    _check_defaults(defaults)
     robots_raw = data["robots"]
     if not isinstance(robots_raw, list) or not robots_raw:
         raise _FieldError("robots", f"expected a non-empty list of robots, got {_type_name(robots_raw)} {robots_raw!r}")

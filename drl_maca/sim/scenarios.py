@@ -684,21 +684,24 @@ def make_heterogeneous(num_robots=None, *, jitter=DEFAULT_JITTER):
     return _fixed("heterogeneous", sc, jitter)
 
 
-#: The two non-cooperative agents: (start x, y, theta), goal (x, y). They drive straight at 0.8 m/s
-#: along y = -0.8 (left to right) and y = +0.8 (right to left) through the circle.
-NONCOOP_AGENTS = [((-5.0, -0.8, 0.0), (7.0, -0.8)), ((5.0, 0.8, math.pi), (-7.0, 0.8))]
+#: The two non-cooperative agents: lane y [m], direction (+1: left to right). Each starts 1 m
+#: outside the circle (x = -/+(r + 1)) and ends 3 m beyond it on the other side (x = +/-(r + 3)).
+NONCOOP_LANES = [(-0.8, 1.0), (0.8, -1.0)]
 
 
 def make_noncooperative(num_robots=None, *, jitter=DEFAULT_JITTER, radius=DEFAULT_RADIUS, speed=0.8):
-    """Generalization (Fig. 9b): ``num_robots`` cooperative robots (default 6) on a circle of
-    radius 4 m going to their antipodes, plus 2 non-cooperative 0.4 x 0.3 m rectangles
-    (``noncooperative=True``, 0.8 m/s) that cross the circle in straight lines, one along
-    y = -0.8 m from x = -5 to x = 7, one along y = 0.8 m from x = 5 to x = -7. The scenario has
-    ``num_robots + 2`` robots; the non-cooperative ones are the last two."""
+    """Generalization (Fig. 9b): ``num_robots`` cooperative robots (default 6) on a circle (circle
+    rule: r = 4 m) going to their antipodes, plus 2 non-cooperative 0.4 x 0.3 m rectangles
+    (``noncooperative=True``, 0.8 m/s) that cross the circle in straight lines: along
+    y = -0.8 m from x = -(r + 1) to x = r + 3 and along y = +0.8 m from x = r + 1 to
+    x = -(r + 3) (for r = 4: -5 -> 7 and 5 -> -7). The scenario has ``num_robots + 2`` robots;
+    the non-cooperative ones are the last two."""
     n = 6 if num_robots is None else num_robots
-    robots = _circle_robots(n, circle_radius(n), specs=[{"radius": float(radius)}])
-    for (sx, sy, th), (gx, gy) in NONCOOP_AGENTS:
-        robots.append(RobotSpec(start=(sx, sy, _r(th)), goal=(gx, gy), shape="rect", size=(0.4, 0.3),
+    r = circle_radius(n)
+    robots = _circle_robots(n, r, specs=[{"radius": float(radius)}])
+    for y, sign in NONCOOP_LANES:
+        robots.append(RobotSpec(start=(_r(-sign * (r + 1.0)), y, _r(0.0 if sign > 0 else math.pi)),
+                                goal=(_r(sign * (r + 3.0)), y), shape="rect", size=(0.4, 0.3),
                                 noncooperative=True, speed=float(speed)))
     lengths = [_dist(rb.start, rb.goal) for rb in robots]
     sc = Scenario("noncooperative", robots, time_limit=time_limit_for(lengths, train=False))

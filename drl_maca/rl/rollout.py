@@ -1,0 +1,315 @@
+"""Parallel data collection of Algorithm 1 (lines 3-8): every robot runs the shared policy.
+
+:class:`RolloutCollector` owns a :class:`~drl_maca.sim.MultiRobotSim` in ``mode="train"`` (groups
+are re-drawn by the simulator when they finish) and steps it with actions sampled from the
+current policy, batched over all active robots at once (one network call per simulator step,
+no per-robot Python loop), until the batch holds **more than** ``t_max`` valid samples
+(line 7). The simulator keeps running across iterations: an episode that is cut by the end of
+one batch continues in the next (its cut piece is bootstrapped with V, see :mod:`gae`).
+
+What is stored, for valid samples only (robot acted at that step, ``info["valid"]``):
+raw observations (scans, goal, vel), the action as *sampled* from N(mean, std) (before the
+simulator clips it to the bounds; the log-probability is of that sampled action), its
+log-probability, the reward and the flags. Invalid cells of the (T, N) grid hold nothing.
+
+Order of operations of one iteration (the normaliser is the paper's "statistics aggregated
+over the course of the entire training"):
+
+1. collect with the policy acting on observations normalised with the statistics S_k
+   (unchanged during the rollout, so the behaviour policy is one fixed function);
+2. V(o) of every sample, of every truncated robot's final observation and of the observations
+   after the last step, with the same S_k (the statistics the value net was fitted with);
+3. GAE (:func:`gae.compute_gae`);
+4. the normaliser is updated with the batch's observations -> S_{k+1};
+5. the batch is normalised with S_{k+1} for the PPO update (pi_old is re-evaluated on it, so
+   the importance ratio is exactly 1 before the first step).
+
+Steps 2-5 are done by :meth:`RolloutCollector.make_batch`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Dict, List, Optional
+
+import numpy as np
+import torch
+
+from drl_maca.rl.gae import compute_gae
+from drl_maca.rl.ppo import Batch
+
+#: Outcome codes of ``info["outcome"]`` (docs/sim_api.md) and their column names.
+OUTCOMES = ("arrived", "robot_collision", "obstacle_collision", "timeout")
+_LOG_2PI = float(np.log(2.0 * np.pi))
+
+
+@dataclass
+class EpisodeStats:
+    """Episodes that *ended* during one rollout.
+
+    Attributes:
+        group_names: scenario name per simulator group.
+        counts: (G, 4) int episodes per group ending as OUTCOMES (arrived, robot collision,
+            obstacle collision, timeout).
+        returns: undiscounted episode rewards of the ended episodes (all groups).
+        group_returns: per group, the list of those episode rewards.
+        lengths: episode lengths in steps.
+    """
+
+    group_names: List[str]
+    counts: np.ndarray
+    returns: List[float] = field(default_factory=list)
+    group_returns: List[List[float]] = field(default_factory=list)
+    lengths: List[int] = field(default_factory=list)
+
+    @property
+    def episodes(self) -> int:
+        return int(self.counts.sum())
+
+    def rates(self, group: Optional[int] = None) -> Dict[str, float]:
+        """success / collision / timeout fractions (NaN when no episode ended)."""
+        c = self.counts.sum(axis=0) if group is None else self.counts[group]
+        n = float(c.sum())
+        if n == 0:
+            return {"success": float("nan"), "collision": float("nan"), "timeout": float("nan")}
+        return {"success": c[0] / n, "collision": (c[1] + c[2]) / n, "timeout": c[3] / n}
+
+    def mean_return(self, group: Optional[int] = None) -> float:
+        r = self.returns if group is None else self.group_returns[group]
+        return float(np.mean(r)) if len(r) else float("nan")
+
+
+@dataclass
+class Rollout:
+    """One iteration's samples (see module docstring).
+
+    (T, N) grids: ``rewards``, ``valid``, ``terminated``, ``truncated``. Flattened valid samples
+    (M = valid.sum(), in (t, robot) row-major order): ``scans``, ``goal``, ``vel``, ``actions``,
+    ``logp``. ``trunc_*``: final observations (before the auto-reset) of the truncated cells, in
+    the same order as ``np.nonzero(truncated)``. ``last_*``: the observation after the last
+    step of every robot (N rows).
+    """
+
+    rewards: np.ndarray
+    valid: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    scans: np.ndarray
+    goal: np.ndarray
+    vel: np.ndarray
+    actions: np.ndarray
+    logp: np.ndarray
+    trunc_scans: np.ndarray
+    trunc_goal: np.ndarray
+    trunc_vel: np.ndarray
+    last_scans: np.ndarray
+    last_goal: np.ndarray
+    last_vel: np.ndarray
+    stats: EpisodeStats
+    steps: int
+    num_samples: int
+    collect_s: float = 0.0
+
+
+def _values_of(value_net, normalizer, scans, goal, vel, chunk: int, bf16: bool) -> np.ndarray:
+    """V of raw observations, normalised with the normaliser's current statistics."""
+    n = len(scans)
+    out = np.zeros(n, dtype=np.float64)
+    if n == 0:
+        return out
+    with torch.inference_mode():
+        for s in range(0, n, chunk):
+            sl = slice(s, min(s + chunk, n))
+            x = [torch.from_numpy(a) for a in normalizer.normalize(scans[sl], goal[sl], vel[sl])]
+            if bf16:
+                with torch.autocast("cpu", dtype=torch.bfloat16):
+                    v = value_net(*x)
+            else:
+                v = value_net(*x)
+            out[sl] = v.float().numpy()
+    return out
+
+
+class RolloutCollector:
+    """Collects batches from a train-mode simulator with the shared stochastic policy.
+
+    Args:
+        sim: a ``MultiRobotSim`` in ``mode="train"``.
+        policy: ``PolicyNet`` (mean network + ``log_std``).
+        normalizer: ``ObsNormalizer`` (read during collection, updated in :meth:`make_batch`).
+        rng: ``np.random.Generator`` for the action noise (owned by the caller, checkpointed).
+    """
+
+    def __init__(self, sim, policy, normalizer, rng: np.random.Generator):
+        if getattr(sim, "mode", "train") != "train":
+            raise ValueError("RolloutCollector needs a simulator in mode='train' (auto-reset)")
+        self.sim = sim
+        self.policy = policy
+        self.normalizer = normalizer
+        self.rng = rng
+        n = sim.num_robots
+        self.obs = None
+        self.ep_return = np.zeros(n, dtype=np.float64)
+        self.ep_length = np.zeros(n, dtype=np.int64)
+
+    # ------------------------------------------------------------------ state
+    def state_dict(self) -> dict:
+        """Numpy state that must survive a resume (the current observation, episode sums)."""
+        d = {"ep_return": self.ep_return.copy(), "ep_length": self.ep_length.copy()}
+        if self.obs is not None:
+            d.update(obs_scans=self.obs.scans.copy(), obs_goal=self.obs.goal.copy(),
+                     obs_vel=self.obs.vel.copy())
+        return d
+
+    def load_state_dict(self, d: dict) -> None:
+        from drl_maca.sim import Observation
+
+        self.ep_return = np.asarray(d["ep_return"], dtype=np.float64).copy()
+        self.ep_length = np.asarray(d["ep_length"], dtype=np.int64).copy()
+        if "obs_scans" in d:
+            self.obs = Observation(np.asarray(d["obs_scans"], np.float32).copy(),
+                                   np.asarray(d["obs_goal"], np.float32).copy(),
+                                   np.asarray(d["obs_vel"], np.float32).copy())
+        else:
+            self.obs = None
+
+    def restart_episodes(self) -> None:
+        """Forget the current episodes and re-draw every group (resume without a sim state)."""
+        self.obs = self.sim.reset()
+        self.ep_return[:] = 0.0
+        self.ep_length[:] = 0
+
+    # ------------------------------------------------------------------ collection
+    def _policy_mean(self, scans, goal, vel) -> np.ndarray:
+        s, g, v = self.normalizer.normalize(scans, goal, vel)
+        with torch.inference_mode():
+            m = self.policy(torch.from_numpy(s), torch.from_numpy(g), torch.from_numpy(v))
+        return m.numpy().astype(np.float64)
+
+    def collect(self, t_max: int) -> Rollout:
+        """Step the simulator until more than ``t_max`` valid samples were collected."""
+        import time
+
+        t0 = time.perf_counter()
+        sim = self.sim
+        if self.obs is None:
+            self.obs = sim.reset()
+        n = sim.num_robots
+        groups = sim.group
+        num_groups = len(sim.group_names)
+        counts = np.zeros((num_groups, len(OUTCOMES)), dtype=np.int64)
+        ep_returns: List[float] = []
+        group_returns: List[List[float]] = [[] for _ in range(num_groups)]
+        lengths: List[int] = []
+        log_std = self.policy.log_std.detach().numpy().astype(np.float64)
+        std = np.exp(log_std)
+        logp_const = float(-(log_std.sum()) - _LOG_2PI)  # 2 dims: -sum(log s) - 2 * 0.5 log 2pi
+        rewards, valids, terms, truncs = [], [], [], []
+        scans_l, goal_l, vel_l, act_l, logp_l = [], [], [], [], []
+        tscans_l, tgoal_l, tvel_l = [], [], []
+        actions = np.zeros((n, 2), dtype=np.float64)
+        total = 0
+        steps = 0
+        obs = self.obs
+        while total <= t_max:
+            acting = sim.active & sim.controlled
+            idx = np.flatnonzero(acting)
+            k = len(idx)
+            actions[:] = 0.0
+            if k:
+                o_s, o_g, o_v = obs.scans[idx], obs.goal[idx], obs.vel[idx]
+                mean = self._policy_mean(o_s, o_g, o_v)
+                z = self.rng.standard_normal((k, 2))
+                a = mean + std * z
+                actions[idx] = a
+                scans_l.append(o_s)
+                goal_l.append(o_g)
+                vel_l.append(o_v)
+                act_l.append(a.astype(np.float32))
+                logp_l.append(logp_const - 0.5 * np.sum(z * z, axis=1))
+            obs, reward, term, trunc, info = sim.step(actions)
+            valid = np.asarray(info["valid"], dtype=bool)
+            if not np.array_equal(valid, acting):
+                raise RuntimeError("simulator's info['valid'] differs from active & controlled "
+                                   "before the step; the rollout relies on them being equal")
+            reward = np.where(valid, reward, 0.0)
+            rewards.append(reward.astype(np.float64))
+            valids.append(valid)
+            terms.append(term & valid)
+            truncs.append(trunc & valid)
+            if trunc.any():
+                fo = info["final_obs"]
+                ti = np.flatnonzero(trunc & valid)
+                tscans_l.append(fo.scans[ti])
+                tgoal_l.append(fo.goal[ti])
+                tvel_l.append(fo.vel[ti])
+            self.ep_return += reward
+            self.ep_length += valid
+            ended = (term | trunc) & valid
+            if ended.any():
+                ei = np.flatnonzero(ended)
+                oc = np.asarray(info["outcome"])[ei].astype(np.int64)
+                good = (oc >= 1) & (oc <= 4)
+                np.add.at(counts, (groups[ei[good]], oc[good] - 1), 1)
+                rets = self.ep_return[ei]
+                ep_returns.extend(rets.tolist())
+                lengths.extend(self.ep_length[ei].tolist())
+                for g, r in zip(groups[ei].tolist(), rets.tolist()):
+                    group_returns[g].append(r)
+                self.ep_return[ei] = 0.0
+                self.ep_length[ei] = 0
+            total += k
+            steps += 1
+        self.obs = obs
+        f = sim.config.frames
+        b = sim.config.num_beams
+
+        def cat(lst, shape, dtype):
+            return np.concatenate(lst).astype(dtype, copy=False) if lst else np.zeros(shape, dtype)
+
+        ro = Rollout(
+            rewards=np.stack(rewards), valid=np.stack(valids), terminated=np.stack(terms),
+            truncated=np.stack(truncs),
+            scans=cat(scans_l, (0, f, b), np.float32), goal=cat(goal_l, (0, 2), np.float32),
+            vel=cat(vel_l, (0, 2), np.float32), actions=cat(act_l, (0, 2), np.float32),
+            logp=cat(logp_l, (0,), np.float64),
+            trunc_scans=cat(tscans_l, (0, f, b), np.float32),
+            trunc_goal=cat(tgoal_l, (0, 2), np.float32), trunc_vel=cat(tvel_l, (0, 2), np.float32),
+            last_scans=obs.scans.copy(), last_goal=obs.goal.copy(), last_vel=obs.vel.copy(),
+            stats=EpisodeStats(list(sim.group_names), counts, ep_returns, group_returns, lengths),
+            steps=steps, num_samples=total,
+        )
+        ro.collect_s = time.perf_counter() - t0
+        return ro
+
+    # ------------------------------------------------------------------ batch
+    def make_batch(self, ro: Rollout, value_net, cfg, update_normalizer: bool = True) -> Batch:
+        """Values, GAE, normaliser update, normalised torch batch (module docstring, 2-5)."""
+        chunk, bf16 = cfg.chunk_size, cfg.bf16
+        T, N = ro.valid.shape
+        v_flat = _values_of(value_net, self.normalizer, ro.scans, ro.goal, ro.vel, chunk, bf16)
+        values = np.zeros((T, N))
+        values[ro.valid] = v_flat
+        boot = np.zeros((T, N))
+        if ro.truncated.any():
+            boot[ro.truncated] = _values_of(value_net, self.normalizer, ro.trunc_scans,
+                                            ro.trunc_goal, ro.trunc_vel, chunk, bf16)
+        cont_last = ro.valid[-1] & ~ro.terminated[-1] & ~ro.truncated[-1]
+        last = np.zeros(N)
+        if cont_last.any():
+            last[cont_last] = _values_of(value_net, self.normalizer, ro.last_scans[cont_last],
+                                         ro.last_goal[cont_last], ro.last_vel[cont_last],
+                                         chunk, bf16)
+        res = compute_gae(ro.rewards, values, ro.valid, ro.terminated, ro.truncated, boot, last,
+                          gamma=cfg.gamma, lam=cfg.lam)
+        adv = res.advantages[ro.valid]
+        target = (res.returns if cfg.value_target == "return" else res.lambda_returns)[ro.valid]
+        if update_normalizer:
+            self.normalizer.update(ro.scans, ro.goal, ro.vel)
+        s, g, v = self.normalizer.normalize(ro.scans, ro.goal, ro.vel)
+        return Batch(
+            scans=torch.from_numpy(s), goal=torch.from_numpy(g), vel=torch.from_numpy(v),
+            actions=torch.from_numpy(ro.actions),
+            advantages=torch.from_numpy(adv.astype(np.float32)),
+            returns=torch.from_numpy(target.astype(np.float32)),
+            values=torch.from_numpy(v_flat.astype(np.float32)),
+        )

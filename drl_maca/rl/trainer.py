@@ -1,0 +1,432 @@
+"""Multi-scenario, multi-stage PPO training (paper Sec. IV-C, Algorithm 1).
+
+:class:`Trainer` ties the pieces together: a train-mode simulator over the stage's scenario
+groups, the shared policy and value networks, the observation normaliser, the rollout
+collector and the PPO learner. Each iteration:
+
+1. collect > t_max valid samples from all robots of all groups (:mod:`rollout`);
+2. values, GAE, normaliser update, normalised batch;
+3. the PPO update (:mod:`ppo`, paper or fast mode) and the beta rule;
+4. write ``DIR/checkpoint.pt`` (every iteration, atomically: a ``kill -9`` loses at most the
+   iteration in progress), one row of ``DIR/progress.csv``, TensorBoard scalars in ``DIR/tb``
+   and one progress line on the terminal; every ``checkpoint_every`` iterations and at the end,
+   the model directory ``DIR/model`` (:func:`drl_maca.rl.model_io.save_model`).
+
+Stage 1 trains on ``stage1_generators()`` (20 robots, random open scenario); stage 2 on
+``stage2_generators()`` (58 robots in the 7 training scenarios) with lr_theta = 2e-5,
+normally starting (``init_model``) from a stage-1 model's weights and normaliser.
+
+Seeding: everything random derives from ``cfg.seed`` through ``np.random.SeedSequence``:
+network initialisation (private torch generators), the simulator's scenario draws, the action
+noise and the minibatch order; torch's global RNG is seeded too (and checkpointed) although
+nothing in training draws from it.
+"""
+from __future__ import annotations
+
+import csv
+import math
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Callable, Dict, List, Optional, Sequence, TextIO
+
+import numpy as np
+import torch
+
+from drl_maca.rl import checkpoint as ckpt
+from drl_maca.rl.config import PPOConfig
+from drl_maca.rl.ppo import PPOLearner
+from drl_maca.rl.rollout import RolloutCollector
+
+#: Iterations a stage runs when none are given (the paper: ~600 iterations for both stages).
+DEFAULT_ITERATIONS = {1: 200, 2: 400}
+MODEL_SUBDIR = "model"
+PROGRESS_CSV = "progress.csv"
+TB_SUBDIR = "tb"
+
+
+def stage_generators(stage: int) -> list:
+    """The scenario generators of a curriculum stage (paper Sec. IV-C)."""
+    from drl_maca.sim import scenarios
+
+    if stage == 1:
+        return scenarios.stage1_generators()
+    if stage == 2:
+        return scenarios.stage2_generators()
+    raise ValueError(f"stage must be 1 or 2, got {stage!r}")
+
+
+def git_commit() -> Optional[str]:
+    """``git rev-parse HEAD`` of the source checkout, or None."""
+    root = Path(__file__).resolve().parents[2]
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True,
+                             text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() if out.returncode == 0 and out.stdout.strip() else None
+
+
+def machine() -> dict:
+    try:
+        from drl_maca.bench import machine_info
+
+        return machine_info()
+    except Exception:  # bench package unavailable: the essentials
+        return {"cpu_count": os.cpu_count(), "python": platform.python_version(),
+                "torch": torch.__version__}
+
+
+def _seeds(seed: int) -> dict:
+    ss = np.random.SeedSequence(int(seed))
+    words = ss.generate_state(3, dtype=np.uint32)
+    kids = ss.spawn(2)
+    return {"policy": int(words[0]), "value": int(words[1]), "sim": int(words[2]),
+            "actions": kids[0], "minibatch": kids[1]}
+
+
+def _fmt(x: float, spec: str) -> str:
+    return "nan" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, spec)
+
+
+class Trainer:
+    """One training run in ``out_dir`` (see module docstring).
+
+    Args:
+        cfg: hyper-parameters.
+        stage: 1 or 2 (scenarios and lr_theta).
+        out_dir: run directory (created).
+        generators: scenario groups; default :func:`stage_generators` of ``stage``.
+        init_model: model directory to start from (weights + normaliser), e.g. stage 1's.
+        resume: continue from ``out_dir/checkpoint.pt`` if it exists.
+        sim_config: ``SimConfig`` of the simulator (default paper constants).
+        tensorboard: write TensorBoard scalars to ``out_dir/tb``.
+        stream: where progress lines go (None: silent).
+    """
+
+    def __init__(self, cfg: PPOConfig, stage: int, out_dir, generators: Optional[Sequence] = None,
+                 init_model=None, resume: bool = False, sim_config=None,
+                 tensorboard: bool = True, stream: Optional[TextIO] = sys.stdout):
+        from drl_maca.rl.network import PolicyNet, ValueNet
+        from drl_maca.rl.normalizer import ObsNormalizer
+        from drl_maca.sim import MultiRobotSim, SimConfig
+
+        self.out = Path(out_dir)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.ckpt_path = self.out / ckpt.CHECKPOINT_FILE
+        self.stream = stream
+        saved = None
+        if resume and self.ckpt_path.is_file():
+            saved = ckpt.load_checkpoint(self.ckpt_path)
+            meta = ckpt.json.loads(saved["meta_json"])
+            if int(meta["stage"]) != int(stage):
+                raise ckpt.CheckpointError(
+                    f"{self.ckpt_path} is a stage-{meta['stage']} run; resume it with --stage "
+                    f"{meta['stage']} (or choose another --out)")
+        elif not resume and self.ckpt_path.is_file():
+            raise ckpt.CheckpointError(
+                f"{self.out} already holds a training run ({self.ckpt_path.name}); pass --resume "
+                f"to continue it, or choose another --out")
+        self.cfg = cfg
+        self.stage = int(stage)
+        torch.set_num_threads(cfg.threads)
+        torch.manual_seed(cfg.seed)
+        seeds = _seeds(cfg.seed)
+        self.sim_config = sim_config or SimConfig()
+        sc = self.sim_config
+        self.generators = list(generators) if generators is not None else stage_generators(stage)
+        self.sim = MultiRobotSim(self.generators, seed=seeds["sim"], mode="train", config=sc)
+        self.init_model = str(init_model) if init_model else None
+        if init_model and saved is None:
+            from drl_maca.rl.model_io import load_model
+
+            loaded = load_model(init_model)
+            pol = loaded.policy
+            if (pol.num_beams, pol.frames) != (sc.num_beams, sc.frames):
+                raise ValueError(f"--init model {init_model} takes {pol.frames} x {pol.num_beams} "
+                                 f"scans, the simulator gives {sc.frames} x {sc.num_beams}")
+            if (pol.v_max, pol.w_max) != (sc.v_max, sc.w_max):
+                raise ValueError(f"--init model {init_model} has action bounds "
+                                 f"({pol.v_max}, {pol.w_max}), the simulator ({sc.v_max}, "
+                                 f"{sc.w_max})")
+            self.policy = pol.train()
+            for p in self.policy.parameters():
+                p.requires_grad_(True)
+            if loaded.value is not None:
+                self.value = loaded.value.train()
+                for p in self.value.parameters():
+                    p.requires_grad_(True)
+            else:
+                self.value = ValueNet(sc.num_beams, sc.frames, seed=seeds["value"])
+            self.normalizer = loaded.normalizer
+            self.normalizer.frozen = False
+            self.init_meta = loaded.meta
+        else:
+            self.policy = PolicyNet(sc.num_beams, sc.frames, sc.v_max, sc.w_max,
+                                    seed=seeds["policy"])
+            self.value = ValueNet(sc.num_beams, sc.frames, seed=seeds["value"])
+            self.normalizer = ObsNormalizer(sc.num_beams, sc.frames)
+            self.init_meta = None
+        self.action_rng = np.random.default_rng(seeds["actions"])
+        self.minibatch_rng = np.random.default_rng(seeds["minibatch"])
+        self.collector = RolloutCollector(self.sim, self.policy, self.normalizer, self.action_rng)
+        self.learner = PPOLearner(self.policy, self.value, cfg, stage=self.stage)
+        self.iteration = 0
+        self.robot_steps = 0
+        self.wall_time_s = 0.0
+        self.history: List[dict] = []
+        self.resumed_exactly: Optional[bool] = None
+        if saved is not None:
+            self._restore(saved)
+        names = list(dict.fromkeys(self.sim.group_names))
+        self.scenario_names = names
+        self._csv_fields = None
+        self._tb = None
+        self._tb_enabled = bool(tensorboard)
+        self._git = git_commit()
+
+    # ------------------------------------------------------------------ checkpoint
+    @staticmethod
+    def saved_config(out_dir) -> Optional[PPOConfig]:
+        """The config of the run checkpointed in ``out_dir``, or None if there is none.
+
+        A resumed run should start from it (then apply deliberate overrides): the Trainer uses
+        the config it is given."""
+        path = Path(out_dir) / ckpt.CHECKPOINT_FILE
+        if not path.is_file():
+            return None
+        meta = ckpt.json.loads(ckpt.load_checkpoint(path)["meta_json"])
+        return PPOConfig.from_dict(meta["config"])
+
+    def checkpoint_payload(self) -> dict:
+        sim_state = ckpt.sim_state(self.sim)
+        meta = {
+            "stage": self.stage,
+            "iteration": self.iteration,
+            "robot_steps": self.robot_steps,
+            "wall_time_s": self.wall_time_s,
+            "config": self.cfg.to_dict(),
+            "action_rng": ckpt.rng_state(self.action_rng),
+            "minibatch_rng": ckpt.rng_state(self.minibatch_rng),
+            "sim_rng": ckpt.rng_state(self.sim.rng),
+            "sim_exact": sim_state is not None,
+            "init_model": self.init_model,
+            "group_names": list(self.sim.group_names),
+        }
+        return {
+            "meta_json": ckpt.json.dumps(meta),
+            "policy": self.policy.state_dict(),
+            "value": self.value.state_dict(),
+            "learner": self.learner.state_dict(),
+            "normalizer": ckpt.array_dict_to_tensors(self.normalizer.state_dict()),
+            "collector": ckpt.encode(self.collector.state_dict(), "collector"),
+            "sim": sim_state,
+            "torch_rng": torch.get_rng_state(),
+        }
+
+    def save_checkpoint(self) -> None:
+        ckpt.save_checkpoint(self.ckpt_path, self.checkpoint_payload())
+
+    def _restore(self, saved: dict) -> None:
+        meta = ckpt.json.loads(saved["meta_json"])
+        self.policy.load_state_dict(saved["policy"])
+        self.value.load_state_dict(saved["value"])
+        self.learner.load_state_dict(saved["learner"])
+        self.normalizer.load_state_dict(ckpt.tensor_dict_to_arrays(saved["normalizer"]))
+        ckpt.set_rng_state(self.action_rng, meta["action_rng"])
+        ckpt.set_rng_state(self.minibatch_rng, meta["minibatch_rng"])
+        torch.set_rng_state(saved["torch_rng"])
+        self.iteration = int(meta["iteration"])
+        self.robot_steps = int(meta["robot_steps"])
+        self.wall_time_s = float(meta["wall_time_s"])
+        self.init_model = meta.get("init_model")
+        if saved.get("sim") is not None:
+            ckpt.restore_sim_state(self.sim, saved["sim"])
+            self.collector.load_state_dict(ckpt.decode(saved["collector"]))
+            self.resumed_exactly = True
+        else:  # no simulator snapshot: new episodes drawn from the restored simulator rng
+            ckpt.set_rng_state(self.sim.rng, meta["sim_rng"])
+            self.collector.restart_episodes()
+            self.resumed_exactly = False
+
+    # ------------------------------------------------------------------ model
+    def model_meta(self) -> dict:
+        sc = self.sim_config
+        return {
+            "config": self.cfg.to_dict(),
+            "stage": self.stage,
+            "update_mode": self.cfg.mode,
+            "iterations": self.iteration,
+            "robot_steps": self.robot_steps,
+            "wall_time_s": round(self.wall_time_s, 3),
+            "git_commit": self._git,
+            "machine": machine(),
+            "scenarios": list(self.sim.group_names),
+            "num_robots": int(self.sim.num_robots),
+            "init_model": self.init_model,
+            "sim_config": sc.to_dict() if hasattr(sc, "to_dict") else None,
+            "laser": {"beams": int(sc.num_beams), "fov_rad": float(sc.fov),
+                      "range_max": float(sc.range_max), "offset": float(sc.laser_offset),
+                      "angle_min": -0.5 * float(sc.fov),
+                      "angle_increment": float(sc.fov) / max(int(sc.num_beams) - 1, 1)},
+        }
+
+    def save_model(self, directory=None) -> Path:
+        from drl_maca.rl.model_io import save_model
+
+        d = Path(directory) if directory is not None else self.out / MODEL_SUBDIR
+        meta = self.model_meta()
+        save_model(d, self.policy, self.value, self.normalizer, meta, laser=meta["laser"])
+        return d
+
+    # ------------------------------------------------------------------ logging
+    def _open_logs(self) -> None:
+        path = self.out / PROGRESS_CSV
+        if path.is_file():  # keep rows up to the checkpointed iteration (resume / kill -9)
+            with open(path, newline="", encoding="utf-8") as f:
+                rows = [r for r in csv.DictReader(f) if r.get("iteration", "").isdigit()
+                        and int(r["iteration"]) <= self.iteration]
+            if rows:
+                fields = list(rows[0].keys())
+                with open(path, "w", newline="", encoding="utf-8") as f:
+                    w = csv.DictWriter(f, fieldnames=fields)
+                    w.writeheader()
+                    w.writerows(rows)
+                self._csv_fields = fields
+            else:
+                path.unlink()
+        if self._tb_enabled and self._tb is None:
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+            except ImportError as exc:  # tensorboard missing: CSV only
+                self._say(f"tensorboard unavailable ({exc}); logging to {PROGRESS_CSV} only")
+                self._tb_enabled = False
+            else:
+                self._tb = SummaryWriter(str(self.out / TB_SUBDIR), purge_step=self.iteration + 1)
+
+    def _write_logs(self, row: dict) -> None:
+        path = self.out / PROGRESS_CSV
+        if self._csv_fields is None:
+            self._csv_fields = list(row.keys())
+            with open(path, "w", newline="", encoding="utf-8") as f:
+                csv.DictWriter(f, fieldnames=self._csv_fields).writeheader()
+        with open(path, "a", newline="", encoding="utf-8") as f:
+            csv.DictWriter(f, fieldnames=self._csv_fields, extrasaction="ignore").writerow(row)
+            f.flush()
+        if self._tb is not None:
+            it = row["iteration"]
+            for k, v in row.items():
+                if k in ("iteration",) or not isinstance(v, (int, float)) or \
+                        (isinstance(v, float) and math.isnan(v)):
+                    continue
+                self._tb.add_scalar(k, v, it)
+            if not math.isnan(row["mean_episode_reward"]):
+                # Paper Fig. 8: average reward against wall time (x axis = seconds).
+                self._tb.add_scalar("reward_vs_wall_time_s/mean_episode_reward",
+                                    row["mean_episode_reward"], int(round(row["wall_time_s"])))
+            self._tb.flush()
+
+    def _say(self, text: str) -> None:
+        if self.stream is not None:
+            print(text, file=self.stream, flush=True)
+
+    def progress_line(self, row: dict) -> str:
+        return (f"it {row['iteration']:4d} | {row['robot_steps_per_s']:6.0f} steps/s "
+                f"| R {_fmt(row['mean_episode_reward'], '7.2f')} "
+                f"| succ {_fmt(row['success'], '.2f')} coll {_fmt(row['collision'], '.2f')} "
+                f"tout {_fmt(row['timeout'], '.2f')} ({row['episodes']} ep) "
+                f"| KL {row['kl']:.2e} beta {row['beta']:.3g} ep {int(row['policy_epochs'])} "
+                f"| EV {_fmt(row['explained_variance'], '.2f')} | {row['wall_time_s']:7.1f} s")
+
+    # ------------------------------------------------------------------ training
+    def iterate(self) -> dict:
+        """Run one iteration (collect, update, checkpoint, log); returns its log row."""
+        t0 = time.perf_counter()
+        ro = self.collector.collect(self.cfg.t_max)
+        batch = self.collector.make_batch(ro, self.value, self.cfg)
+        t1 = time.perf_counter()
+        stats = self.learner.update(batch, self.minibatch_rng)
+        t2 = time.perf_counter()
+        self.iteration += 1
+        self.robot_steps += ro.num_samples
+        row = self._row(ro, stats, collect_s=ro.collect_s, batch_s=t1 - t0 - ro.collect_s,
+                        update_s=t2 - t1, elapsed=t2 - t0)
+        self.wall_time_s = row["wall_time_s"]
+        self.save_checkpoint()
+        self.history.append(row)
+        self._write_logs(row)
+        self._say(self.progress_line(row))
+        return row
+
+    def _row(self, ro, stats: Dict[str, float], collect_s, batch_s, update_s, elapsed) -> dict:
+        es = ro.stats
+        rates = es.rates()
+        row = {
+            "iteration": self.iteration,
+            "wall_time_s": round(self.wall_time_s + elapsed, 3),
+            "robot_steps": self.robot_steps,
+            "samples": ro.num_samples,
+            "robot_steps_per_s": ro.num_samples / max(elapsed, 1e-9),
+            "rollout_steps_per_s": ro.num_samples / max(collect_s, 1e-9),
+            "collect_s": collect_s,
+            "batch_s": batch_s,
+            "update_s": update_s,
+            "episodes": es.episodes,
+            "mean_episode_reward": es.mean_return(),
+            "mean_step_reward": float(ro.rewards[ro.valid].mean()) if ro.num_samples else float("nan"),
+            "mean_episode_length": float(np.mean(es.lengths)) if es.lengths else float("nan"),
+            "success": rates["success"],
+            "collision": rates["collision"],
+            "timeout": rates["timeout"],
+        }
+        for k in ("policy_loss", "value_loss", "kl", "beta", "entropy", "std_v", "std_w",
+                  "explained_variance", "policy_epochs", "value_epochs", "clip_fraction",
+                  "early_stop"):
+            row[k] = float(stats[k])
+        names = list(self.sim.group_names)
+        for name in dict.fromkeys(names):
+            gs = [g for g, n in enumerate(names) if n == name]
+            c = es.counts[gs].sum(axis=0)
+            n = float(c.sum())
+            rets = [r for g in gs for r in es.group_returns[g]]
+            row[f"{name}/episodes"] = int(n)
+            row[f"{name}/success"] = c[0] / n if n else float("nan")
+            row[f"{name}/collision"] = (c[1] + c[2]) / n if n else float("nan")
+            row[f"{name}/timeout"] = c[3] / n if n else float("nan")
+            row[f"{name}/mean_episode_reward"] = float(np.mean(rets)) if rets else float("nan")
+        return row
+
+    def train(self, iterations: int, on_iteration: Optional[Callable[[dict], None]] = None) -> List[dict]:
+        """Iterate until ``iterations`` in total (counting resumed ones); save the model."""
+        self._open_logs()
+        if self.iteration == 0 or self.resumed_exactly is not None:
+            how = ("" if self.resumed_exactly is None else
+                   f" (resumed at iteration {self.iteration}"
+                   + ("" if self.resumed_exactly else ", new episodes: no simulator snapshot")
+                   + ")")
+            self._say(f"drl-maca train: stage {self.stage}, {self.sim.num_robots} robots in "
+                      f"{len(self.sim.group_names)} groups ({', '.join(self.scenario_names)}), "
+                      f"mode {self.cfg.mode}, t_max {self.cfg.t_max}, lr_theta "
+                      f"{self.cfg.policy_lr(self.stage):g}, {self.cfg.threads} threads, "
+                      f"out {self.out}{how}")
+        try:
+            while self.iteration < iterations:
+                row = self.iterate()
+                if on_iteration is not None:
+                    on_iteration(row)
+                if self.iteration % self.cfg.checkpoint_every == 0:
+                    self.save_model()
+        except KeyboardInterrupt:
+            self.save_model()
+            self._say(f"interrupted: model of iteration {self.iteration} saved to "
+                      f"{self.out / MODEL_SUBDIR}; continue with --resume")
+            raise
+        finally:
+            if self._tb is not None:
+                self._tb.close()
+                self._tb = None
+        self.save_model()
+        return self.history
