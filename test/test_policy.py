@@ -138,8 +138,9 @@ def test_stochastic_actions_are_seeded_clipped_and_centred_on_the_mean(model_dir
     # the spread is that of N(mean, exp(log_std)) clipped to the bounds (log_std -1, -0.5)
     ref = np.random.default_rng(0).standard_normal((200000, 1, 2)) * np.exp([-1.0, -0.5]) + det
     ref = np.clip(ref, [0.0, -0.9], [0.8, 0.9])
-    np.testing.assert_allclose(many.std(axis=0), ref.std(axis=0), atol=0.03)
-    np.testing.assert_allclose(many.mean(axis=0), ref.mean(axis=0), atol=0.03)
+    # tolerances: 4 standard errors with 1500 samples and std <= 0.61 (mean 0.063, std 0.045)
+    np.testing.assert_allclose(many.std(axis=0), ref.std(axis=0), atol=0.045)
+    np.testing.assert_allclose(many.mean(axis=0), ref.mean(axis=0), atol=0.063)
 
 
 def test_missing_model_is_a_clear_error(tmp_path):
