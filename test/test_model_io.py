@@ -99,7 +99,12 @@ def test_model_json_contents(saved):
     assert info["action_bounds"] == {"v": [0.0, 1.0], "w": [-1.0, 1.0]}
     laser = info["laser"]
     assert laser["beams"] == 512 and laser["range_max"] == 4.0
-    assert laser["fov_rad"] == pytest.approx(np.pi) and "offset" in laser
+    from drl_maca.sim import SimConfig
+
+    cfg = SimConfig()  # default laser description = the simulator's
+    assert laser["fov_rad"] == pytest.approx(cfg.fov) and laser["offset"] == cfg.laser_offset
+    assert laser["angle_min"] == pytest.approx(-cfg.fov / 2)
+    assert laser["angle_increment"] == pytest.approx(cfg.fov / 511)
     assert info["normalizer"]["clip"] == 10.0
     assert info["normalizer"]["granularity"].startswith("scan:per_beam_shared_by_frames")
     raw = (d / WEIGHTS_FILE).read_bytes()
@@ -132,6 +137,17 @@ def test_save_overwrites_and_model_exists(tmp_path, saved):
     assert m.meta == {"iterations": 9}
     assert torch.equal(m.policy.fc1.weight, policy.fc1.weight)
     assert sorted(os.listdir(d)) == [JSON_FILE, WEIGHTS_FILE]
+
+
+def test_saved_files_follow_the_umask(tmp_path):
+    policy, value, norm = _parts()
+    old = os.umask(0o022)
+    try:
+        save_model(tmp_path, policy, value, norm, {})
+    finally:
+        os.umask(old)
+    for name in (JSON_FILE, WEIGHTS_FILE):  # readable by e.g. a ROS node of another user
+        assert (tmp_path / name).stat().st_mode & 0o777 == 0o644, name
 
 
 def test_save_rejects_bad_inputs(tmp_path):

@@ -49,7 +49,7 @@ def _reference(model_dir, scans, goal, vel):
     return torch.maximum(torch.minimum(mean, hi), lo).numpy()
 
 
-@pytest.mark.parametrize("backend,atol", [("torch", 1e-6), ("torchscript", 1e-5),
+@pytest.mark.parametrize("backend,atol", [("torch", 1e-5), ("torchscript", 1e-5),
                                           ("onnx", 1e-5)])
 def test_deterministic_act_equals_clipped_mean_of_normalised_inputs(model_dir, backend, atol):
     rng = np.random.default_rng(1)
@@ -141,6 +141,20 @@ def test_stochastic_actions_are_seeded_clipped_and_centred_on_the_mean(model_dir
     # tolerances: 4 standard errors with 1500 samples and std <= 0.61 (mean 0.063, std 0.045)
     np.testing.assert_allclose(many.std(axis=0), ref.std(axis=0), atol=0.045)
     np.testing.assert_allclose(many.mean(axis=0), ref.mean(axis=0), atol=0.063)
+
+
+def test_auto_falls_back_to_torch_without_onnxruntime(model_dir, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "onnxruntime", None)  # "import onnxruntime" now fails
+    with pytest.warns(RuntimeWarning, match="ONNX Runtime unavailable"):
+        pol = LearnedPolicy(model_dir, backend="auto")
+    assert pol.backend == "torch" and "onnxruntime" in pol.fallback_reason
+    with pytest.raises(RuntimeError, match="ONNX Runtime backend unavailable"):
+        LearnedPolicy(model_dir, backend="onnx")
+    scans, goal, vel = _obs(np.random.default_rng(6), 3)
+    np.testing.assert_allclose(pol.act(scans, goal, vel), _reference(model_dir, scans, goal, vel),
+                               atol=1e-6)
 
 
 def test_missing_model_is_a_clear_error(tmp_path):

@@ -2,9 +2,8 @@
 
 Times :meth:`drl_maca.rl.policy.LearnedPolicy.act` end to end (input checks, normalisation,
 network, clipping) for one batch of ``--robots`` observations, for each backend: torch eager,
-TorchScript (traced + frozen) and ONNX Runtime. The backends are run round-robin (one call of
-each per repeat) so that load from other processes on a shared machine affects all of them
-alike. Weights do not change the speed: without ``--model`` a randomly initialised network
+TorchScript (traced + frozen) and ONNX Runtime. The backends are run round-robin in blocks of
+50 calls so that load from other processes on a shared machine affects all of them alike. Weights do not change the speed: without ``--model`` a randomly initialised network
 with a non-trivial normaliser is used.
 
 The paper reports 3 ms on an i7-7700 CPU for ten robots.
@@ -19,6 +18,9 @@ from typing import Optional
 
 ALL = ("torch", "torchscript", "onnx")
 PAPER_CPU_MS_10_ROBOTS = 3.0
+#: Timed calls per backend and block, and untimed calls at the start of each block.
+BLOCK = 50
+BLOCK_WARMUP = 5
 
 
 def _machine() -> dict:
@@ -41,6 +43,15 @@ def _machine() -> dict:
             pass
         return {"cpu_model": model or platform.processor(), "cpu_count": os.cpu_count(),
                 "python": platform.python_version()}
+
+
+def _loadavg() -> Optional[float]:
+    try:
+        import os
+
+        return float(os.getloadavg()[0])
+    except (AttributeError, OSError):
+        return None
 
 
 def _percentile(sorted_ms: list, q: float) -> float:
@@ -94,6 +105,7 @@ def main(argv: Optional[list] = None) -> int:
             return LearnedPolicy(args.model, deterministic=not args.stochastic,
                                  backend=backend, threads=args.threads)
 
+    load_before = _loadavg()
     names = ALL if args.backend == "all" else (args.backend,)
     policies, init_s = {}, {}
     for name in names:
@@ -113,16 +125,24 @@ def main(argv: Optional[list] = None) -> int:
     goal = np.stack([rng.uniform(0, 10, n), rng.uniform(-np.pi, np.pi, n)], 1).astype(np.float32)
     vel = np.stack([rng.uniform(0, 1, n), rng.uniform(-1, 1, n)], 1).astype(np.float32)
 
-    for _ in range(args.warmup):
-        for pol in policies.values():
+    for pol in policies.values():
+        for _ in range(args.warmup):
             pol.act(scans, goal, vel)
+    # Blocks of BLOCK calls per backend, round-robin: load changes hit every backend alike,
+    # and one backend's idle worker threads (ONNX Runtime spins) do not slow the next one.
     times = {name: [] for name in policies}
     clock = time.perf_counter
-    for _ in range(args.repeats):
+    done = 0
+    while done < args.repeats:
+        k = min(BLOCK, args.repeats - done)
         for name, pol in policies.items():
-            t0 = clock()
-            pol.act(scans, goal, vel)
-            times[name].append((clock() - t0) * 1e3)
+            for _ in range(BLOCK_WARMUP):
+                pol.act(scans, goal, vel)
+            for _ in range(k):
+                t0 = clock()
+                pol.act(scans, goal, vel)
+                times[name].append((clock() - t0) * 1e3)
+        done += k
 
     ref = None
     if "torch" in policies and not args.stochastic:
@@ -169,17 +189,23 @@ def main(argv: Optional[list] = None) -> int:
         "model": args.model or "random-init",
         "onnxruntime": ort_version,
         "paper_cpu_ms_10_robots": PAPER_CPU_MS_10_ROBOTS,
+        "load_avg_1min": {"before": load_before, "after": _loadavg()},
         "machine": _machine(),
     }
     if args.json:
         print(json.dumps(report))
         return 0
     print(f"policy inference, {n} robots, {args.repeats} repeats, threads={args.threads}")
-    print(f"{'backend':<12} {'median ms':>10} {'p90 ms':>8} {'p99 ms':>8} {'vs eager':>9}")
+    print(f"{'backend':<12} {'median ms':>10} {'p90 ms':>8} {'p99 ms':>8} {'min ms':>8} "
+          f"{'vs eager':>9}")
     for name, r in results.items():
         sp = r.get("speedup_vs_torch_eager")
         print(f"{name:<12} {r['median_ms']:>10.3f} {r['p90_ms']:>8.3f} {r['p99_ms']:>8.3f} "
-              f"{(f'{sp:.2f}x' if sp else '-'):>9}")
+              f"{r['min_ms']:>8.3f} {(f'{sp:.2f}x' if sp else '-'):>9}")
+    lb, la = report["load_avg_1min"]["before"], report["load_avg_1min"]["after"]
+    if lb is not None:
+        print(f"1-min load average {lb:.2f} -> {la:.2f} on {report['machine'].get('cpu_count')} "
+              "CPUs (timings are only comparable on an otherwise idle machine)")
     print(f"auto backend: {report['backend']} ({report['median_ms']:.3f} ms median); "
           f"paper: {PAPER_CPU_MS_10_ROBOTS} ms on an i7-7700 CPU for 10 robots")
     return 0

@@ -14,8 +14,9 @@ Per robot and control step:
    ε adapts with the free space around the robot (collvoid's rule, on the surface gap ``d`` to
    the nearest robot or obstacle): ``ε = ε_min + (ε_max - ε_min) min(1, (d / 2R)²)``, low-pass
    filtered ``ε_t = ε_{t-1} / 3 + 2 ε / 3``.
-2. **Radius inflation.** Every robot's ORCA radius is ``R + ε + margin`` (its bounding radius,
-   its tracking error, and a small safety margin for the 0.1 s time discretisation).
+2. **Radius inflation.** Every driving robot's ORCA radius is ``R + ε + margin`` (its bounding
+   radius, its tracking error, and a small safety margin for the 0.1 s time discretisation);
+   robots that track nothing (non-cooperative, or ended and standing still) get ``R + margin``.
 3. **Allowed holonomic velocities.** For ``|θ| ≤ T ω_max``: ``V_max(θ) = min(ε / (T |sin(θ/2)|),
    v_max)``; otherwise (turning rate saturated) ``V_max(θ) = min(ε ω_max / |θ|, v_max)``.
    The region is approximated by the convex polygon through ``V_max(θ)`` at ``edges + 1`` angles
@@ -337,8 +338,10 @@ def scenario_obstacles(scenario, circle_sides: int = 16) -> List[np.ndarray]:
 class NHORCAParams:
     """Settings of NH-ORCA (defaults: collvoid's turtlebot parameters, adapted to our robot)."""
 
-    time_horizon: float = 10.0
-    """ORCA time horizon for other robots [s] (collvoid: 10)."""
+    time_horizon: float = 1.0
+    """ORCA time horizon for other robots [s]. collvoid uses 10 s for 0.5 m/s robots; for our
+    1 m/s robots 10 s makes every circle crawl to a symmetric stand-still (measured: 0/4 robots
+    arrive on the 4-robot circle), 1 s with the rotation below succeeded on every circle size."""
     time_horizon_obst: float = 10.0
     """ORCA time horizon for static obstacles [s] (collvoid: 10)."""
     neighbor_dist: float = 15.0
@@ -353,11 +356,18 @@ class NHORCAParams:
     """Largest allowed tracking error ε [m] (collvoid max_error_holo)."""
     radius_margin: float = 0.01
     """Extra radius [m] added to every robot for the discrete time step."""
-    pref_time: float = 1.0
+    pref_time: float = 0.5
     """Preferred velocity = (goal - p) / pref_time, capped at v_max [s] (collvoid: goal vector
-    capped at v_max, i.e. 1 s)."""
-    pref_rotation: float = 0.0
-    """Symmetry breaking: every preferred velocity rotated clockwise by this angle [rad]."""
+    capped at v_max, i.e. 1 s, which costs ~1.4 s of slow final approach)."""
+    pref_rotation: float = 0.2
+    """Symmetry breaking: every preferred velocity rotated clockwise by this angle [rad]
+    ("keep right"; 0.1 rad left 12-robot circles deadlocked, 0.2 rad resolved all sizes)."""
+    rotation_range: float = math.inf
+    """The rotation fades in linearly as the surface gap to the nearest other robot drops from
+    ``rotation_range`` to 0 [m] (``inf``: always fully rotated)."""
+    rotation_goal_fade: float = 1.0
+    """The rotation fades out linearly over the last ``rotation_goal_fade`` metres to the goal
+    (so that robots do not spiral around their goals; 0: no fade)."""
     pref_noise: float = 0.0
     """Symmetry breaking: seeded random perturbation of the preferred velocity [m/s] (uniform
     direction, magnitude uniform in [0, pref_noise])."""
@@ -376,6 +386,10 @@ class NHORCAParams:
                 f"NHORCAParams: need 0 <= min_error <= max_error, got {self.min_error}, {self.max_error}")
         if self.radius_margin < 0 or self.pref_noise < 0:
             raise ValueError("NHORCAParams: radius_margin and pref_noise must be >= 0")
+        if not self.rotation_goal_fade >= 0:
+            raise ValueError(f"NHORCAParams.rotation_goal_fade: must be >= 0 m, got {self.rotation_goal_fade!r}")
+        if not self.rotation_range > 0:
+            raise ValueError(f"NHORCAParams.rotation_range: must be > 0 m (inf = always), got {self.rotation_range!r}")
         if not (isinstance(self.max_neighbors, int) and self.max_neighbors >= 1):
             raise ValueError(f"NHORCAParams.max_neighbors: must be an int >= 1, got {self.max_neighbors!r}")
         if not (isinstance(self.constraint_edges, int) and self.constraint_edges >= 2):
@@ -434,15 +448,22 @@ class ORCAGroup:
         return arr, nl - na, nbr
 
 
-def preferred_velocity(pos, goal, params: NHORCAParams, v_max: float, rng=None):
-    """(goal - pos) / pref_time capped at v_max, rotated and perturbed for symmetry breaking."""
+def preferred_velocity(pos, goal, params: NHORCAParams, v_max: float, rng=None, robot_gap=None):
+    """(goal - pos) / pref_time capped at v_max, rotated and perturbed for symmetry breaking.
+
+    ``robot_gap`` (n,): surface gap to the nearest other robot [m] for the rotation fade-in."""
     d = np.asarray(goal, dtype=np.float64) - np.asarray(pos, dtype=np.float64)
     pref = d / params.pref_time
     n = np.hypot(pref[:, 0], pref[:, 1])
     scale = np.where(n > v_max, v_max / np.maximum(n, 1e-12), 1.0)
     pref = pref * scale[:, None]
     if params.pref_rotation != 0.0:
-        c, s = math.cos(-params.pref_rotation), math.sin(-params.pref_rotation)
+        ang = np.full(len(pref), -params.pref_rotation)
+        if math.isfinite(params.rotation_range) and robot_gap is not None:
+            ang = ang * np.clip(1.0 - np.asarray(robot_gap) / params.rotation_range, 0.0, 1.0)
+        if params.rotation_goal_fade > 0:
+            ang = ang * np.clip(np.hypot(d[:, 0], d[:, 1]) / params.rotation_goal_fade, 0.0, 1.0)
+        c, s = np.cos(ang), np.sin(ang)
         pref = np.stack([c * pref[:, 0] - s * pref[:, 1], s * pref[:, 0] + c * pref[:, 1]], axis=1)
     if params.pref_noise > 0.0 and rng is not None:
         a = rng.uniform(0.0, 2.0 * math.pi, len(pref))
@@ -497,7 +518,8 @@ def nh_orca_step(group: ORCAGroup, params: NHORCAParams, state: NHORCAState, pos
     Returns actions (n, 2) (zeros for robots not controlled) and the holonomic velocities (n,2).
     """
     n = len(pos)
-    pref = preferred_velocity(pos, goal, params, v_max, rng)
+    robot_gaps = surface_gaps(pos, radius, np.zeros((0, 4)))
+    pref = preferred_velocity(pos, goal, params, v_max, rng, robot_gaps)
     gaps = surface_gaps(pos, radius, obstacle_segments)
     if params.holonomic:
         eps = np.zeros(n)
@@ -508,7 +530,9 @@ def nh_orca_step(group: ORCAGroup, params: NHORCAParams, state: NHORCAState, pos
         eps = state.eps / 3.0 + 2.0 * target / 3.0
         state.eps = np.where(controlled, eps, state.eps)
         eps = state.eps
-    r_eff = np.asarray(radius, dtype=np.float64) + eps + params.radius_margin
+    # Only robots that track a holonomic velocity have a tracking error; static and
+    # non-cooperative robots keep their own radius (+ margin).
+    r_eff = np.asarray(radius, dtype=np.float64) + np.where(controlled, eps, 0.0) + params.radius_margin
     pref_for_rvo = np.where(cooperative[:, None], pref, 0.0)
     rvo_vel = group.step(pos, vel, r_eff, pref_for_rvo)
     vel32 = vel.astype(np.float32).astype(np.float64)

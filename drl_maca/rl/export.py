@@ -5,9 +5,11 @@ exporter dependency). Inputs are the *raw* observations, the saved normaliser is
 
     inputs : scans float32 [N, frames, beams] (m), goal float32 [N, 2], vel float32 [N, 2]
     s = Clip((scans - scan_mean) / scan_std, -clip, clip)      (same for goal, vel)
-    Conv(k5,s2) Relu Conv(k3,s2) Relu Flatten Gemm(256) Relu Concat(goal, vel) Gemm(128) Relu
-    Gemm(2) -> [Sigmoid * v_max, Tanh * w_max] -> Min(hi) / Max(lo)
-    output : action float32 [N, 2]  (the clipped action mean)
+    Unsqueeze Conv(1x5,s2) Relu Conv(1x3,s2) Relu Flatten Gemm(256) Relu Concat(goal, vel) Gemm(128) Relu
+    Gemm(2) -> Tanh -> * [v_max/2, w_max] + [v_max/2, 0]
+        (= [sigmoid * v_max, tanh * w_max] with the first head row halved; always inside
+        [0, v_max] x [-w_max, w_max], so it is the clipped action mean)
+    output : action float32 [N, 2]
 
 Non-finite input rows are *not* handled inside the graph (a NaN row gives a NaN action);
 :class:`drl_maca.rl.policy.LearnedPolicy` handles them before and after running it. The export
@@ -42,50 +44,53 @@ def build_onnx(policy, normalizer):
     sd = {k: v.detach().cpu().numpy().astype(np.float32) for k, v in policy.state_dict().items()}
     p = normalizer.transform_params()
     f32 = np.float32
+    # sigmoid(x) = (1 + tanh(x / 2)) / 2, so one Tanh gives both means:
+    # mean = tanh(head(h) * [1/2, 1]) * [v_max/2, w_max] + [v_max/2, 0]. The first head row is
+    # halved (exact in binary), and c * t + c with |t| <= 1 stays inside [0, 2c] in float32,
+    # so the mean is inside the action bounds without a separate clip.
+    head_w, head_b = sd["head.weight"].copy(), sd["head.bias"].copy()
+    head_w[0] *= 0.5
+    head_b[0] *= 0.5
     inits = {
         "scan_mean": p["scan"][0], "scan_std": p["scan"][1],
-        "goal_mean": p["goal"][0], "goal_std": p["goal"][1],
-        "vel_mean": p["vel"][0], "vel_std": p["vel"][1],
+        "gv_mean": np.concatenate([p["goal"][0], p["vel"][0]]),
+        "gv_std": np.concatenate([p["goal"][1], p["vel"][1]]),
         "clip_lo": np.array(-normalizer.clip, f32), "clip_hi": np.array(normalizer.clip, f32),
-        "conv1_w": sd["conv1.weight"], "conv1_b": sd["conv1.bias"],
-        "conv2_w": sd["conv2.weight"], "conv2_b": sd["conv2.bias"],
+        "axis_2": np.array([2], np.int64),
+        "conv1_w": sd["conv1.weight"][:, :, None, :], "conv1_b": sd["conv1.bias"],
+        "conv2_w": sd["conv2.weight"][:, :, None, :], "conv2_b": sd["conv2.bias"],
         "fc1_w": sd["fc1.weight"], "fc1_b": sd["fc1.bias"],
         "fc2_w": sd["fc2.weight"], "fc2_b": sd["fc2.bias"],
-        "head_w": sd["head.weight"], "head_b": sd["head.bias"],
-        "v_max": np.array([policy.v_max], f32), "w_max": np.array([policy.w_max], f32),
-        "act_lo": np.array([0.0, -policy.w_max], f32),
-        "act_hi": np.array([policy.v_max, policy.w_max], f32),
-        "sl_0": np.array([0], np.int64), "sl_1": np.array([1], np.int64),
-        "sl_2": np.array([2], np.int64),
+        "head_w": head_w, "head_b": head_b,
+        "mean_scale": np.array([0.5 * policy.v_max, policy.w_max], f32),
+        "mean_offset": np.array([0.5 * policy.v_max, 0.0], f32),
     }
     n = helper.make_node
-    nodes = []
-    for g in ("scan", "goal", "vel"):
-        src = "scans" if g == "scan" else g
-        nodes += [n("Sub", [src, f"{g}_mean"], [f"{g}_c"]),
-                  n("Div", [f"{g}_c", f"{g}_std"], [f"{g}_z"]),
-                  n("Clip", [f"{g}_z", "clip_lo", "clip_hi"], [f"{g}_n"])]
-    nodes += [
-        n("Conv", ["scan_n", "conv1_w", "conv1_b"], ["c1"], kernel_shape=[5], strides=[2]),
+    nodes = [
+        n("Sub", ["scans", "scan_mean"], ["scan_c"]),
+        n("Div", ["scan_c", "scan_std"], ["scan_z"]),
+        n("Clip", ["scan_z", "clip_lo", "clip_hi"], ["scan_n"]),
+        n("Concat", ["goal", "vel"], ["gv"], axis=1),
+        n("Sub", ["gv", "gv_mean"], ["gv_c"]),
+        n("Div", ["gv_c", "gv_std"], ["gv_z"]),
+        n("Clip", ["gv_z", "clip_lo", "clip_hi"], ["gv_n"]),
+        # 1-D convolutions as (1 x k) 2-D ones: ONNX Runtime runs 2-D convolutions in its
+        # blocked NCHWc layout, ~2-3x faster here than its 1-D path.
+        n("Unsqueeze", ["scan_n", "axis_2"], ["scan_4d"]),
+        n("Conv", ["scan_4d", "conv1_w", "conv1_b"], ["c1"], kernel_shape=[1, 5], strides=[1, 2]),
         n("Relu", ["c1"], ["r1"]),
-        n("Conv", ["r1", "conv2_w", "conv2_b"], ["c2"], kernel_shape=[3], strides=[2]),
+        n("Conv", ["r1", "conv2_w", "conv2_b"], ["c2"], kernel_shape=[1, 3], strides=[1, 2]),
         n("Relu", ["c2"], ["r2"]),
         n("Flatten", ["r2"], ["flat"], axis=1),
         n("Gemm", ["flat", "fc1_w", "fc1_b"], ["h1"], transB=1),
         n("Relu", ["h1"], ["r3"]),
-        n("Concat", ["r3", "goal_n", "vel_n"], ["cat"], axis=1),
+        n("Concat", ["r3", "gv_n"], ["cat"], axis=1),
         n("Gemm", ["cat", "fc2_w", "fc2_b"], ["h2"], transB=1),
         n("Relu", ["h2"], ["r4"]),
         n("Gemm", ["r4", "head_w", "head_b"], ["out"], transB=1),
-        n("Slice", ["out", "sl_0", "sl_1", "sl_1"], ["out_v"]),
-        n("Slice", ["out", "sl_1", "sl_2", "sl_1"], ["out_w"]),
-        n("Sigmoid", ["out_v"], ["sig_v"]),
-        n("Mul", ["sig_v", "v_max"], ["mean_v"]),
-        n("Tanh", ["out_w"], ["tanh_w"]),
-        n("Mul", ["tanh_w", "w_max"], ["mean_w"]),
-        n("Concat", ["mean_v", "mean_w"], ["mean"], axis=1),
-        n("Min", ["mean", "act_hi"], ["mean_hi"]),
-        n("Max", ["mean_hi", "act_lo"], ["action"]),
+        n("Tanh", ["out"], ["t"]),
+        n("Mul", ["t", "mean_scale"], ["ts"]),
+        n("Add", ["ts", "mean_offset"], ["action"]),
     ]
     inputs = [
         helper.make_tensor_value_info("scans", TensorProto.FLOAT,
@@ -106,8 +111,17 @@ def build_onnx(policy, normalizer):
     return model
 
 
-def make_session(model_bytes: bytes, threads: Optional[int] = None):
-    """ONNX Runtime CPU session tuned for small batches (see drl-maca bench policy)."""
+def make_session(model_bytes: bytes, threads: Optional[int] = None,
+                 allow_spinning: bool = False):
+    """ONNX Runtime CPU session tuned for small batches (see ``drl-maca bench policy``).
+
+    * all graph optimisations (the NCHWc layout of the convolutions needs ``ORT_ENABLE_ALL``);
+    * sequential execution, one inter-op thread (the graph is a chain);
+    * ``threads`` intra-op threads (None: ONNX Runtime's default, one per physical core);
+    * worker threads do not spin between calls by default: on the shared 2-core machine,
+      spinning bought nothing at the median but its p90 was 4-6 ms instead of ~0.6 ms (spinning
+      workers compete with the simulator and other processes for the cores).
+    """
     import onnxruntime as ort
 
     so = ort.SessionOptions()
@@ -116,6 +130,8 @@ def make_session(model_bytes: bytes, threads: Optional[int] = None):
     so.inter_op_num_threads = 1
     if threads is not None:
         so.intra_op_num_threads = int(threads)
+    so.add_session_config_entry("session.intra_op.allow_spinning",
+                                "1" if allow_spinning else "0")
     so.log_severity_level = 3
     return ort.InferenceSession(model_bytes, sess_options=so, providers=["CPUExecutionProvider"])
 
@@ -138,16 +154,12 @@ def verification_inputs(policy, normalizer, n: int = 16, seed: int = 0):
 
 def verify_session(session, policy, normalizer, n: int = 16, seed: int = 0) -> float:
     """Max |onnx - torch| of the action over :func:`verification_inputs`."""
-    import torch
+    from .policy import reference_actions
 
-    from .policy import DeterministicActor
-
-    actor = DeterministicActor(policy, normalizer).eval()
     scans, goal, vel = verification_inputs(policy, normalizer, n, seed)
-    with torch.inference_mode():
-        ref = actor(torch.from_numpy(scans), torch.from_numpy(goal), torch.from_numpy(vel))
+    ref = reference_actions(policy, normalizer, scans, goal, vel)
     out = session.run(["action"], {"scans": scans, "goal": goal, "vel": vel})[0]
-    return float(np.max(np.abs(out - ref.numpy())))
+    return float(np.max(np.abs(out - ref)))
 
 
 def export_onnx(model_dir, out=None) -> dict:

@@ -30,7 +30,7 @@ import json
 import math
 import os
 import struct
-import tempfile
+import secrets
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
@@ -95,7 +95,10 @@ def _json_default(obj):
 
 
 def _atomic_write(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    """Write ``data`` to ``path`` via a temporary file in the same directory + os.replace."""
+    # os.open with mode 0o666 honours the umask (tempfile.mkstemp would force 0600).
+    tmp = str(path.parent / f".{path.name}.{secrets.token_hex(6)}.tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)

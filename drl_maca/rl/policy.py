@@ -40,28 +40,67 @@ BACKENDS = ("auto", "torch", "torchscript", "onnx")
 class DeterministicActor(nn.Module):
     """raw observation -> normalise (saved statistics) -> policy mean -> clip to the bounds.
 
-    The normaliser constants are float32 buffers, so this module (and its traced / ONNX
-    versions) compute exactly what ``policy(*normalizer.normalize(...))`` computes.
+    An inference copy of a :class:`PolicyNet`: the same computation as
+    ``clip(policy(*normalizer.normalize_torch(...)))``, but the fully connected layers keep
+    their weights transposed and contiguous and run as ``addmm``, which MKL executes ~2.4x
+    faster than ``F.linear`` for the 10 x 4032 x 256 first layer on this CPU. The weights are
+    copied at construction (later changes to ``policy`` are not seen).
     """
 
     def __init__(self, policy: PolicyNet, normalizer: ObsNormalizer):
         super().__init__()
-        self.policy = policy
         self.clip = float(normalizer.clip)
+        self.v_max = float(policy.v_max)
+        self.w_max = float(policy.w_max)
         p = normalizer.transform_params()
         for g in ("scan", "goal", "vel"):
             self.register_buffer(f"{g}_mean", torch.from_numpy(p[g][0].copy()))
             self.register_buffer(f"{g}_std", torch.from_numpy(p[g][1].copy()))
-        self.register_buffer("act_lo", torch.tensor([0.0, -policy.w_max], dtype=torch.float32))
-        self.register_buffer("act_hi", torch.tensor([policy.v_max, policy.w_max],
+        sd = {k: v.detach().to("cpu", torch.float32).clone() for k, v in
+              policy.state_dict().items()}
+        self.register_buffer("conv1_w", sd["conv1.weight"].contiguous())
+        self.register_buffer("conv1_b", sd["conv1.bias"])
+        self.register_buffer("conv2_w", sd["conv2.weight"].contiguous())
+        self.register_buffer("conv2_b", sd["conv2.bias"])
+        for name in ("fc1", "fc2", "head"):
+            self.register_buffer(f"{name}_wt", sd[f"{name}.weight"].t().contiguous())
+            self.register_buffer(f"{name}_b", sd[f"{name}.bias"])
+        self.register_buffer("act_lo", torch.tensor([0.0, -self.w_max], dtype=torch.float32))
+        self.register_buffer("act_hi", torch.tensor([self.v_max, self.w_max],
                                                     dtype=torch.float32))
 
     def forward(self, scans: torch.Tensor, goal: torch.Tensor, vel: torch.Tensor) -> torch.Tensor:
         s = torch.clamp((scans - self.scan_mean) / self.scan_std, -self.clip, self.clip)
         g = torch.clamp((goal - self.goal_mean) / self.goal_std, -self.clip, self.clip)
         v = torch.clamp((vel - self.vel_mean) / self.vel_std, -self.clip, self.clip)
-        mean = self.policy(s, g, v)
+        x = torch.relu(torch.nn.functional.conv1d(s, self.conv1_w, self.conv1_b, stride=2))
+        x = torch.relu(torch.nn.functional.conv1d(x, self.conv2_w, self.conv2_b, stride=2))
+        x = torch.relu(torch.addmm(self.fc1_b, x.flatten(1), self.fc1_wt))
+        x = torch.relu(torch.addmm(self.fc2_b, torch.cat((x, g, v), dim=1), self.fc2_wt))
+        out = torch.addmm(self.head_b, x, self.head_wt)
+        mean = torch.cat((torch.sigmoid(out[:, 0:1]) * self.v_max,
+                          torch.tanh(out[:, 1:2]) * self.w_max), dim=1)
         return torch.maximum(torch.minimum(mean, self.act_hi), self.act_lo)
+
+
+def reference_actions(policy: PolicyNet, normalizer: ObsNormalizer, scans: np.ndarray,
+                      goal: np.ndarray, vel: np.ndarray) -> np.ndarray:
+    """``clip(policy(normalize(obs)))`` with the training modules themselves (the reference
+    every inference backend is checked against)."""
+    ns, ng, nv = normalizer.normalize(scans, goal, vel)
+    with torch.inference_mode():
+        mean = policy(torch.from_numpy(ns), torch.from_numpy(ng), torch.from_numpy(nv))
+    lo = np.array([0.0, -policy.w_max], np.float32)
+    hi = np.array([policy.v_max, policy.w_max], np.float32)
+    return np.clip(mean.numpy(), lo, hi)
+
+
+def _check_args(backend, threads) -> None:
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    if threads is not None and (isinstance(threads, bool) or int(threads) != threads
+                                or threads < 1):
+        raise ValueError(f"threads must be a positive integer or None, got {threads!r}")
 
 
 class LearnedPolicy:
@@ -85,14 +124,12 @@ class LearnedPolicy:
         num_beams, frames: expected scan shape (frames, num_beams).
         meta: the training metadata saved with the model.
         verify_error: max |onnx - torch| measured at creation (onnx backend only).
+        fallback_reason: why ``"auto"`` fell back to torch (None if it did not).
     """
 
     def __init__(self, model_dir, deterministic: bool = True, seed: int = 0,
                  backend: str = "auto", threads: Optional[int] = None):
-        if backend not in BACKENDS:
-            raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
-        if threads is not None and (int(threads) != threads or threads < 1):
-            raise ValueError(f"threads must be a positive integer or None, got {threads!r}")
+        _check_args(backend, threads)
         loaded = load_model(model_dir)
         self._init(loaded.policy, loaded.normalizer, loaded.laser, loaded.meta,
                    deterministic, seed, backend, threads)
@@ -102,9 +139,9 @@ class LearnedPolicy:
                      deterministic: bool = True, seed: int = 0, backend: str = "auto",
                      threads: Optional[int] = None, laser: Optional[dict] = None,
                      meta: Optional[dict] = None) -> "LearnedPolicy":
-        """Build from in-memory networks (e.g. during training, or benchmarks)."""
-        if backend not in BACKENDS:
-            raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+        """Build from in-memory networks (e.g. during training, or benchmarks); they are
+        copied, so later training steps do not change this policy."""
+        _check_args(backend, threads)
         self = cls.__new__(cls)
         state = ObsNormalizer(**{k: v for k, v in normalizer.config().items()
                                  if k != "granularity"})
@@ -136,7 +173,7 @@ class LearnedPolicy:
         self._hi = np.array([self.v_max, self.w_max], np.float32)
         self.threads = threads
         self.verify_error = None
-        self._actor = DeterministicActor(self.policy, self.normalizer).eval()
+        self.fallback_reason = None
         if threads is not None and backend in ("torch", "torchscript"):
             torch.set_num_threads(int(threads))
         if backend in ("auto", "onnx"):
@@ -147,7 +184,13 @@ class LearnedPolicy:
             except Exception as e:  # onnxruntime missing / failing: torch is always there
                 if backend == "onnx":
                     raise RuntimeError(f"ONNX Runtime backend unavailable: {e}") from e
+                import warnings
+
+                self.fallback_reason = f"{type(e).__name__}: {e}"
+                warnings.warn(f"LearnedPolicy: ONNX Runtime unavailable ({self.fallback_reason})"
+                              "; using the slower torch backend", RuntimeWarning, stacklevel=3)
             backend = "torch"
+        self._actor = DeterministicActor(self.policy, self.normalizer).eval()
         if backend == "torchscript":
             self._setup_torchscript()
         else:
@@ -164,7 +207,6 @@ class LearnedPolicy:
             raise RuntimeError(f"ONNX graph disagrees with torch (max |diff| {err:.3g})")
         self.verify_error = err
         self._session = session
-        self._run_opts = None
         self._run = self._run_onnx
 
     def _setup_torchscript(self):
@@ -234,8 +276,8 @@ class LearnedPolicy:
             vel[~ok] = 0.0
         out = np.asarray(self._run(scans, goal, vel), dtype=np.float32)  # fresh array
         if not self.deterministic:
-            noise = self._rng.standard_normal((n, 2)) * self._std
-            out = np.clip(out + noise.astype(np.float32), self._lo, self._hi)
+            out += (self._rng.standard_normal((n, 2)) * self._std).astype(np.float32)
+        np.clip(out, self._lo, self._hi, out=out)
         bad = ~np.isfinite(out).all(axis=1)
         if not all_ok:
             bad |= ~ok

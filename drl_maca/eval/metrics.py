@@ -1,0 +1,142 @@
+"""The paper's four performance metrics (Long et al. 2018, Sec. V-B) and their aggregation.
+
+Per episode (one repeat of one scenario with one method), over its ``N`` policy-driven robots
+(non-cooperative robots are not counted), with ``S`` the set of *successful* robots (reached the
+goal within the time limit without any collision), ``t_i`` the travel time of robot ``i`` (steps
+until arrival x dt), ``l_i`` its path length (sum of the per-step displacements), and
+``d_i = max(||g_i - p_i^0|| - r_arr, 0)`` its straight-line distance from the start to the
+arrival disc (radius ``r_arr`` = 0.1 m around the goal, where the episode of a robot ends)::
+
+    success rate      = |S| / N
+    extra time        t_e = mean_{i in S} t_i - mean_{i in S} d_i / v_max
+    extra distance    d_e = mean_{i in S} l_i - mean_{i in S} d_i
+    average speed     v   = mean_{i in S} l_i / t_i
+
+Decisions (the paper is silent on them):
+
+* Time, distance and speed are averaged over the successful robots only: a robot that collided
+  or timed out has no travel time, and the paper's numbers (NH-ORCA: success 0.78 with 1.8 s
+  extra time) rule out counting time-outs at the time limit. Failures are never dropped
+  silently: every result also carries the counts of robot collisions, obstacle collisions and
+  timeouts. An episode in which no robot succeeded has no time / distance / speed value
+  (NaN); aggregates then average over the episodes that have one (``repeats_with_success``).
+* The lower bounds use the distance to the arrival disc, not to the goal point, so that a robot
+  driving straight at full speed scores 0 (up to the last step's overshoot) instead of
+  ``-r_arr``. ``arrival_radius=0`` gives the literal start-to-goal distance.
+* Aggregates are ``mean / std`` over the repeats (population std, ``ddof=0``), as in the
+  paper's Table II; the success rate's mean over repeats equals the pooled rate (every repeat
+  has the same robots).
+"""
+from __future__ import annotations
+
+import math
+from typing import Iterable, Mapping, Sequence
+
+import numpy as np
+
+OUTCOME_ARRIVED = 1
+OUTCOME_ROBOT_COLLISION = 2
+OUTCOME_OBSTACLE_COLLISION = 3
+OUTCOME_TIMEOUT = 4
+
+#: Episode-level metric names that are aggregated as mean / std.
+METRICS = ("success_rate", "extra_time", "extra_distance", "avg_speed")
+#: Episode-level counts that are summed over repeats.
+COUNTS = ("robots", "arrived", "robot_collisions", "obstacle_collisions", "timeouts")
+
+
+def path_lengths(traj: np.ndarray) -> np.ndarray:
+    """Path length [m] of every robot of a trajectory (T, N, >=2): sum of per-step chords.
+
+    Non-finite rows (a robot recorded as NaN after it ended) contribute nothing."""
+    xy = np.asarray(traj, dtype=np.float64)[:, :, :2]
+    if xy.ndim != 3 or xy.shape[0] < 1:
+        raise ValueError(f"traj: expected shape (T, N, 2 or 3) with T >= 1, got {np.shape(traj)}")
+    step = np.hypot(np.diff(xy[:, :, 0], axis=0), np.diff(xy[:, :, 1], axis=0))
+    step[~np.isfinite(step)] = 0.0
+    return step.sum(axis=0)
+
+
+def episode_metrics(outcome, travel_time, path_length, start, goal, v_max: float = 1.0,
+                    arrival_radius: float = 0.1) -> dict:
+    """Metrics of one episode (formulas in the module doc).
+
+    Args:
+        outcome: (N,) simulator outcome codes of the policy-driven robots (1 arrived, 2 robot
+            collision, 3 obstacle collision, 4 timeout; 0 = still driving, counted as timeout).
+        travel_time: (N,) time [s] each robot drove until it ended.
+        path_length: (N,) travelled distance [m].
+        start, goal: (N, 2) start and goal positions [m].
+        v_max: top speed [m/s] of the lower bound.
+        arrival_radius: radius [m] of the arrival disc (see module doc).
+    Returns a dict with ``success_rate``, ``extra_time``, ``extra_distance``, ``avg_speed``
+    (NaN when no robot succeeded) and the counts ``robots``, ``arrived``, ``robot_collisions``,
+    ``obstacle_collisions``, ``timeouts``.
+    """
+    outcome = np.asarray(outcome).reshape(-1)
+    n = len(outcome)
+    t = np.asarray(travel_time, dtype=np.float64).reshape(-1)
+    length = np.asarray(path_length, dtype=np.float64).reshape(-1)
+    start = np.asarray(start, dtype=np.float64).reshape(-1, 2)
+    goal = np.asarray(goal, dtype=np.float64).reshape(-1, 2)
+    if not (len(t) == len(length) == len(start) == len(goal) == n):
+        raise ValueError(f"episode_metrics: outcome, travel_time, path_length, start, goal need the same "
+                         f"number of robots, got {n}, {len(t)}, {len(length)}, {len(start)}, {len(goal)}")
+    if n == 0:
+        raise ValueError("episode_metrics: no robots to evaluate")
+    if not v_max > 0 or arrival_radius < 0:
+        raise ValueError(f"episode_metrics: need v_max > 0 and arrival_radius >= 0, got {v_max}, {arrival_radius}")
+    ok = outcome == OUTCOME_ARRIVED
+    straight = np.maximum(np.hypot(*(goal - start).T) - arrival_radius, 0.0)
+    res = {
+        "robots": int(n),
+        "arrived": int(ok.sum()),
+        "robot_collisions": int(np.sum(outcome == OUTCOME_ROBOT_COLLISION)),
+        "obstacle_collisions": int(np.sum(outcome == OUTCOME_OBSTACLE_COLLISION)),
+        "timeouts": int(np.sum((outcome == OUTCOME_TIMEOUT) | (outcome == 0))),
+        "success_rate": float(ok.mean()),
+    }
+    if ok.any():
+        ts, ls, ds = t[ok], length[ok], straight[ok]
+        if np.any(ts <= 0):
+            raise ValueError("episode_metrics: an arrived robot has travel time <= 0")
+        res["extra_time"] = float(ts.mean() - ds.mean() / v_max)
+        res["extra_distance"] = float(ls.mean() - ds.mean())
+        res["avg_speed"] = float(np.mean(ls / ts))
+    else:
+        res["extra_time"] = res["extra_distance"] = res["avg_speed"] = float("nan")
+    return res
+
+
+def aggregate(episodes: Sequence[Mapping]) -> dict:
+    """Mean / std over repeats of :func:`episode_metrics` results, plus summed counts.
+
+    Returns ``{metric}_mean``, ``{metric}_std`` for every metric (NaN-valued episodes left out;
+    NaN if none remain), ``success_rate`` (= its mean), the summed counts under the names of
+    :data:`COUNTS` (``collisions`` = robot + obstacle collisions), ``repeats`` and
+    ``repeats_with_success``.
+    """
+    episodes = list(episodes)
+    if not episodes:
+        raise ValueError("aggregate: no episodes")
+    out = {"repeats": len(episodes)}
+    for m in METRICS:
+        vals = np.array([float(e[m]) for e in episodes], dtype=np.float64)
+        vals = vals[np.isfinite(vals)]
+        out[f"{m}_mean"] = float(vals.mean()) if len(vals) else float("nan")
+        out[f"{m}_std"] = float(vals.std()) if len(vals) else float("nan")
+    out["success_rate"] = out["success_rate_mean"]
+    out["repeats_with_success"] = int(sum(1 for e in episodes if e["arrived"] > 0))
+    for c in COUNTS:
+        out[c] = int(sum(int(e[c]) for e in episodes))
+    out["collisions"] = out["robot_collisions"] + out["obstacle_collisions"]
+    return out
+
+
+def finite_or_none(x):
+    """JSON-friendly float: NaN / inf -> None."""
+    try:
+        f = float(x)
+    except (TypeError, ValueError):
+        return x
+    return f if math.isfinite(f) else None

@@ -1,0 +1,208 @@
+"""Run evaluation episodes: one scenario, one controller, ``repeats`` seeded repeats.
+
+Seeds: repeat ``k`` of an evaluation with base seed ``s`` uses :func:`repeat_seed` ``(s, k)``
+for the simulator (the scenario's start jitter) and for the controller's own randomness. It
+does not depend on the method, so every method sees the same starts and goals in repeat ``k``.
+Episodes are independent, so the results do not depend on the number of worker processes.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from typing import Callable, Optional, Sequence
+
+import numpy as np
+
+from .metrics import aggregate, episode_metrics
+
+
+def repeat_seed(seed: int, k: int) -> int:
+    """Seed of repeat ``k`` of an evaluation with base seed ``seed`` (method-independent)."""
+    return int(np.random.SeedSequence([int(seed), int(k)]).generate_state(1, np.uint32)[0])
+
+
+@dataclass(frozen=True)
+class ScenarioSpec:
+    """A scenario to evaluate, resolvable in any process (picklable)."""
+
+    spec: str
+    """Registry name (``drl_maca.sim.scenarios.SCENARIOS``) or path to a ``.yaml`` scenario file."""
+    num_robots: Optional[int] = None
+    """Robot count for scaling scenarios (circle), None = the scenario's default."""
+    options: tuple = ()
+    """Extra generator options as ``(key, value)`` pairs, e.g. ``(("index", 3),)``."""
+    label: str = ""
+    """Case name in reports (e.g. ``circle_8``); defaults to the spec."""
+
+    @property
+    def name(self) -> str:
+        return self.label or str(self.spec)
+
+    def generator(self):
+        from drl_maca.sim.scenario_io import resolve_scenario
+
+        return resolve_scenario(self.spec, self.num_robots, **dict(self.options))
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    """How to build a controller (picklable, so that worker processes can build their own)."""
+
+    policy: str
+    """``nh-orca``, ``orca``, ``straight`` or a model directory."""
+    deterministic: bool = True
+    """Learned policy: mean action (True) or sampled (False)."""
+    nh_params: Optional[object] = None
+    """:class:`~drl_maca.eval.nh_orca.NHORCAParams` for ``nh-orca`` / ``orca`` (None = defaults)."""
+
+    def __call__(self, seed: int = 0):
+        from .policies import make_controller
+
+        return make_controller(self.policy, seed=seed, deterministic=self.deterministic, threads=1,
+                               nh_params=self.nh_params)
+
+
+@dataclass
+class EpisodeResult:
+    """One episode's outcome."""
+
+    scenario_name: str
+    """Name of the scenario the simulator ran."""
+    seed: int
+    """Seed of the episode (simulator and controller)."""
+    metrics: dict
+    """:func:`~drl_maca.eval.metrics.episode_metrics` of the policy-driven robots."""
+    outcome: np.ndarray
+    """(N,) outcome code of every robot (non-cooperative robots included)."""
+    controlled: np.ndarray
+    """(N,) bool: robot driven by the controller."""
+    travel_time: np.ndarray
+    """(N,) time [s] each robot drove until it ended (arrival time for arrived robots)."""
+    path_length: np.ndarray
+    """(N,) travelled distance [m]."""
+    steps: int
+    """Simulator steps of the episode."""
+    traj: Optional[np.ndarray] = None
+    """(T + 1, N, 3) poses x, y, theta from the start to the end (if recorded)."""
+    scenario: Optional[object] = None
+    """The drawn :class:`~drl_maca.sim.scenario.Scenario` (if recorded)."""
+
+
+def run_episode(controller, generator, seed: int, config=None, record: bool = True) -> EpisodeResult:
+    """Run one episode of ``generator`` (a Scenario or ``rng -> Scenario``) in ``mode="eval"``
+    until every policy-driven robot has arrived, collided or timed out."""
+    from drl_maca.sim import MultiRobotSim
+
+    from .policies import GroundTruth
+
+    sim = MultiRobotSim([generator], seed=int(seed), mode="eval", config=config)
+    obs = sim.reset()
+    controller.reset(sim, int(seed))
+    st = sim.state
+    poses = [np.concatenate([st.pos, st.theta[:, None]], axis=1)] if record else None
+    limit = int(sim.group_limit.max()) + 2
+    steps = 0
+    while not sim.all_done:
+        if steps >= limit:  # cannot happen with a correct simulator; never loop forever
+            raise RuntimeError(f"episode of {sim.group_names[0]} did not end after {steps} steps")
+        actions = controller.act(obs, GroundTruth.from_sim(sim))
+        obs, _, _, _, _ = sim.step(actions)
+        steps += 1
+        if record:
+            poses.append(np.concatenate([st.pos, st.theta[:, None]], axis=1))
+    cfg = sim.config
+    ctl = sim.controlled.copy()
+    travel = st.steps.astype(np.float64) * cfg.dt
+    length = st.path_length.copy()
+    m = episode_metrics(sim.outcome[ctl], travel[ctl], length[ctl], st.start[ctl, :2], st.goal[ctl],
+                        v_max=cfg.v_max, arrival_radius=cfg.arrival_radius)
+    return EpisodeResult(
+        scenario_name=sim.group_names[0], seed=int(seed), metrics=m, outcome=sim.outcome.copy(),
+        controlled=ctl, travel_time=travel, path_length=length, steps=steps,
+        traj=np.stack(poses) if record else None, scenario=sim.scenarios[0] if record else None,
+    )
+
+
+# ----------------------------------------------------------------------------- workers
+_WORKER_CACHE: dict = {}
+
+
+def _worker_init() -> None:
+    """One thread per worker process (the machine's cores are shared by the workers)."""
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        os.environ[var] = "1"
+    import numba
+
+    numba.set_num_threads(1)
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:  # torch is only needed for learned policies
+        pass
+
+
+def _controller_for(factory):
+    key = repr(factory)
+    ctrl = _WORKER_CACHE.get(key)
+    if ctrl is None:
+        ctrl = factory(0)
+        _WORKER_CACHE.clear()  # one controller per process at a time (a model can be large)
+        _WORKER_CACHE[key] = ctrl
+    return ctrl
+
+
+def _run_task(task):
+    factory, scenario, seed, record = task
+    ctrl = _controller_for(factory)
+    gen = scenario.generator() if isinstance(scenario, ScenarioSpec) else scenario
+    return run_episode(ctrl, gen, seed, record=record)
+
+
+def make_pool(workers: int):
+    """A process pool (spawn context, one thread per worker) for :func:`evaluate`."""
+    import multiprocessing as mp
+
+    return mp.get_context("spawn").Pool(int(workers), initializer=_worker_init)
+
+
+def evaluate(controller_factory: Callable, scenario_spec, repeats: int = 50, seed: int = 0,
+             workers: int = 1, record_first: bool = True,
+             progress: Optional[Callable[[int, int], None]] = None, pool=None) -> dict:
+    """Evaluate one controller on one scenario for ``repeats`` seeded repeats.
+
+    Args:
+        controller_factory: picklable ``f(seed) -> Controller`` (e.g. :class:`ControllerSpec`);
+            each worker builds one controller and resets it for every episode.
+        scenario_spec: :class:`ScenarioSpec` (or a picklable Scenario / generator).
+        repeats: number of repeats; repeat ``k`` uses seed :func:`repeat_seed` ``(seed, k)``.
+        seed: base seed.
+        workers: processes (spawn context, one thread each); 1 = run in this process.
+        record_first: keep the trajectory of repeat 0 (for the plots).
+        progress: called as ``progress(done, repeats)`` after every finished episode.
+        pool: an existing pool from :func:`make_pool` to reuse (then ``workers`` is ignored).
+    Returns ``{"episodes": [metrics per repeat], "seeds": [...], "aggregate": {...},
+    "first": EpisodeResult of repeat 0}``.
+    """
+    if isinstance(repeats, bool) or not isinstance(repeats, (int, np.integer)) or repeats < 1:
+        raise ValueError(f"repeats must be an integer >= 1, got {repeats!r}")
+    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
+    seeds = [repeat_seed(seed, k) for k in range(int(repeats))]
+    tasks = [(controller_factory, scenario_spec, s, record_first and k == 0) for k, s in enumerate(seeds)]
+    results = []
+    if pool is not None:
+        for r in pool.imap(_run_task, tasks, chunksize=1):
+            results.append(r)
+            if progress:
+                progress(len(results), len(tasks))
+    elif workers == 1 or repeats == 1:
+        for t in tasks:
+            results.append(_run_task(t))
+            if progress:
+                progress(len(results), len(tasks))
+    else:
+        with make_pool(min(int(workers), len(tasks))) as own:
+            return evaluate(controller_factory, scenario_spec, repeats, seed, 1, record_first, progress, own)
+    episodes = [r.metrics for r in results]
+    return {"episodes": episodes, "seeds": seeds, "aggregate": aggregate(episodes), "first": results[0]}

@@ -1,0 +1,335 @@
+"""``drl-maca fleet``: the simulator and one policy node per robot as separate ROS 2 processes.
+
+What ``ros2 launch drl_maca fleet.launch.py`` does in a full ROS install, for this environment
+(no launch package)::
+
+    drl-maca fleet --scenario circle --robots 10 [--model DIR] [--mode lockstep|realtime]
+                   [--timeout S] [--record FILE]
+
+It starts ``python -m drl_maca.ros.sim_node`` and, for every policy-driven robot ``i``,
+``python -m drl_maca.ros.policy_node --ros-args -r __ns:=/robot_<i> -p use_sim_time:=true ...``
+(real OS processes talking over DDS), waits until the simulator publishes the episode summary
+(``/episode_summary``), prints the paper's metrics (:mod:`drl_maca.eval.metrics`) and stops
+every process: SIGINT, then SIGTERM, then SIGKILL, each after a grace period. The children ask
+the kernel to be terminated if this process dies (``DRL_MACA_PARENT_PID``), so none is left
+behind. Their output goes to ``<log dir>/<name>.log`` (a temporary directory unless
+``--log-dir``).
+
+Exit status: 0 when an episode completed (whatever its outcome), 1 when it did not (time-out,
+the simulator died), 2 for usage errors (e.g. no model), 130 when interrupted.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Optional
+
+#: Grace periods of the shutdown sequence [s]: after SIGINT, after SIGTERM (then SIGKILL).
+STOP_GRACE = (5.0, 3.0)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="drl-maca fleet",
+        description="Run sim_node and one policy_node process per robot over ROS 2, wait for the "
+                    "episode to end, print the paper's metrics.")
+    ap.add_argument("--scenario", default="circle", help="scenario name or .yaml file (default circle)")
+    ap.add_argument("--robots", type=int, default=None, help="robot count (default: the scenario's)")
+    ap.add_argument("--model", default=None, help="model directory (default: the shipped models/stage2)")
+    ap.add_argument("--controller", choices=("learned", "straight"), default="learned",
+                    help="learned (default) or straight (turn-and-drive, ignores the laser; plumbing test)")
+    ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
+                    help="lockstep (default: reproducible, as fast as the nodes answer) or realtime (10 Hz)")
+    ap.add_argument("--seed", type=int, default=0, help="simulator seed (default 0)")
+    ap.add_argument("--stochastic", action="store_true", help="sample actions instead of the mean")
+    ap.add_argument("--timeout", type=float, default=0.0,
+                    help="give up after this many wall-clock seconds (default: 120 + 3 x the time limit)")
+    ap.add_argument("--start-timeout", type=float, default=120.0,
+                    help="the simulator starts without robots that have not answered after this [s]")
+    ap.add_argument("--lockstep-timeout", type=float, default=1.0,
+                    help="lockstep: step without a missing command after this [s] (default 1)")
+    ap.add_argument("--record", default=None, metavar="FILE", help="record the run (needs the recorder)")
+    ap.add_argument("--log-dir", default=None, help="where the nodes' logs go (default: a temporary directory)")
+    ap.add_argument("--json", action="store_true", help="also print the metrics as one JSON line")
+    return ap
+
+
+def child_env() -> dict:
+    """Environment of the node processes (the ROS middleware settings of the project)."""
+    env = dict(os.environ)
+    env["FASTDDS_BUILTIN_TRANSPORTS"] = "UDPv4"
+    env["RMW_IMPLEMENTATION"] = "rmw_fastrtps_cpp"
+    env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
+    env["PYTHONUNBUFFERED"] = "1"
+    env["OMP_NUM_THREADS"] = env.get("OMP_NUM_THREADS", "1")
+    from . import PARENT_ENV
+
+    env[PARENT_ENV] = str(os.getpid())
+    return env
+
+
+def _scenario_info(spec: str, robots: Optional[int], seed: int):
+    """(scenario, controlled indices) of the layout the simulator will draw first."""
+    import numpy as np
+
+    from drl_maca.sim.scenario_io import resolve_scenario
+
+    gen = resolve_scenario(spec, robots)
+    sc = gen(np.random.default_rng(seed))
+    controlled = [i for i, r in enumerate(sc.robots) if not r.noncooperative]
+    return sc, controlled
+
+
+def sim_command(args, num_robots: int) -> list:
+    cmd = [sys.executable, "-m", "drl_maca.ros.sim_node", "--ros-args",
+           "-p", f"scenario:={args.scenario}", "-p", f"num_robots:={num_robots}",
+           "-p", f"seed:={args.seed}", "-p", f"mode:={args.mode}",
+           "-p", f"start_timeout:={float(args.start_timeout)}",
+           "-p", f"lockstep_timeout:={float(args.lockstep_timeout)}", "-p", "episodes:=1"]
+    return cmd
+
+
+def policy_command(args, i: int, model_dir: Optional[str]) -> list:
+    cmd = [sys.executable, "-m", "drl_maca.ros.policy_node", "--ros-args",
+           "-r", f"__ns:=/robot_{i}", "-p", "use_sim_time:=true",
+           "-p", f"controller:={args.controller}", "-p", f"seed:={args.seed + i}",
+           "-p", f"deterministic:={'false' if args.stochastic else 'true'}"]
+    if model_dir:
+        cmd += ["-p", f"model:={model_dir}"]
+    return cmd
+
+
+class Children:
+    """The node processes: start, watch, stop (SIGINT -> SIGTERM -> SIGKILL)."""
+
+    def __init__(self, log_dir: Path):
+        self.log_dir = log_dir
+        self.procs: dict = {}
+        self._files: list = []
+
+    def start(self, name: str, cmd: list, env: dict) -> subprocess.Popen:
+        log = open(self.log_dir / f"{name}.log", "wb")
+        self._files.append(log)
+        # Own session: a Ctrl-C in the terminal reaches only this supervisor, which then stops
+        # the nodes in order (policies first, so that their last zero command reaches the sim).
+        proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
+                                env=env, start_new_session=True)
+        self.procs[name] = proc
+        return proc
+
+    def dead(self) -> dict:
+        return {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}
+
+    def stop(self, names=None) -> dict:
+        names = list(self.procs) if names is None else names
+        procs = {n: self.procs[n] for n in names if n in self.procs}
+        for sig, grace in ((signal.SIGINT, STOP_GRACE[0]), (signal.SIGTERM, STOP_GRACE[1]), (signal.SIGKILL, 5.0)):
+            alive = [p for p in procs.values() if p.poll() is None]
+            if not alive:
+                break
+            for p in alive:
+                try:
+                    p.send_signal(sig)
+                except ProcessLookupError:
+                    pass
+            deadline = time.monotonic() + grace
+            while time.monotonic() < deadline and any(p.poll() is None for p in alive):
+                time.sleep(0.05)
+        return {n: p.poll() for n, p in procs.items()}
+
+    def close(self):
+        for f in self._files:
+            f.close()
+
+    def tail(self, name: str, lines: int = 15) -> str:
+        try:
+            text = (self.log_dir / f"{name}.log").read_text(errors="replace")
+        except OSError:
+            return ""
+        return "\n".join(text.splitlines()[-lines:])
+
+
+def compute_metrics(summary: dict) -> dict:
+    """The paper's metrics of an ``episode_summary`` (policy-driven robots only)."""
+    import numpy as np
+
+    robots = [r for r in summary["robots"] if r.get("controlled", True)]
+    outcome = np.array([r["outcome_code"] for r in robots])
+    t = np.array([r["time_s"] for r in robots], dtype=float)
+    length = np.array([r["path_length_m"] for r in robots], dtype=float)
+    start = np.array([r["start"][:2] for r in robots], dtype=float)
+    goal = np.array([r["goal"] for r in robots], dtype=float)
+    v_max = float(summary.get("v_max", 1.0))
+    arrival = float(summary.get("arrival_radius", 0.1))
+    try:
+        from drl_maca.eval.metrics import episode_metrics
+    except ImportError:
+        episode_metrics = None
+    if episode_metrics is not None:
+        return episode_metrics(outcome, t, length, start, goal, v_max=v_max, arrival_radius=arrival)
+    ok = outcome == 1  # plain fallback, same definitions
+    straight = np.maximum(np.hypot(*(goal - start).T) - arrival, 0.0)
+    res = {"robots": len(robots), "arrived": int(ok.sum()), "success_rate": float(ok.mean()),
+           "robot_collisions": int(np.sum(outcome == 2)), "obstacle_collisions": int(np.sum(outcome == 3)),
+           "timeouts": int(np.sum((outcome == 4) | (outcome == 0)))}
+    if ok.any():
+        res["extra_time"] = float(t[ok].mean() - straight[ok].mean() / v_max)
+        res["extra_distance"] = float(length[ok].mean() - straight[ok].mean())
+        res["avg_speed"] = float(np.mean(length[ok] / t[ok]))
+    else:
+        res["extra_time"] = res["extra_distance"] = res["avg_speed"] = float("nan")
+    return res
+
+
+def format_metrics(summary: dict, m: dict) -> str:
+    def f(x, unit):
+        return "n/a (no robot arrived)" if not math.isfinite(x) else f"{x:.3f} {unit}"
+
+    lines = [
+        f"episode: scenario {summary['scenario']}, {m['robots']} policy-driven robots, "
+        f"{summary['steps']} steps ({summary['sim_time_s']:.1f} s simulated, "
+        f"{summary['wall_time_s']:.1f} s wall, mode {summary['mode']})",
+        f"  success rate    {m['success_rate']:.3f}  ({m['arrived']} arrived, "
+        f"{m['robot_collisions']} robot collisions, {m['obstacle_collisions']} obstacle collisions, "
+        f"{m['timeouts']} timeouts)",
+        f"  extra time      {f(m['extra_time'], 's')}",
+        f"  extra distance  {f(m['extra_distance'], 'm')}",
+        f"  average speed   {f(m['avg_speed'], 'm/s')}",
+    ]
+    timing = summary.get("timing")
+    if summary.get("mode") == "realtime" and timing:
+        lines.append(f"  real-time loop  {timing['missed_commands']} commands not renewed between steps, "
+                     f"{timing['late_steps']} late steps, longest step interval "
+                     f"{timing['max_step_interval_s'] * 1e3:.0f} ms")
+    return "\n".join(lines)
+
+
+def _say(msg: str) -> None:
+    print(f"[fleet] {msg}", flush=True)
+
+
+def main(argv: Optional[list] = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.robots is not None and args.robots < 1:
+        print("drl-maca fleet: --robots must be >= 1", file=sys.stderr)
+        return 2
+    if args.record:
+        import importlib.util
+
+        if importlib.util.find_spec("drl_maca.ros.recorder") is None:
+            _say(f"recording not available yet: --record {args.record} ignored")
+            args.record = None
+    try:
+        sc, controlled = _scenario_info(args.scenario, args.robots, args.seed)
+    except (ValueError, OSError) as exc:
+        print(f"drl-maca fleet: {exc}", file=sys.stderr)
+        return 2
+    model_dir = None
+    if args.controller == "learned":
+        from drl_maca.paths import default_model_dir
+        from drl_maca.rl.model_io import model_exists
+
+        model_dir = str(Path(args.model).resolve()) if args.model else str(default_model_dir())
+        if not model_exists(model_dir):
+            print(f"drl-maca fleet: no model at {model_dir} (model.json + model.safetensors); train "
+                  "one (drl-maca train), pass --model DIR, or use --controller straight",
+                  file=sys.stderr)
+            return 2
+    timeout = args.timeout if args.timeout > 0 else 120.0 + 3.0 * sc.time_limit + args.start_timeout
+    log_dir = Path(args.log_dir) if args.log_dir else Path(tempfile.mkdtemp(prefix="drl_maca_fleet_"))
+    log_dir.mkdir(parents=True, exist_ok=True)
+
+    stop = {"signal": None}
+
+    def on_signal(signum, _frame):
+        stop["signal"] = signum
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    children = Children(log_dir)
+    env = child_env()
+    summary = None
+    status = 1
+    rclpy_up = False
+    try:
+        _say(f"{sc.name}: {sc.num_robots} robots ({len(controlled)} policy-driven), mode {args.mode}, "
+             f"controller {args.controller}" + (f" {model_dir}" if model_dir else "")
+             + f", ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}, logs in {log_dir}")
+        children.start("sim_node", sim_command(args, sc.num_robots), env)
+        for i in controlled:
+            children.start(f"policy_node_{i}", policy_command(args, i, model_dir), env)
+        # rclpy only after the fork/exec of every child.
+        import rclpy
+        import rclpy.executors
+        from rclpy.signals import SignalHandlerOptions
+        from std_msgs.msg import String
+
+        from . import qos
+
+        ctx = rclpy.Context()
+        rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
+        rclpy_up = True
+        node = rclpy.create_node("fleet_monitor", context=ctx)
+        got = []
+        node.create_subscription(String, "/episode_summary", lambda m: got.append(m.data), qos.EPISODE)
+        executor = rclpy.executors.SingleThreadedExecutor(context=ctx)
+        executor.add_node(node)
+        t0 = time.monotonic()
+        reported = set()
+        while True:
+            executor.spin_once(timeout_sec=0.1)
+            if got:
+                summary = json.loads(got[-1])
+                break
+            if stop["signal"] is not None:
+                _say(f"interrupted (signal {stop['signal']}); stopping the nodes")
+                status = 130
+                break
+            dead = children.dead()
+            if "sim_node" in dead:
+                _say(f"sim_node exited with status {dead['sim_node']}:\n{children.tail('sim_node')}")
+                break
+            for name, rc in dead.items():
+                if name not in reported:
+                    reported.add(name)
+                    _say(f"warning: {name} exited with status {rc} (its robot gets zero commands):\n"
+                         f"{children.tail(name, 8)}")
+            if time.monotonic() - t0 > timeout:
+                _say(f"no episode result after {timeout:.0f} s; giving up (see {log_dir})")
+                break
+        executor.shutdown()
+        node.destroy_node()
+    finally:
+        policies = [n for n in children.procs if n != "sim_node"]
+        codes = children.stop(policies)
+        codes.update(children.stop(["sim_node"]))
+        children.close()
+        if rclpy_up:
+            rclpy.try_shutdown(context=ctx)
+        for s, h in previous.items():
+            signal.signal(s, h)
+    unclean = {n: c for n, c in codes.items() if c not in (0, -signal.SIGINT)}
+    if unclean:
+        _say(f"nodes that did not exit cleanly: {unclean}")
+    if summary is None:
+        return status
+    m = compute_metrics(summary)
+    print(format_metrics(summary, m), flush=True)
+    if args.json:
+        def finite(v):
+            return v if not isinstance(v, float) or math.isfinite(v) else None
+
+        print(json.dumps({"summary": summary, "metrics": {k: finite(v) for k, v in m.items()}}),
+              flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,427 @@
+"""``policy_node``: one robot's learned collision-avoidance controller (scan + odom + goal -> cmd_vel).
+
+Run it in the robot's namespace::
+
+    ros2 run drl_maca policy_node --ros-args -r __ns:=/robot_3 -p use_sim_time:=true
+    python -m drl_maca.ros.policy_node --ros-args -r __ns:=/robot_3 -p model:=models/stage2
+
+Topics (relative, so inside the namespace):
+
+* ``scan`` (sensor_msgs/LaserScan, sensor-data QoS) -- any scanner; resampled onto the model's
+  512 x 180 deg input with REP 117 handling (:mod:`drl_maca.ros.msgs`).
+* ``odom`` (nav_msgs/Odometry, best effort) -- pose for the goal, twist as velocity input.
+* ``goal_pose`` (geometry_msgs/PoseStamped; transient-local *and* volatile readers).
+* ``cmd_vel`` (geometry_msgs/Twist) -- published exactly once per received scan (plus zero
+  commands from the watchdog and at shutdown).
+
+Goal frames (tf2 is not on PyPI, so no TF lookups): a goal whose ``frame_id`` is the odometry
+frame (``odom`` parameter, else the Odometry messages' ``header.frame_id``), empty (taken as the
+odometry frame, with a warning), or listed in ``goal_frame_aliases`` (frames known to coincide
+with it, e.g. ``map`` in a simulator) is used as it is; a goal in the robot's base frame
+(the Odometry ``child_frame_id``, e.g. ``base_link``) is transformed into the odometry frame
+with the odometry pose at the time it is resolved. Any other frame is refused: an error is
+logged, the previous goal is dropped and the robot stops. A goal that arrives before the first
+odometry waits for it.
+
+Safety: the published command is zero when there is no goal, when the goal is reached
+(``||p - g|| < goal_tolerance``; the robot then stays stopped until a different goal arrives),
+when the last usable scan or odometry is older than its time-out (a watchdog timer checks
+every ``watchdog_period``; time is the node clock, i.e. simulated time with ``use_sim_time``),
+when a message cannot be used (any malformed field; the reason is logged, throttled), and at
+shutdown. Every command lies in ``[0, max_v] x [-max_w, max_w]`` and these never exceed the
+model's action bounds. The 3-scan stack restarts (filled with the next scan) when a new goal is
+accepted and after an unusable scan.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from typing import Optional
+
+import numpy as np
+from geometry_msgs.msg import PoseStamped, Twist
+from nav_msgs.msg import Odometry
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from sensor_msgs.msg import LaserScan
+
+from . import EXECUTORS, declare, run_node
+from . import qos
+from .msgs import (LaserSpec, ScanError, ScanResampler, base_to_odom, goal_from_msg, goal_polar,
+                   odom_from_msg, scan_to_model, stamp_to_sec, twist)
+
+CONTROLLERS = ("learned", "straight")
+#: A stamp further than this ahead of the node clock means mismatched clocks [s].
+FUTURE_STAMP_TOLERANCE = 1.0
+#: The same kind of warning is logged at most once per this many seconds [s].
+LOG_THROTTLE = 2.0
+
+
+class StraightController:
+    """Turn towards the goal and drive (``w = angle / 0.4 s``, ``v = v_max cos(angle)``, slowed
+    to the goal distance per second); ignores the scan. For testing the plumbing without a
+    trained model, never for collision avoidance."""
+
+    v_max = 1.0
+    w_max = 1.0
+    laser: dict = {}
+
+    def act(self, scans, goal, vel):
+        dist, ang = float(goal[0, 0]), float(goal[0, 1])
+        w = float(np.clip(ang / 0.4, -self.w_max, self.w_max))
+        v = min(self.v_max * max(math.cos(ang), 0.0), dist)
+        return np.array([[v, w]], dtype=np.float32)
+
+
+class PolicyNode(Node):
+    """One robot: subscribes scan / odom / goal_pose, publishes cmd_vel (see module doc)."""
+
+    def __init__(self, node_name: str = "policy_node"):
+        super().__init__(node_name)
+        p = self._params = {}
+        p["controller"] = declare(self, "controller", "learned",
+                                  "learned: the trained policy; straight: turn to the goal and drive "
+                                  "(ignores the scan; for plumbing tests only)")
+        p["model"] = declare(self, "model", "",
+                             "model directory (model.json + model.safetensors); empty: the shipped "
+                             "model <share>/drl_maca/models/stage2")
+        p["deterministic"] = declare(self, "deterministic", True,
+                                     "true: the action mean; false: sample the policy's Gaussian")
+        p["seed"] = declare(self, "seed", 0, "seed of the action sampling (deterministic=false)")
+        p["threads"] = declare(self, "threads", 1, "inference threads (count)")
+        p["goal_tolerance"] = declare(self, "goal_tolerance", 0.1,
+                                      "goal reached when the distance is below this [m] (training "
+                                      "arrival radius: 0.1 m)")
+        p["scan_timeout"] = declare(self, "scan_timeout", 0.3,
+                                    "stop when the last usable scan is older than this [s] (node "
+                                    "clock; also the largest accepted age of a scan stamp)")
+        p["odom_timeout"] = declare(self, "odom_timeout", 0.3,
+                                    "stop when the last usable odometry is older than this [s]")
+        p["check_stamps"] = declare(self, "check_stamps", True,
+                                    "reject scans/odometry whose header stamp is older than the "
+                                    "time-out (or > 1 s ahead) of the node clock; disable for "
+                                    "sensors without synchronised clocks")
+        p["odom_frame"] = declare(self, "odom_frame", "",
+                                  "odometry frame; empty: the Odometry header.frame_id")
+        p["goal_frame_aliases"] = declare(self, "goal_frame_aliases", "",
+                                          "comma-separated frames taken as identical to the "
+                                          "odometry frame (e.g. 'map' in a simulator)")
+        p["scan_frame"] = declare(self, "scan_frame", "",
+                                  "if not empty, scans in any other frame_id are refused")
+        p["max_invalid_fraction"] = declare(self, "max_invalid_fraction", 0.5,
+                                            "refuse a scan when more than this fraction (0..1) "
+                                            "of its readings in the field of view are NaN or "
+                                            "below range_min")
+        p["watchdog_period"] = declare(self, "watchdog_period", 0.05,
+                                       "period of the stale-input check [s] (wall clock)")
+        p["executor"] = declare(self, "executor", "events",
+                                "rclpy executor: events (EventsExecutor) or single "
+                                "(SingleThreadedExecutor)")
+        self._validate_basic()
+        self.executor_kind = p["executor"]
+
+        self.controller = self._load_controller()
+        self.v_bound = float(self.controller.v_max)
+        self.w_bound = float(self.controller.w_max)
+        p["max_v"] = declare(self, "max_v", self.v_bound,
+                             f"largest forward velocity [m/s]; default and upper limit: the "
+                             f"model's bound ({self.v_bound:g} m/s)")
+        p["max_w"] = declare(self, "max_w", self.w_bound,
+                             f"largest yaw rate magnitude [rad/s]; default and upper limit: the "
+                             f"model's bound ({self.w_bound:g} rad/s)")
+        self.max_v = self._bounded("max_v", self.v_bound)
+        self.max_w = self._bounded("max_w", self.w_bound)
+
+        self.spec = LaserSpec.from_model(getattr(self.controller, "laser", None))
+        self.resampler = ScanResampler(self.spec)
+        self.frames = int(getattr(self.controller, "frames", 3))
+        self.aliases = {a.strip() for a in p["goal_frame_aliases"].split(",") if a.strip()}
+
+        # --- state
+        self._stack = np.zeros((self.frames, self.spec.num_beams), dtype=np.float32)
+        self._stack_fresh = True
+        self._odom = None
+        self._odom_ok = False
+        self._odom_frame = p["odom_frame"] or None
+        self._odom_rx = -math.inf
+        self._scan_rx = -math.inf
+        self._goal: Optional[tuple] = None
+        self._goal_key = None
+        self._goal_reached = False
+        self._pending_goal = None
+        self._last_cmd = (0.0, 0.0)
+        self._last_scan_key = None
+        self._warned: dict = {}
+        self._reason = "no goal"
+        self.stats = {"scans": 0, "commands": 0, "refused_scans": 0, "refused_odom": 0,
+                      "refused_goals": 0, "watchdog_stops": 0}
+
+        # --- graph
+        self._cmd_msg = Twist()
+        self.cmd_pub = self.create_publisher(Twist, "cmd_vel", qos.CMD)
+        # Creation order = priority of simultaneously ready messages in the single-threaded
+        # executor: a goal and an odometry message are handled before a scan that came with them.
+        self.create_subscription(PoseStamped, "goal_pose", self._on_goal, qos.GOAL_LATCHED)
+        self.create_subscription(PoseStamped, "goal_pose", self._on_goal, qos.GOAL_VOLATILE)
+        self.create_subscription(Odometry, "odom", self._on_odom, qos.SENSOR_SUB)
+        self.create_subscription(LaserScan, "scan", self._on_scan, qos.SENSOR_SUB)
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(p["watchdog_period"], self._watchdog, clock=self._steady)
+        self.get_logger().info(
+            f"ready: controller {p['controller']}"
+            + (f" ({getattr(self.controller, 'backend', '?')} backend, model "
+               f"{self._model_dir})" if p["controller"] == "learned" else "")
+            + f", laser {self.spec.num_beams} beams / {math.degrees(self.spec.fov):.0f} deg / "
+              f"{self.spec.range_max:g} m, max_v {self.max_v:g} m/s, max_w {self.max_w:g} rad/s")
+
+    # ------------------------------------------------------------------ set-up
+    def _validate_basic(self) -> None:
+        p = self._params
+        if p["controller"] not in CONTROLLERS:
+            raise ValueError(f"controller must be one of {CONTROLLERS}, got {p['controller']!r}")
+        if p["executor"] not in EXECUTORS:
+            raise ValueError(f"executor must be one of {EXECUTORS}, got {p['executor']!r}")
+        for key in ("goal_tolerance", "scan_timeout", "odom_timeout", "watchdog_period"):
+            v = p[key]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
+                raise ValueError(f"parameter {key} must be a positive number, got {v!r}")
+        f = p["max_invalid_fraction"]
+        if not (isinstance(f, (int, float)) and 0.0 <= f <= 1.0):
+            raise ValueError(f"parameter max_invalid_fraction must be in [0, 1], got {f!r}")
+        if not (isinstance(p["threads"], int) and p["threads"] >= 1):
+            raise ValueError(f"parameter threads must be a positive integer, got {p['threads']!r}")
+
+    def _load_controller(self):
+        p = self._params
+        if p["controller"] == "straight":
+            self._model_dir = None
+            return StraightController()
+        from drl_maca.paths import default_model_dir
+        from drl_maca.rl.policy import LearnedPolicy
+
+        self._model_dir = p["model"] or str(default_model_dir())
+        return LearnedPolicy(self._model_dir, deterministic=bool(p["deterministic"]),
+                             seed=int(p["seed"]), threads=int(p["threads"]))
+
+    def _bounded(self, key: str, bound: float) -> float:
+        v = self._params[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+            raise ValueError(f"parameter {key} must be a number >= 0, got {v!r}")
+        if v > bound:
+            self.get_logger().warning(f"{key} {v:g} exceeds the model's bound {bound:g}; using {bound:g}")
+            return bound
+        return float(v)
+
+    # ------------------------------------------------------------------ helpers
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _warn(self, kind: str, text: str, level: str = "warning") -> None:
+        t = time.monotonic()
+        if t - self._warned.get(kind, -math.inf) >= LOG_THROTTLE:
+            self._warned[kind] = t
+            getattr(self.get_logger(), level)(text)
+
+    def _publish(self, v: float, w: float, reason: str = "") -> None:
+        if not (math.isfinite(v) and math.isfinite(w)):
+            v, w, reason = 0.0, 0.0, "non-finite action"
+        v = min(max(v, 0.0), self.max_v)
+        w = min(max(w, -self.max_w), self.max_w)
+        self.cmd_pub.publish(twist(v, w, self._cmd_msg))
+        self._last_cmd = (v, w)
+        self._reason = reason
+        self.stats["commands"] += 1
+
+    def _stamp_problem(self, stamp: float, now: float, timeout: float) -> Optional[str]:
+        if not self._params["check_stamps"] or stamp <= 0.0 or now <= 0.0:
+            return None
+        age = now - stamp
+        if age > timeout:
+            hint = " (mismatched clocks? check use_sim_time)" if age > 1e3 else ""
+            return f"stamp {age:.3f} s old (time-out {timeout:g} s){hint}"
+        if age < -FUTURE_STAMP_TOLERANCE:
+            return (f"stamp {-age:.3f} s ahead of the node clock (mismatched clocks? check "
+                    "use_sim_time)")
+        return None
+
+    # ------------------------------------------------------------------ callbacks
+    def _on_scan(self, msg: LaserScan) -> None:
+        try:
+            self._handle_scan(msg)
+        except Exception as exc:  # noqa: BLE001 -- never die on a message
+            self._stack_fresh = True
+            self._warn("scan-exc", f"scan handling failed ({type(exc).__name__}: {exc}); stopping", "error")
+            try:
+                self._publish(0.0, 0.0, "internal error")
+            except Exception:  # noqa: BLE001
+                pass
+
+    def _handle_scan(self, msg: LaserScan) -> None:
+        self.stats["scans"] += 1
+        now = self._now()
+        stamp = stamp_to_sec(msg.header.stamp)
+        key = (stamp, msg.header.frame_id)
+        if stamp > 0.0 and key == self._last_scan_key:  # the same scan again (lockstep resend)
+            self._publish(*self._last_cmd, self._reason)
+            return
+        problem = None
+        want = self._params["scan_frame"]
+        if want and msg.header.frame_id != want:
+            problem = f"scan frame '{msg.header.frame_id}' is not scan_frame '{want}'"
+        if problem is None:
+            problem = self._stamp_problem(stamp, now, self._params["scan_timeout"])
+        ranges = None
+        if problem is None:
+            try:
+                ranges = scan_to_model(msg, self.resampler, self._params["max_invalid_fraction"])
+            except ScanError as exc:
+                problem = str(exc)
+        if problem is not None:
+            self.stats["refused_scans"] += 1
+            self._stack_fresh = True
+            self._warn("scan", f"unusable scan: {problem}; stopping")
+            self._publish(0.0, 0.0, "unusable scan")
+            return
+        self._scan_rx = now
+        self._last_scan_key = key
+        if self._stack_fresh:
+            self._stack[:] = ranges
+            self._stack_fresh = False
+        else:
+            self._stack[:-1] = self._stack[1:]
+            self._stack[-1] = ranges
+        self._publish(*self._decide(now))
+
+    def _decide(self, now: float):
+        if self._goal is None:
+            return 0.0, 0.0, "no goal"
+        if self._goal_reached:
+            return 0.0, 0.0, "goal reached"
+        od = self._odom
+        if od is None or not self._odom_ok:
+            self._warn("no-odom", "no usable odometry; stopping")
+            return 0.0, 0.0, "no odometry"
+        if now - self._odom_rx > self._params["odom_timeout"]:
+            self._warn("odom-stale", f"odometry {now - self._odom_rx:.3f} s old; stopping")
+            return 0.0, 0.0, "odometry stale"
+        gx, gy = self._goal
+        dist, ang = goal_polar(gx, gy, od.x, od.y, od.yaw)
+        if dist < self._params["goal_tolerance"]:
+            self._goal_reached = True
+            self.get_logger().info(f"goal ({gx:.3f}, {gy:.3f}) reached ({dist:.3f} m)")
+            return 0.0, 0.0, "goal reached"
+        vel = np.array([[min(max(od.v, 0.0), self.v_bound),
+                         min(max(od.w, -self.w_bound), self.w_bound)]], dtype=np.float32)
+        goal = np.array([[dist, ang]], dtype=np.float32)
+        action = self.controller.act(self._stack[None], goal, vel)
+        return float(action[0, 0]), float(action[0, 1]), "driving"
+
+    def _on_odom(self, msg: Odometry) -> None:
+        try:
+            od = odom_from_msg(msg)
+            if self._odom_frame is not None and od.frame_id != self._odom_frame:
+                raise ValueError(f"odometry in frame '{od.frame_id}', expected '{self._odom_frame}'")
+            problem = self._stamp_problem(od.stamp, self._now(), self._params["odom_timeout"])
+            if problem is not None:
+                raise ValueError(problem)
+        except Exception as exc:  # noqa: BLE001
+            self.stats["refused_odom"] += 1
+            self._odom_ok = False
+            self._warn("odom", f"unusable odometry: {exc}; stopping")
+            return
+        if self._odom_frame is None:
+            self._odom_frame = od.frame_id
+        self._odom = od
+        self._odom_ok = True
+        self._odom_rx = self._now()
+        if self._pending_goal is not None:
+            self._resolve_goal()
+
+    def _on_goal(self, msg: PoseStamped) -> None:
+        try:
+            frame, x, y, stamp = goal_from_msg(msg)
+        except Exception as exc:  # noqa: BLE001
+            self._refuse_goal(f"unusable goal: {exc}")
+            return
+        key = (frame, x, y, stamp)
+        if key == self._goal_key:  # the same message through the second reader
+            return
+        self._goal_key = key
+        self._pending_goal = (frame, x, y)
+        if self._odom is not None:
+            self._resolve_goal()
+
+    def _refuse_goal(self, text: str) -> None:
+        self.stats["refused_goals"] += 1
+        self._goal = None
+        self._pending_goal = None
+        self.get_logger().error(text + "; stopping")
+        try:
+            self._publish(0.0, 0.0, "goal refused")
+        except Exception:  # noqa: BLE001
+            pass
+
+    def _resolve_goal(self) -> None:
+        frame, x, y = self._pending_goal
+        od = self._odom
+        odom_frame = self._odom_frame or od.frame_id
+        if frame == "":
+            self._warn("goal-frame", f"goal without frame_id: taken as the odometry frame '{odom_frame}'")
+            g = (x, y)
+        elif frame == odom_frame or frame in self.aliases:
+            g = (x, y)
+        elif od.child_frame_id and frame == od.child_frame_id:
+            g = base_to_odom(x, y, od)
+        else:
+            self._refuse_goal(
+                f"goal in frame '{frame}' refused: policy_node takes goals in the odometry frame "
+                f"'{odom_frame}', the base frame '{od.child_frame_id}' or a frame listed in "
+                "goal_frame_aliases (no tf2 lookups)")
+            return
+        self._pending_goal = None
+        self._goal = g
+        self._goal_reached = False
+        self._stack_fresh = True
+        self.get_logger().info(f"new goal ({g[0]:.3f}, {g[1]:.3f}) in '{odom_frame}'")
+
+    def _watchdog(self) -> None:
+        try:
+            if self._last_cmd == (0.0, 0.0):
+                return
+            now = self._now()
+            stale = []
+            if now - self._scan_rx > self._params["scan_timeout"]:
+                stale.append(f"scan {now - self._scan_rx:.3f} s old")
+            if now - self._odom_rx > self._params["odom_timeout"]:
+                stale.append(f"odometry {now - self._odom_rx:.3f} s old")
+            if stale:
+                self.stats["watchdog_stops"] += 1
+                self._warn("watchdog", f"stale input ({', '.join(stale)}); stopping")
+                self._publish(0.0, 0.0, "stale input")
+        except Exception as exc:  # noqa: BLE001
+            self._warn("watchdog-exc", f"watchdog failed: {exc}", "error")
+
+    def close(self) -> None:
+        """Publish a zero command (called at shutdown while the context is still valid)."""
+        from rclpy.duration import Duration
+
+        self._publish(0.0, 0.0, "shutdown")
+        try:
+            self.cmd_pub.wait_for_all_acked(Duration(seconds=0.3))
+        except Exception:  # noqa: BLE001
+            pass
+        s = self.stats
+        self.get_logger().info(
+            f"stopped: {s['scans']} scans, {s['commands']} commands, refused "
+            f"{s['refused_scans']} scans / {s['refused_odom']} odometry / {s['refused_goals']} "
+            f"goals, {s['watchdog_stops']} watchdog stops")
+
+
+def main(args=None) -> int:
+    """Entry point (``ros2 run drl_maca policy_node``)."""
+    return run_node(PolicyNode, args, name="policy_node")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

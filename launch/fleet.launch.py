@@ -1,0 +1,50 @@
+"""Launch sim_node and one policy_node per robot (needs a full ROS 2 install with `launch_ros`).
+
+    ros2 launch drl_maca fleet.launch.py robots:=10 scenario:=circle mode:=realtime
+    ros2 launch drl_maca fleet.launch.py robots:=4 model:=/path/to/model mode:=lockstep
+
+Arguments: ``robots`` (policy nodes robot_0 .. robot_<robots-1>; must match the scenario's
+policy-driven robots), ``scenario`` (name or .yaml file), ``mode`` (realtime | lockstep),
+``seed``, ``model`` (empty: the shipped model), ``controller`` (learned | straight),
+``episodes`` (0 = forever). Every policy node runs with ``use_sim_time`` in namespace
+``/robot_<i>``. Without ``ros2 launch`` use ``drl-maca fleet`` (same processes, plus metrics).
+"""
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+
+def _nodes(context):
+    robots = int(LaunchConfiguration("robots").perform(context))
+    scenario = LaunchConfiguration("scenario").perform(context)
+    mode = LaunchConfiguration("mode").perform(context)
+    seed = int(LaunchConfiguration("seed").perform(context))
+    model = LaunchConfiguration("model").perform(context)
+    controller = LaunchConfiguration("controller").perform(context)
+    episodes = int(LaunchConfiguration("episodes").perform(context))
+    actions = [
+        Node(package="drl_maca", executable="sim_node", name="sim_node", output="screen",
+             parameters=[{"scenario": scenario, "num_robots": robots, "mode": mode, "seed": seed,
+                          "episodes": episodes}]),
+    ]
+    for i in range(robots):
+        actions.append(
+            Node(package="drl_maca", executable="policy_node", name="policy_node",
+                 namespace=f"robot_{i}", output="screen",
+                 parameters=[{"use_sim_time": True, "model": model, "controller": controller,
+                              "seed": seed + i}]))
+    return actions
+
+
+def generate_launch_description():
+    return LaunchDescription([
+        DeclareLaunchArgument("robots", default_value="10", description="number of robots"),
+        DeclareLaunchArgument("scenario", default_value="circle", description="scenario name or .yaml file"),
+        DeclareLaunchArgument("mode", default_value="realtime", description="realtime or lockstep"),
+        DeclareLaunchArgument("seed", default_value="0", description="simulator seed"),
+        DeclareLaunchArgument("model", default_value="", description="model directory (empty: shipped model)"),
+        DeclareLaunchArgument("controller", default_value="learned", description="learned or straight"),
+        DeclareLaunchArgument("episodes", default_value="0", description="episodes (0 = forever)"),
+        OpaqueFunction(function=_nodes),
+    ])

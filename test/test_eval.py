@@ -1,0 +1,175 @@
+"""The evaluation harness end to end: runner, controllers, ``drl-maca eval`` and its outputs."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from drl_maca.eval.metrics import path_lengths
+from drl_maca.eval.policies import NHORCAController, StraightController, make_controller
+from drl_maca.eval.runner import ControllerSpec, ScenarioSpec, evaluate, repeat_seed, run_episode
+from drl_maca.sim.scenario import RobotSpec, Scenario
+from drl_maca.sim.scenarios import get_generator
+
+RECORD_KEYS = {"policy", "suite", "scenario", "robots", "repeats", "success_rate", "extra_time_mean",
+               "extra_time_std", "extra_distance_mean", "extra_distance_std", "avg_speed_mean",
+               "avg_speed_std", "collisions", "timeouts"}
+
+
+def _drl_maca():
+    exe = Path(sys.executable).with_name("drl-maca")
+    return [str(exe)] if exe.is_file() else [sys.executable, "-m", "drl_maca.cli"]
+
+
+def _strip_timing(results):
+    out = json.loads(json.dumps(results))
+    out.pop("elapsed_s", None)
+    for r in out["records"]:
+        r.pop("elapsed_s", None)
+    return out
+
+
+def test_repeat_seeds_depend_on_seed_and_repeat_only():
+    assert repeat_seed(0, 0) == repeat_seed(0, 0)
+    assert len({repeat_seed(0, k) for k in range(50)}) == 50
+    assert repeat_seed(1, 0) != repeat_seed(0, 0)
+
+
+def test_every_method_sees_the_same_starts_and_path_lengths_are_consistent():
+    gen = get_generator("circle", num_robots=6)
+    a = run_episode(StraightController(), gen, seed=repeat_seed(7, 3))
+    b = run_episode(NHORCAController(), gen, seed=repeat_seed(7, 3))
+    c = run_episode(StraightController(), gen, seed=repeat_seed(7, 4))
+    np.testing.assert_array_equal(a.traj[0], b.traj[0])
+    assert not np.array_equal(a.traj[0], c.traj[0])  # the jitter differs between repeats
+    for ep in (a, b):
+        np.testing.assert_allclose(path_lengths(ep.traj), ep.path_length, atol=1e-9)
+        # travel time = steps driven x dt, never beyond the episode
+        assert np.all(ep.travel_time <= ep.steps * 0.1 + 1e-9)
+    # going straight at each other: everyone collides in the middle, nobody is dropped
+    assert a.metrics["robot_collisions"] == 6 and a.metrics["success_rate"] == 0.0
+
+
+def test_noncooperative_robots_are_not_counted_and_not_driven():
+    gen = get_generator("noncooperative", num_robots=4)
+    ep = run_episode(NHORCAController(), gen, seed=1)
+    assert ep.controlled.sum() == 4 and len(ep.controlled) == 6
+    assert ep.metrics["robots"] == 4
+    # the two non-cooperative robots drove straight along their lines (y = -0.8 and y = +0.8)
+    for i in np.flatnonzero(~ep.controlled):
+        ys = ep.traj[:, i, 1]
+        assert np.ptp(ys) < 0.05
+
+
+def test_nh_orca_keeps_off_static_obstacles():
+    """A robot whose goal is behind a box (given to pyrvo as a polygon) never touches it."""
+    box = [(-0.5, -0.5), (0.5, -0.5), (0.5, 0.5), (-0.5, 0.5)]
+    robots = [RobotSpec(start=(-3.0, 0.05, 0.0), goal=(3.0, 0.0)),
+              RobotSpec(start=(-3.0, 1.5, 0.0), goal=(3.0, -1.0))]
+    sc = Scenario("box", robots, polygons=[box], segments=[(-4, -2.5, 4, -2.5)], time_limit=25.0).validate()
+    ep = run_episode(NHORCAController(), sc, seed=0)
+    assert ep.metrics["obstacle_collisions"] == 0 and ep.metrics["robot_collisions"] == 0
+    xy = ep.traj[:, :, :2]
+    inside = (np.abs(xy[..., 0]) < 0.5 + 0.12) & (np.abs(xy[..., 1]) < 0.5 + 0.12)
+    assert not inside.any()
+
+
+def test_evaluate_is_reproducible_and_independent_of_workers():
+    spec = ControllerSpec("straight")
+    case = ScenarioSpec("circle", 4, (), "circle_4")
+    one = evaluate(spec, case, repeats=3, seed=11, workers=1)
+    two = evaluate(spec, case, repeats=3, seed=11, workers=2)
+    assert one["seeds"] == two["seeds"] == [repeat_seed(11, k) for k in range(3)]
+    np.testing.assert_equal(one["episodes"], two["episodes"])  # NaN == NaN here
+    np.testing.assert_array_equal(one["first"].traj, two["first"].traj)
+
+
+def test_cli_end_to_end_and_same_seed_same_results(tmp_path):
+    out1, out2 = tmp_path / "a", tmp_path / "b"
+    args = ["eval", "--policy", "straight", "--policy", "nh-orca", "--suite", "circle", "--robots", "4",
+            "--repeats", "2", "--workers", "1"]
+    proc = subprocess.run(_drl_maca() + args + ["--out", str(out1)], capture_output=True, text=True,
+                          timeout=600, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    assert proc.returncode == 0, proc.stderr
+    res = json.loads((out1 / "results.json").read_text())
+    assert len(res["records"]) == 2
+    for r in res["records"]:
+        assert RECORD_KEYS <= set(r)
+        assert r["suite"] == "circle" and r["scenario"] == "circle_4" and r["robots"] == 4 and r["repeats"] == 2
+        assert 0.0 <= r["success_rate"] <= 1.0
+        assert 0 <= r["collisions"] <= 8 and 0 <= r["timeouts"] <= 8
+        assert r["arrived"] + r["collisions"] + r["timeouts"] == 8
+        assert len(r["seeds"]) == 2 and len(r["episodes"]) == 2
+    straight, nh = res["records"]
+    assert straight["policy"] == "Straight" and straight["success_rate"] == 0.0 and straight["collisions"] == 8
+    assert straight["extra_time_mean"] is None  # no successful robot: no value, not 0
+    assert nh["policy"] == "NH-ORCA" and nh["success_rate"] == 1.0 and nh["collisions"] == 0
+    assert 0.0 <= nh["extra_time_mean"] < 10.0 and nh["extra_time_std"] >= 0.0
+    assert -0.1 <= nh["extra_distance_mean"] < 2.0
+    assert 0.3 < nh["avg_speed_mean"] <= 1.0
+    st = res["settings"]
+    assert st["seed"] == 0 and st["repeats"] == 2
+    assert "start_jitter" in st["symmetry_breaking"] and "NH-ORCA" in st["symmetry_breaking"]["methods"]
+    assert st["methods"]["NH-ORCA"]["time_horizon"] > 0
+    md = (out1 / "results.md").read_text()
+    assert "NH-ORCA (paper)" in md and "| Success Rate |" in md and "0.622 / 0.080" in md
+    assert (out1 / "table.md").is_file()
+    assert (out1 / "plots" / "circle_4__NH-ORCA.png").stat().st_size > 1000
+    assert (out1 / "plots" / "circle_4__Straight.png").is_file()
+
+    from drl_maca.cli import main
+
+    assert main(args + ["--out", str(out2), "--no-plots"]) == 0
+    res2 = json.loads((out2 / "results.json").read_text())
+    assert _strip_timing(res) == _strip_timing(res2)
+
+
+def test_cli_errors_are_clear(tmp_path, capsys):
+    from drl_maca.eval.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--policy", "straight", "--suite", "nope", "--out", str(tmp_path)])
+    assert exc.value.code == 2
+    assert main(["--policy", str(tmp_path / "missing_model"), "--suite", "circle", "--robots", "4",
+                 "--repeats", "1", "--out", str(tmp_path / "o")]) == 2
+    assert "not a model directory" in capsys.readouterr().err
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: bad\nrobots: []\n")
+    assert main(["--policy", "straight", "--scenario-file", str(bad), "--repeats", "1",
+                 "--out", str(tmp_path / "o2")]) == 2
+    assert "bad.yaml" in capsys.readouterr().err
+    assert main(["--policy", "straight", "--suite", "circle", "--robots", "4,x", "--out", str(tmp_path / "o3")]) == 2
+    assert main(["--policy", "nh-orca", "--suite", "circle", "--nh", "bogus=1", "--out", str(tmp_path / "o4")]) == 2
+
+
+def test_make_controller_rejects_unknown_policy(tmp_path):
+    with pytest.raises(FileNotFoundError, match="not a model directory"):
+        make_controller(str(tmp_path))
+    assert make_controller("NH-ORCA").name == "nh-orca"
+
+
+def test_learned_controller_runs_a_saved_model(tmp_path):
+    """An (untrained) model directory goes through the same path as a trained one: it acts on its
+    own observations only, within the action bounds, deterministically."""
+    from drl_maca.eval.policies import LearnedController
+    from drl_maca.rl.model_io import save_model
+    from drl_maca.rl.network import PolicyNet
+    from drl_maca.rl.normalizer import ObsNormalizer
+
+    model = tmp_path / "tiny"
+    save_model(model, PolicyNet(512, 3, 1.0, 1.0, seed=0), None, ObsNormalizer(512, 3), {"note": "test"})
+    ctrl = make_controller(str(model))
+    assert isinstance(ctrl, LearnedController) and ctrl.name == "tiny"
+    sc = Scenario("pair", [RobotSpec(start=(-2.0, 0.0, 0.0), goal=(2.0, 0.0)),
+                           RobotSpec(start=(2.0, 0.3, 3.1), goal=(-2.0, 0.3))], time_limit=3.0).validate()
+    a = run_episode(ctrl, sc, seed=5)
+    b = run_episode(ctrl, sc, seed=5)
+    np.testing.assert_array_equal(a.traj, b.traj)
+    m = a.metrics
+    assert a.steps <= 30
+    assert m["robots"] == 2 and m["arrived"] + m["robot_collisions"] + m["obstacle_collisions"] + m["timeouts"] == 2
+    steps = np.diff(a.traj[:, :, :2], axis=0)
+    assert np.all(np.hypot(steps[..., 0], steps[..., 1]) <= 1.0 * 0.1 + 1e-9)  # v <= v_max

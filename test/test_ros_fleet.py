@@ -1,0 +1,86 @@
+"""``drl-maca fleet``: sim_node + one policy_node process per robot, metrics, clean shutdown."""
+import importlib.util
+import json
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+from test_ros_support import ROOT, make_test_model, ros_env
+
+
+def fleet_cmd(*args, limit=300):
+    return ["timeout", "-k", "5", str(limit), sys.executable, "-m", "drl_maca.cli", "fleet", *args]
+
+
+def live_processes_tagged(tag: str) -> list:
+    """Live processes whose environment holds FLEET_TEST_TAG=tag (the fleet and its nodes)."""
+    want = f"FLEET_TEST_TAG={tag}".encode()
+    found = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                if want in (d / "environ").read_bytes().split(b"\0"):
+                    if (d / "stat").read_text().rsplit(")", 1)[1].split()[0] != "Z":
+                        found.append(int(d.name))
+            except OSError:
+                pass
+    return found
+
+
+def test_fleet_circle_4_robots_completes_and_prints_metrics(tmp_path):
+    model = make_test_model(tmp_path / "model")
+    tag = uuid.uuid4().hex
+    res = subprocess.run(
+        fleet_cmd("--scenario", "circle", "--robots", "4", "--model", str(model), "--json",
+                  "--record", str(tmp_path / "run.mcap"), "--log-dir", str(tmp_path / "logs")),
+        env=ros_env(FLEET_TEST_TAG=tag), cwd=ROOT, capture_output=True, text=True, timeout=320)
+    out = res.stdout + res.stderr
+    assert res.returncode == 0, out
+    for line in ("success rate", "extra time", "extra distance", "average speed"):
+        assert line in out
+    if importlib.util.find_spec("drl_maca.ros.recorder") is None:
+        assert "recording not available yet" in out
+    data = json.loads([ln for ln in res.stdout.splitlines() if ln.startswith("{")][-1])
+    m, s = data["metrics"], data["summary"]
+    assert m["robots"] == 4 and sum(s["counts"].values()) == 4 and s["mode"] == "lockstep"
+    assert 0.0 <= m["success_rate"] <= 1.0
+    # every robot was driven by its own policy_node (a random-initialised net drives ~0.5 m/s)
+    assert all(r["path_length_m"] > 1.0 for r in s["robots"]), s["robots"]
+    logs = sorted(p.name for p in (tmp_path / "logs").iterdir())
+    assert logs == ["policy_node_0.log", "policy_node_1.log", "policy_node_2.log", "policy_node_3.log",
+                    "sim_node.log"]
+    assert "stopped:" in (tmp_path / "logs" / "policy_node_0.log").read_text()
+    time.sleep(0.5)
+    assert live_processes_tagged(tag) == []
+
+
+def test_fleet_interrupted_stops_every_node(tmp_path):
+    tag = uuid.uuid4().hex
+    proc = subprocess.Popen(
+        fleet_cmd("--scenario", "circle", "--robots", "3", "--controller", "straight", "--mode", "realtime",
+                  "--log-dir", str(tmp_path / "logs")),
+        env=ros_env(FLEET_TEST_TAG=tag), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    sim_log = tmp_path / "logs" / "sim_node.log"
+    deadline = time.monotonic() + 90
+    while time.monotonic() < deadline:  # until the episode runs
+        if sim_log.exists() and "episode 0 begins" in sim_log.read_text():
+            break
+        time.sleep(0.2)
+    time.sleep(3.0)
+    assert len(live_processes_tagged(tag)) >= 5  # timeout wrapper/fleet + sim + 3 policies
+    proc.send_signal(signal.SIGINT)  # timeout forwards it to the fleet
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 130, out
+    assert "interrupted" in out
+    time.sleep(0.5)
+    assert live_processes_tagged(tag) == []
+
+
+def test_fleet_without_model_is_a_usage_error(tmp_path):
+    res = subprocess.run(fleet_cmd("--robots", "2", "--model", str(tmp_path / "nope"), limit=60),
+                         env=ros_env(), cwd=ROOT, capture_output=True, text=True, timeout=90)
+    assert res.returncode == 2
+    assert "no model at" in res.stderr and "--controller straight" in res.stderr

@@ -1,0 +1,312 @@
+"""policy_node as a separate process over real DDS, driven by this test's own rclpy node."""
+import math
+import signal
+import time
+
+import numpy as np
+import pytest
+
+from test_ros_support import Bus, NodeProcess, make_test_model
+
+NS = "/r0"
+BOUND_V, BOUND_W = 1.0, 1.0
+
+
+class Rig:
+    """Publishes scan / odom / goal_pose into NS and collects cmd_vel."""
+
+    def __init__(self, bus: Bus):
+        from geometry_msgs.msg import PoseStamped, Twist
+        from nav_msgs.msg import Odometry
+        from sensor_msgs.msg import LaserScan
+
+        from drl_maca.ros import msgs, qos
+
+        self.bus, self.msgs = bus, msgs
+        n = bus.node
+        self.scan_pub = n.create_publisher(LaserScan, f"{NS}/scan", qos.SENSOR_PUB)
+        self.odom_pub = n.create_publisher(Odometry, f"{NS}/odom", qos.SENSOR_PUB)
+        self.goal_pub = n.create_publisher(PoseStamped, f"{NS}/goal_pose", qos.GOAL_LATCHED)
+        self.goal_pub_volatile = n.create_publisher(PoseStamped, f"{NS}/goal_pose", qos.GOAL_VOLATILE)
+        self.cmds = []
+        n.create_subscription(Twist, f"{NS}/cmd_vel",
+                              lambda m: self.cmds.append((time.monotonic(), m.linear.x, m.angular.z)), qos.CMD)
+        self.spec = msgs.LaserSpec()
+        self.scan = msgs.make_scan(self.spec, "base_scan", 0.1)
+        self.set_ranges(np.full(512, 2.5, dtype=np.float32))
+        self.odom = msgs.make_odom("odom", "base_link")
+        self.pose = (0.0, 0.0, 0.0, 0.2, 0.1)  # x, y, yaw, v, w
+        self.send_odom = True
+        self.last_scan_mono = None
+
+    def set_ranges(self, r, angle_min=None, inc=None):
+        m = self.scan
+        m.angle_min = self.spec.angle_min if angle_min is None else angle_min
+        m.angle_increment = self.spec.angle_increment if inc is None else inc
+        m.angle_max = m.angle_min + m.angle_increment * (len(r) - 1)
+        m.ranges = self.msgs.ranges_array(r)
+
+    def send(self):
+        now = self.bus.now()
+        if self.send_odom:
+            self.msgs.fill_odom(self.odom, now, *self.pose)
+            self.odom_pub.publish(self.odom)
+        self.msgs.sec_to_stamp(now, self.scan.header.stamp)
+        self.scan_pub.publish(self.scan)
+        self.last_scan_mono = time.monotonic()
+
+    def goal(self, x, y, frame="odom", volatile=False):
+        (self.goal_pub_volatile if volatile else self.goal_pub).publish(
+            self.msgs.make_goal(frame, self.bus.now(), x, y))
+        self.bus.spin(0.3)
+
+    def drive(self, seconds, every=None):
+        """Send scans + odometry at 10 Hz for ``seconds``; returns the commands received."""
+        t0 = time.monotonic()
+        self.bus.spin(seconds, every or self.send)
+        return [c for c in self.cmds if c[0] >= t0]
+
+
+@pytest.fixture(scope="module")
+def model_dir(tmp_path_factory):
+    return make_test_model(tmp_path_factory.mktemp("model") / "m")
+
+
+@pytest.fixture(scope="module")
+def rig(model_dir, tmp_path_factory):
+    log = tmp_path_factory.mktemp("logs") / "policy_node.log"
+    node = NodeProcess("drl_maca.ros.policy_node",
+                       ["-r", f"__ns:={NS}", "-p", f"model:={model_dir}", "-p", "executor:=events"], log)
+    bus = Bus("policy_test")
+    r = Rig(bus)
+    r.node = node
+    ok = bus.spin_until(lambda: r.cmds, 90, every=r.send)
+    assert ok, f"policy_node never answered a scan:\n{node.text()}"
+    yield r
+    bus.close()
+    node.stop()
+
+
+@pytest.fixture(scope="module")
+def reference(model_dir):
+    from drl_maca.rl.policy import LearnedPolicy
+
+    return LearnedPolicy(model_dir, threads=1)
+
+
+def expected(reference, scan_ranges, gx, gy, pose):
+    """What the node must command for a steady scan (3 identical frames)."""
+    from drl_maca.ros.msgs import goal_polar
+
+    x, y, yaw, v, w = pose
+    d, a = goal_polar(gx, gy, x, y, yaw)
+    stack = np.repeat(np.asarray(scan_ranges, np.float32)[None, None], 3, axis=1)
+    vel = np.array([[min(max(v, 0), BOUND_V), min(max(w, -BOUND_W), BOUND_W)]], np.float32)
+    return reference.act(stack, np.array([[d, a]], np.float32), vel)[0]
+
+
+def in_bounds(cmds):
+    return all(math.isfinite(v) and math.isfinite(w) and 0.0 <= v <= BOUND_V and -BOUND_W <= w <= BOUND_W
+               for _, v, w in cmds)
+
+
+def test_zero_velocity_without_goal(rig):
+    cmds = rig.drive(1.0)
+    assert len(cmds) >= 3
+    assert all((v, w) == (0.0, 0.0) for _, v, w in cmds)
+
+
+def test_drives_with_goal_and_command_equals_the_policy(rig, reference):
+    rig.pose = (0.0, 0.0, 0.0, 0.2, 0.1)
+    rig.goal(3.0, 1.0)
+    cmds = rig.drive(1.0)
+    assert len(cmds) >= 3 and in_bounds(cmds)
+    want = expected(reference, np.full(512, 2.5), 3.0, 1.0, rig.pose)
+    _, v, w = cmds[-1]
+    assert v > 0.1
+    assert (v, w) == pytest.approx((float(want[0]), float(want[1])), abs=1e-5)
+
+
+def test_goal_in_base_frame_is_transformed_into_odom(rig, reference):
+    rig.pose = (1.0, 1.0, math.pi / 2, 0.0, 0.0)
+    rig.drive(0.3)
+    rig.goal(2.0, 0.0, frame="base_link", volatile=True)  # 2 m ahead = (1, 3) in odom
+    cmds = rig.drive(0.8)
+    want = expected(reference, np.full(512, 2.5), 1.0, 3.0, rig.pose)
+    assert cmds[-1][1:] == pytest.approx((float(want[0]), float(want[1])), abs=1e-5)
+
+
+def test_goal_in_unknown_frame_is_refused(rig):
+    rig.pose = (0.0, 0.0, 0.0, 0.0, 0.0)
+    rig.goal(3.0, 0.0)
+    assert rig.drive(0.6)[-1][1] > 0
+    rig.goal(3.0, 0.0, frame="map")
+    cmds = rig.drive(0.8)
+    assert cmds[-1][1:] == (0.0, 0.0)
+    assert "goal in frame 'map' refused" in rig.node.text()
+
+
+def test_goal_reached_stops(rig):
+    rig.pose = (0.0, 0.0, 0.0, 0.0, 0.0)
+    rig.goal(3.0, 0.0)
+    assert rig.drive(0.6)[-1][1] > 0
+    rig.goal(0.05, 0.0)  # within the 0.1 m tolerance
+    cmds = rig.drive(0.8)
+    assert cmds and all((v, w) == (0.0, 0.0) for _, v, w in cmds[2:])
+    assert "reached" in rig.node.text()
+
+
+def test_stops_within_half_a_second_when_scans_stop(rig):
+    rig.goal(4.0, 1.0)
+    assert rig.drive(0.8)[-1][1] > 0
+    last_scan = rig.last_scan_mono
+    rig.bus.spin(1.0, lambda: rig.odom_pub.publish(rig.msgs.fill_odom(rig.odom, rig.bus.now(), *rig.pose)))
+    zeros = [c for c in rig.cmds if c[0] > last_scan and (c[1], c[2]) == (0.0, 0.0)]
+    assert zeros, "no zero command after the scans stopped"
+    assert zeros[0][0] - last_scan <= 0.5
+
+
+def test_stops_when_odometry_stops(rig):
+    rig.goal(4.0, 2.0)
+    assert rig.drive(0.8)[-1][1] > 0
+    rig.send_odom = False
+    try:
+        cmds = rig.drive(1.0)
+    finally:
+        rig.send_odom = True
+    assert cmds[-1][1:] == (0.0, 0.0)
+
+
+MALFORMED = {
+    "all NaN": dict(r=np.full(512, np.nan)),
+    "wrong length": dict(r=np.full(100, 2.0), angle_max=math.pi / 2),
+    "empty": dict(r=np.zeros(0), angle_max=math.pi / 2),
+    "zero increment": dict(r=np.full(512, 2.0), inc=0.0, angle_max=-math.pi / 2),
+    "negative range_max": dict(r=np.full(512, 2.0), range_max=-1.0),
+    "stale stamp": dict(r=np.full(512, 2.0), age=30.0),
+    "NaN angle": dict(r=np.full(512, 2.0), angle_min=float("nan")),
+}
+
+
+def _malformed_scan(rig, r, angle_min=-math.pi / 2, inc=math.pi / 511, angle_max=None, range_max=4.0, age=0.0):
+    from sensor_msgs.msg import LaserScan
+
+    m = LaserScan()
+    m.header.frame_id = "base_scan"
+    rig.msgs.sec_to_stamp(max(rig.bus.now() - age, 0.0), m.header.stamp)
+    m.angle_min, m.angle_increment = float(angle_min), float(inc)
+    m.angle_max = float(angle_min + inc * (len(r) - 1)) if angle_max is None else float(angle_max)
+    m.range_min, m.range_max = 0.0, float(range_max)
+    m.ranges = rig.msgs.ranges_array(np.asarray(r, np.float32))
+    return m
+
+
+@pytest.mark.parametrize("case", list(MALFORMED))
+def test_malformed_scan_gives_zero_and_node_survives(rig, case):
+    rig.goal(4.0, -1.0)
+    assert rig.drive(0.5)[-1][1] > 0
+    bad = _malformed_scan(rig, **MALFORMED[case])
+
+    def send_bad():
+        rig.msgs.fill_odom(rig.odom, rig.bus.now(), *rig.pose)
+        rig.odom_pub.publish(rig.odom)
+        rig.msgs.sec_to_stamp(max(rig.bus.now() - MALFORMED[case].get("age", 0.0), 0.0), bad.header.stamp)
+        rig.scan_pub.publish(bad)
+
+    cmds = rig.drive(0.6, send_bad)
+    assert cmds and cmds[-1][1:] == (0.0, 0.0)
+    assert rig.node.alive()
+    assert rig.drive(0.5)[-1][1] > 0  # a good scan drives again
+
+
+def test_all_inf_scan_is_free_space_per_rep117(rig, reference):
+    rig.pose = (0.0, 0.0, 0.0, 0.0, 0.0)
+    rig.goal(3.0, 0.5)
+    rig.set_ranges(np.full(512, np.inf, dtype=np.float32))
+    try:
+        cmds = rig.drive(0.8)
+    finally:
+        rig.set_ranges(np.full(512, 2.5, dtype=np.float32))
+    want = expected(reference, np.full(512, 4.0), 3.0, 0.5, rig.pose)
+    assert cmds[-1][1:] == pytest.approx((float(want[0]), float(want[1])), abs=1e-5)
+
+
+def test_360_beam_270_degree_scanner_is_resampled(rig, reference):
+    from drl_maca.ros.msgs import LaserSpec, ScanResampler, scan_to_model
+
+    r = np.full(360, 3.0, dtype=np.float32)
+    r[170:200] = 0.6  # something just left of ahead
+    rig.pose = (0.0, 0.0, 0.0, 0.3, 0.0)
+    rig.goal(3.0, 0.2)
+    rig.set_ranges(r, angle_min=math.radians(-135), inc=math.radians(0.75))
+    try:
+        cmds = rig.drive(0.8)
+        model_input = scan_to_model(rig.scan, ScanResampler(LaserSpec()))
+    finally:
+        rig.set_ranges(np.full(512, 2.5, dtype=np.float32))
+    assert model_input.shape == (512,) and model_input.min() == np.float32(0.6)
+    want = expected(reference, model_input, 3.0, 0.2, rig.pose)
+    assert cmds[-1][1:] == pytest.approx((float(want[0]), float(want[1])), abs=1e-5)
+
+
+def test_fuzz_thousands_of_malformed_messages(rig):
+    """NaN/inf/negative ranges, empty arrays, wrong beam counts, zero/negative increments, stale
+    and future stamps, wrong frames, huge values; bad odometry and goals in between."""
+    rng = np.random.default_rng(0)
+    rig.pose = (0.0, 0.0, 0.0, 0.0, 0.0)
+    rig.goal(4.0, 0.0)
+    start = time.monotonic()
+    specials = np.array([np.nan, np.inf, -np.inf, -1.0, 0.0, 1e30, -1e30, 1e-30], np.float32)
+    for k in range(2000):
+        kind = k % 10
+        n = int(rng.choice([0, 1, 2, 100, 511, 512, 513, 2048]))
+        r = rng.uniform(-5, 50, n).astype(np.float32)
+        if n:
+            mask = rng.random(n) < 0.3
+            r[mask] = rng.choice(specials, size=int(mask.sum()))
+        amin = float(rng.choice([-math.pi / 2, -math.pi, 0.0, math.pi, 1e6, -7.0]))
+        inc = float(rng.choice([math.pi / 511, -math.pi / 511, 0.0, 1e-9, 0.5, -2.0, math.radians(0.75)]))
+        m = _malformed_scan(rig, r if n else np.zeros(0), angle_min=amin, inc=inc,
+                            range_max=float(rng.choice([4.0, 30.0, 0.0, -1.0, 1e30])),
+                            age=float(rng.choice([0.0, 0.0, 10.0, -5.0, 1e6])))
+        m.header.frame_id = str(rng.choice(["base_scan", "", "weird frame/with spaces", "x" * 300]))
+        m.range_min = float(rng.choice([0.0, 0.1, -1.0, 5.0]))
+        if rng.random() < 0.1:
+            m.angle_max = float(rng.choice([0.0, -1e9, 1e9]))
+        rig.scan_pub.publish(m)
+        if kind == 3:
+            od = rig.msgs.fill_odom(rig.msgs.make_odom(str(rng.choice(["odom", "other"])), "base_link"),
+                                    rig.bus.now(), 0.0, 0.0, 0.0, 0.0, 0.0)
+            v = [float(x) for x in rng.choice([np.nan, np.inf, 1e12, 0.5], size=5)]
+            od.pose.pose.position.x, od.pose.pose.position.y = v[0], v[1]
+            od.twist.twist.linear.x, od.twist.twist.angular.z = v[2], v[3]
+            od.pose.pose.orientation.z = v[4]
+            od.pose.pose.orientation.w = float(rng.choice([0.0, 1.0, np.nan]))
+            rig.odom_pub.publish(od)
+        if kind == 7:
+            g = rig.msgs.make_goal(str(rng.choice(["odom", "map", ""])), rig.bus.now(),
+                                   float(rng.choice([np.nan, 1e9, 2.0])), float(rng.choice([np.inf, -3.0])))
+            rig.goal_pub_volatile.publish(g)
+        if k % 20 == 0:
+            rig.bus.executor.spin_once(timeout_sec=0.005)
+    rig.bus.spin(0.5)
+    fuzz_cmds = [c for c in rig.cmds if c[0] >= start]
+    assert len(fuzz_cmds) > 50
+    assert in_bounds(fuzz_cmds)
+    assert rig.node.alive()
+    rig.goal(4.0, 0.5)
+    cmds = rig.drive(1.0)
+    assert in_bounds(cmds) and cmds[-1][1] > 0, "does not drive again after the fuzzing"
+
+
+def test_shutdown_publishes_zero_and_exits_cleanly(rig):
+    rig.goal(4.0, -0.5)
+    assert rig.drive(0.6)[-1][1] > 0
+    t = time.monotonic()
+    rig.node.signal(signal.SIGTERM)
+    rig.bus.spin_until(lambda: not rig.node.alive(), 10)
+    rig.bus.spin(0.5)
+    assert rig.node.proc.wait(5) == 0, rig.node.text()
+    after = [c for c in rig.cmds if c[0] >= t]
+    assert after and after[-1][1:] == (0.0, 0.0)
+    assert "stopped:" in rig.node.text()
