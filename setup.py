@@ -20,8 +20,8 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 #: ROS installs (where ``ros2 run`` looks); pip puts them into the venv's bin/.
 CONSOLE_SCRIPTS = [
     "drl-maca = drl_maca.cli:main",
-    # "policy_node = drl_maca.ros.policy_node:main",
-    # "sim_node = drl_maca.ros.sim_node:main",
+    "policy_node = drl_maca.ros.policy_node:main",
+    "sim_node = drl_maca.ros.sim_node:main",
 ]
 
 

@@ -36,7 +36,8 @@ def test_episode_metrics_hand_computed():
     assert m["extra_distance"] == pytest.approx(0.5)
     # speeds 5.5 / 6 and 3.5 / 4 -> mean
     assert m["avg_speed"] == pytest.approx((5.5 / 6 + 3.5 / 4) / 2)
-    assert (m["robots"], m["arrived"], m["robot_collisions"], m["obstacle_collisions"], m["timeouts"]) == (4, 2, 1, 0, 1)
+    counts = (m["robots"], m["arrived"], m["robot_collisions"], m["obstacle_collisions"], m["timeouts"])
+    assert counts == (4, 2, 1, 0, 1)
 
 
 def test_arrival_radius_and_vmax_enter_the_lower_bound():
@@ -68,7 +69,8 @@ def test_aggregate_mean_std_over_repeats():
     assert agg["extra_distance_mean"] == pytest.approx(0.0)
     assert agg["avg_speed_mean"] == pytest.approx((0.8 + 4.0 / 7.0) / 2)
     assert agg["repeats"] == 3 and agg["repeats_with_success"] == 2
-    assert (agg["arrived"], agg["timeouts"], agg["robot_collisions"], agg["obstacle_collisions"], agg["collisions"]) == (3, 1, 1, 1, 2)
+    counts = (agg["arrived"], agg["timeouts"], agg["robot_collisions"], agg["obstacle_collisions"], agg["collisions"])
+    assert counts == (3, 1, 1, 1, 2)
 
 
 def test_bad_inputs_are_rejected_with_a_message():

@@ -181,13 +181,13 @@ def _obs(rng, b, offset=0.0):
 def test_running_stats_equal_numpy_over_all_batches():
     rng = np.random.default_rng(0)
     norm = ObsNormalizer()
-    batches = [_obs(rng, b, offset=1000.0) for b in (1, 7, 64, 3, 20)]
+    batches = [_obs(rng, b, offset=1000.0) for b in (1, 7, 64, 3, 20, 2100)]  # 2100: chunked
     for s, g, v in batches:
         norm.update(s, g, v)
     s_all = np.concatenate([b[0] for b in batches]).astype(np.float64)
     g_all = np.concatenate([b[1] for b in batches]).astype(np.float64)
     v_all = np.concatenate([b[2] for b in batches]).astype(np.float64)
-    assert norm.count == 95
+    assert norm.count == 2195
     np.testing.assert_allclose(norm.mean("scan"), s_all.mean(axis=(0, 1)), rtol=1e-12)
     np.testing.assert_allclose(norm.var("scan"), s_all.var(axis=(0, 1)), rtol=1e-9)
     np.testing.assert_allclose(norm.mean("goal"), g_all.mean(axis=0), rtol=1e-12)

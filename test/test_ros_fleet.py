@@ -39,6 +39,7 @@ def test_fleet_circle_4_robots_completes_and_prints_metrics(tmp_path):
         env=ros_env(FLEET_TEST_TAG=tag), cwd=ROOT, capture_output=True, text=True, timeout=320)
     out = res.stdout + res.stderr
     assert res.returncode == 0, out
+    assert "did not exit cleanly" not in out, out
     for line in ("success rate", "extra time", "extra distance", "average speed"):
         assert line in out
     if importlib.util.find_spec("drl_maca.ros.recorder") is None:

@@ -4,16 +4,12 @@ Every node runs as a separate OS process under ``timeout -k``, over real Fast DD
 DDS domain of this test run (120..219, away from the 0..101 that conftest / make use), so
 concurrent runs on the machine do not see each other.
 """
-import math
 import os
 import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
-
-import numpy as np
-import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 DOMAIN_ID = 120 + os.getpid() % 100
@@ -118,23 +114,6 @@ def make_test_model(directory: Path) -> Path:
     save_model(directory, PolicyNet(512, 3, 1.0, 1.0, seed=0), ValueNet(512, 3, seed=0),
                ObsNormalizer(), {"note": "random initialisation, for tests"})
     return directory
-
-
-def proc_children_of(pid: int) -> list:
-    """PIDs of live processes started with DRL_MACA_PARENT_PID=pid (fleet's nodes)."""
-    found = []
-    want = f"DRL_MACA_PARENT_PID={pid}".encode()
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            if want in (d / "environ").read_bytes().split(b"\0"):
-                stat = (d / "stat").read_text()
-                if stat.rsplit(")", 1)[1].split()[0] != "Z":
-                    found.append(int(d.name))
-        except OSError:
-            continue
-    return found
 
 
 def test_domain_is_private_to_this_run():

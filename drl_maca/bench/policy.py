@@ -3,8 +3,10 @@
 Times :meth:`drl_maca.rl.policy.LearnedPolicy.act` end to end (input checks, normalisation,
 network, clipping) for one batch of ``--robots`` observations, for each backend: torch eager,
 TorchScript (traced + frozen) and ONNX Runtime. The backends are run round-robin in blocks of
-50 calls so that load from other processes on a shared machine affects all of them alike. Weights do not change the speed: without ``--model`` a randomly initialised network
-with a non-trivial normaliser is used.
+50 calls so that load from other processes on a shared machine affects all of them alike.
+Weights do not change the speed: without ``--model`` a randomly initialised network with a
+non-trivial normaliser is used. The JSON records the 1-minute load average before and after:
+timings are only meaningful on an otherwise idle machine.
 
 The paper reports 3 ms on an i7-7700 CPU for ten robots.
 """

@@ -30,7 +30,7 @@ Decisions (the paper is silent on them):
 from __future__ import annotations
 
 import math
-from typing import Iterable, Mapping, Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 

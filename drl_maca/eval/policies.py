@@ -16,8 +16,7 @@ ended) are ignored by the simulator; controllers return zeros there.
 """
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 

@@ -9,7 +9,7 @@ shown, are separate rows marked ``(paper)`` and never take part in the bold.
 from __future__ import annotations
 
 import math
-from typing import Dict, List, Mapping, Optional, Sequence
+from typing import Dict, Mapping, Optional, Sequence
 
 #: Table II of Long et al. (ICRA 2018), copied from the paper's tex: circle scenarios,
 #: metric -> method -> robot count -> (mean, std) (success rate: (value, None); '-' = None).
@@ -128,8 +128,8 @@ def failures_table(records: Sequence[Mapping], methods: Sequence[str], columns: 
                    column_titles: Sequence[str], column_key: str = "scenario") -> str:
     """Counts of robot collisions, obstacle collisions and timeouts (summed over repeats)."""
     index = {(r["policy"], r[column_key]): r for r in records}
-    lines = ["| Method | Case | Robots x repeats | Arrived | Robot collisions | Obstacle collisions | Timeouts | Time [s] |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = ["| Method | Case | Robots x repeats | Arrived | Robot collisions | Obstacle collisions "
+             "| Timeouts | Time [s] |", "|---|---|---|---|---|---|---|---|"]
     for m in methods:
         for c, t in zip(columns, column_titles):
             r = index.get((m, c))
@@ -146,7 +146,8 @@ def paper_table() -> str:
     lines = ["| Metrics | Method | " + " | ".join(map(str, cols)) + " |", "|---|---|" + "---|" * len(cols)]
     for metric, title in METRIC_TITLES.items():
         for k, (pm, vals) in enumerate(PAPER_TABLE2[metric].items()):
-            lines.append(f"| {title if k == 0 else ''} | {pm} | " + " | ".join(_paper_cell(metric, vals.get(n)) for n in cols) + " |")
+            cells = " | ".join(_paper_cell(metric, vals.get(n)) for n in cols)
+            lines.append(f"| {title if k == 0 else ''} | {pm} | {cells} |")
     return "\n".join(lines)
 
 

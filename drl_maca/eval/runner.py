@@ -8,8 +8,8 @@ Episodes are independent, so the results do not depend on the number of worker p
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
-from typing import Callable, Optional, Sequence
+from dataclasses import dataclass
+from typing import Callable, Optional
 
 import numpy as np
 

@@ -5,8 +5,9 @@ exporter dependency). Inputs are the *raw* observations, the saved normaliser is
 
     inputs : scans float32 [N, frames, beams] (m), goal float32 [N, 2], vel float32 [N, 2]
     s = Clip((scans - scan_mean) / scan_std, -clip, clip)      (same for goal, vel)
-    Unsqueeze Conv(1x5,s2) Relu Conv(1x3,s2) Relu Flatten Gemm(256) Relu Concat(goal, vel) Gemm(128) Relu
-    Gemm(2) -> Tanh -> * [v_max/2, w_max] + [v_max/2, 0]
+    Unsqueeze Conv(1x5,s2) Relu Conv(1x3,s2) Relu Flatten Gemm(256) Relu
+    Concat(normalised goal, vel) Gemm(128) Relu Gemm(2)
+    -> Tanh -> * [v_max/2, w_max] + [v_max/2, 0]
         (= [sigmoid * v_max, tanh * w_max] with the first head row halved; always inside
         [0, v_max] x [-w_max, w_max], so it is the clipped action mean)
     output : action float32 [N, 2]

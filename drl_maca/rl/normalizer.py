@@ -36,6 +36,8 @@ import numpy as np
 
 SCAN_GRANULARITIES = ("beam", "scalar")
 _GROUPS = ("scan", "goal", "vel")
+#: Rows per float64 block in :meth:`ObsNormalizer.update` (2048 x 3 x 512 x 8 B = 25 MB).
+_CHUNK = 2048
 
 
 def _granularity_string(scan_granularity: str) -> str:
@@ -165,6 +167,10 @@ class ObsNormalizer:
             return
         scans, goal, vel = self._check(scans, goal, vel)
         b = scans.shape[0]
+        if b > _CHUNK:  # bounded float64 temporaries; Chan's merge makes chunking exact
+            for i in range(0, b, _CHUNK):
+                self.update(scans[i:i + _CHUNK], goal[i:i + _CHUNK], vel[i:i + _CHUNK])
+            return
         if b == 0:
             return
         scans = scans.astype(np.float64, copy=False)

@@ -125,6 +125,22 @@ def run_node(factory: Callable, args: Optional[Sequence[str]] = None, name: str 
     return status
 
 
+def exit_now(status: int) -> None:
+    """End the process at once with ``status`` after flushing stdout/stderr.
+
+    Skips the interpreter's teardown: unloading torch and ONNX Runtime takes ~0.6 s on an idle
+    machine and many seconds when dozens of nodes stop together, long after the node has already
+    published its last command and left the ROS graph."""
+    import os
+
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except Exception:  # noqa: BLE001
+            pass
+    os._exit(int(status))
+
+
 def declare(node, name: str, default, description: str, read_only: bool = False):
     """Declare a ROS parameter with a default and a description (units in the text); returns
     its value (as overridden by ``--ros-args -p name:=value`` or a parameter file)."""

@@ -33,7 +33,7 @@ from pathlib import Path
 from typing import Optional
 
 #: Grace periods of the shutdown sequence [s]: after SIGINT, after SIGTERM (then SIGKILL).
-STOP_GRACE = (5.0, 3.0)
+STOP_GRACE = (10.0, 5.0)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -196,7 +196,8 @@ def format_metrics(summary: dict, m: dict) -> str:
     lines = [
         f"episode: scenario {summary['scenario']}, {m['robots']} policy-driven robots, "
         f"{summary['steps']} steps ({summary['sim_time_s']:.1f} s simulated, "
-        f"{summary['wall_time_s']:.1f} s wall, mode {summary['mode']})",
+        f"{summary['wall_time_s']:.1f} s wall, mode {summary['mode']}; start-up "
+        f"{summary.get('start_wait_s', float('nan')):.1f} s)",
         f"  success rate    {m['success_rate']:.3f}  ({m['arrived']} arrived, "
         f"{m['robot_collisions']} robot collisions, {m['obstacle_collisions']} obstacle collisions, "
         f"{m['timeouts']} timeouts)",
@@ -235,10 +236,11 @@ def main(argv: Optional[list] = None) -> int:
     model_dir = None
     if args.controller == "learned":
         from drl_maca.paths import default_model_dir
-        from drl_maca.rl.model_io import model_exists
 
         model_dir = str(Path(args.model).resolve()) if args.model else str(default_model_dir())
-        if not model_exists(model_dir):
+        # the two files of drl_maca.rl.model_io's format (checked without importing torch here;
+        # each policy node validates the model when it loads it)
+        if not all((Path(model_dir) / f).is_file() for f in ("model.json", "model.safetensors")):
             print(f"drl-maca fleet: no model at {model_dir} (model.json + model.safetensors); train "
                   "one (drl-maca train), pass --model DIR, or use --controller straight",
                   file=sys.stderr)
@@ -307,9 +309,11 @@ def main(argv: Optional[list] = None) -> int:
         executor.shutdown()
         node.destroy_node()
     finally:
+        t_stop = time.monotonic()
         policies = [n for n in children.procs if n != "sim_node"]
         codes = children.stop(policies)
         codes.update(children.stop(["sim_node"]))
+        _say(f"stopped {len(codes)} node processes in {time.monotonic() - t_stop:.1f} s")
         children.close()
         if rclpy_up:
             rclpy.try_shutdown(context=ctx)

@@ -46,7 +46,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import LaserScan
 
-from . import EXECUTORS, declare, run_node
+from . import EXECUTORS, declare, exit_now, run_node
 from . import qos
 from .msgs import (LaserSpec, ScanError, ScanResampler, base_to_odom, goal_from_msg, goal_polar,
                    odom_from_msg, scan_to_model, stamp_to_sec, twist)
@@ -419,8 +419,8 @@ class PolicyNode(Node):
 
 
 def main(args=None) -> int:
-    """Entry point (``ros2 run drl_maca policy_node``)."""
-    return run_node(PolicyNode, args, name="policy_node")
+    """Entry point (``ros2 run drl_maca policy_node``); ends the process (see :func:`exit_now`)."""
+    exit_now(run_node(PolicyNode, args, name="policy_node"))
 
 
 if __name__ == "__main__":

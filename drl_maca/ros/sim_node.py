@@ -71,7 +71,7 @@ from sensor_msgs.msg import LaserScan
 from std_msgs.msg import ColorRGBA, Float32MultiArray, MultiArrayDimension, String
 from visualization_msgs.msg import Marker, MarkerArray
 
-from . import EXECUTORS, declare, run_node
+from . import EXECUTORS, declare, exit_now, run_node
 from . import qos
 from .msgs import (LaserSpec, fill_odom, make_goal, make_odom, make_scan, make_transform,
                    ranges_array, rep117_ranges, sec_to_stamp, twist_to_vw)
@@ -311,6 +311,7 @@ class SimNode(Node):
         self._trail_count = 0
         self._ep_step0 = self.total_steps
         self._ep_wall0 = time.monotonic()
+        self._ep_run0 = None
         self.records = []
         self._timing = {"missed_commands": 0, "late_steps": 0, "max_step_interval_s": 0.0}
         self._last_step_mono = -math.inf
@@ -335,7 +336,9 @@ class SimNode(Node):
             "arrival_radius": float(self.cfg.arrival_radius),
             "steps": self.total_steps - self._ep_step0,
             "sim_time_s": round((self.total_steps - self._ep_step0) * self.dt, 6),
-            "wall_time_s": time.monotonic() - self._ep_wall0, "counts": counts,
+            # wall-clock time from the first to the last step, and the wait before the first
+            "wall_time_s": time.monotonic() - (self._ep_run0 or self._ep_wall0),
+            "start_wait_s": (self._ep_run0 or self._ep_wall0) - self._ep_wall0, "counts": counts,
             # realtime: commands not renewed between two steps (robot, step) pairs, steps that came
             # more than 1.5 periods after the previous one, and the longest step interval
             "timing": dict(self._timing), "robots": recs,
@@ -343,7 +346,8 @@ class SimNode(Node):
         self.summary_pub.publish(String(data=json.dumps(summary)))
         self.get_logger().info(
             f"episode {self.episode} ended after {summary['steps']} steps "
-            f"({summary['wall_time_s']:.1f} s wall): {counts}")
+            f"({summary['wall_time_s']:.1f} s wall after {summary['start_wait_s']:.1f} s waiting for "
+            f"the robots): {counts}")
         self._publish_markers_safe()
         self.episode += 1
         eps = self._params["episodes"]
@@ -388,6 +392,8 @@ class SimNode(Node):
 
     # ------------------------------------------------------------------ stepping
     def _step(self, actions: np.ndarray) -> None:
+        if self._ep_run0 is None:
+            self._ep_run0 = time.monotonic()
         try:
             obs, reward, term, trunc, info = self.sim.step(actions)
         except Exception as exc:  # noqa: BLE001
@@ -578,14 +584,15 @@ class SimNode(Node):
                 state = state if state in _COLORS else "active"
             if st.shape[i] == 0:
                 m = new("robots", i, Marker.CYLINDER)
-                m.pose.position.x, m.pose.position.y, m.pose.position.z = float(st.pos[i, 0]), float(st.pos[i, 1]), 0.1
+                m.pose.position.x, m.pose.position.y = float(st.pos[i, 0]), float(st.pos[i, 1])
+                m.pose.position.z = 0.1
                 m.scale.x = m.scale.y = 2.0 * float(st.radius[i])
                 m.scale.z = 0.2
             else:
                 m = new("robots", i, Marker.LINE_STRIP)
                 m.scale.x = 0.03
                 pts = st.polyw[i, : int(st.nverts[i])]
-                m.points = [Point(x=float(a), y=float(b)) for a, b in pts] + [Point(x=float(pts[0, 0]), y=float(pts[0, 1]))]
+                m.points = [Point(x=float(a), y=float(b)) for a, b in np.vstack([pts, pts[:1]])]
             m.color = _color(state)
             out.append(m)
             g = new("goals", i, Marker.SPHERE)
@@ -603,8 +610,8 @@ class SimNode(Node):
 
 
 def main(args=None) -> int:
-    """Entry point (``ros2 run drl_maca sim_node``)."""
-    return run_node(SimNode, args, name="sim_node")
+    """Entry point (``ros2 run drl_maca sim_node``); ends the process (see :func:`exit_now`)."""
+    exit_now(run_node(SimNode, args, name="sim_node"))
 
 
 if __name__ == "__main__":
