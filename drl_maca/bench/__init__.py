@@ -6,6 +6,7 @@ Sub-commands (each a module with ``main(argv) -> int`` that prints its results, 
 - ``sim``    -> ``drl_maca.bench.sim``    simulator step throughput
 - ``train``  -> ``drl_maca.bench.train``  PPO update / rollout throughput
 - ``policy`` -> ``drl_maca.bench.policy`` policy inference latency
+- ``ros``    -> ``drl_maca.ros.bench``    scan -> cmd_vel latency of a policy_node over DDS
 
 Every benchmark's JSON carries ``"machine": machine_info()`` so numbers can be compared only
 between runs on the same kind of machine.
@@ -22,6 +23,7 @@ BENCHMARKS = {
     "sim": ("drl_maca.bench.sim", "simulator steps per second (e.g. --robots 58 --json)"),
     "train": ("drl_maca.bench.train", "PPO rollout and update throughput"),
     "policy": ("drl_maca.bench.policy", "policy inference latency and throughput"),
+    "ros": ("drl_maca.ros.bench", "scan -> cmd_vel latency of one policy_node over DDS"),
 }
 
 

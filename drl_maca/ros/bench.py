@@ -26,7 +26,7 @@ import numpy as np
 
 
 def main(argv: Optional[list] = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m drl_maca.ros.bench", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog="drl-maca bench ros", description=__doc__.split("\n")[0])
     ap.add_argument("--model", default=None, help="model directory (default: a random-initialised one)")
     ap.add_argument("--count", type=int, default=600, help="scans to time (default 600)")
     ap.add_argument("--rate", type=float, default=20.0, help="scan rate [Hz] (default 20)")
