@@ -91,6 +91,7 @@ def _cast_disc(row, ox, oy, r, cosb, sinb, a0, inc, rmax):
         for k in range(nbeams):
             row[k] = 0.0
         return
+    dmin = d - r
     half = math.asin(r / d)
     phi = math.atan2(oy, ox)
     start = phi - half
@@ -102,6 +103,8 @@ def _cast_disc(row, ox, oy, r, cosb, sinb, a0, inc, rmax):
             continue
         k0, k1 = _beam_range(lo, hi, a0, inc, nbeams)
         for k in range(k0, k1 + 1):
+            if row[k] <= dmin:  # already occluded by something nearer than the whole disc
+                continue
             t = _ray_disc(cosb[k], sinb[k], ox, oy, r)
             if t < row[k]:
                 row[k] = t
@@ -124,8 +127,10 @@ def _cast_segment(row, px, py, qx, qy, cosb, sinb, a0, inc, rmax):
             u = 1.0
     mx = px + u * ex
     my = py + u * ey
-    if mx * mx + my * my > rmax * rmax:
+    dmin2 = mx * mx + my * my
+    if dmin2 > rmax * rmax:
         return
+    dmin = math.sqrt(dmin2)
     a1 = math.atan2(py, px)
     a2 = math.atan2(qy, qx)
     diff = _wrap(a2 - a1)
@@ -142,6 +147,8 @@ def _cast_segment(row, px, py, qx, qy, cosb, sinb, a0, inc, rmax):
             continue
         k0, k1 = _beam_range(lo, hi, a0, inc, nbeams)
         for k in range(k0, k1 + 1):
+            if row[k] <= dmin:  # already occluded by something nearer than the whole segment
+                continue
             t = _ray_segment(cosb[k], sinb[k], px, py, qx, qy)
             if t < row[k]:
                 row[k] = t

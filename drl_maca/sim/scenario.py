@@ -241,38 +241,63 @@ def validate_scenario(sc: Scenario) -> None:
         if r.noncooperative:
             if isinstance(r.speed, bool) or not isinstance(r.speed, (int, float)) or not (0 < r.speed <= 5):
                 raise ScenarioError(f"{where}.speed: a non-cooperative robot needs 0 < speed <= 5 m/s, got {r.speed!r}")
-    # Geometry: starts must not overlap, goals must be outside obstacles.
+    # Geometry (vectorized; the loops only run to name the first offender): starts must not
+    # overlap, goals must be outside obstacles.
     starts = np.array([r.start[:2] for r in sc.robots], dtype=np.float64)
+    goals = np.array([r.goal for r in sc.robots], dtype=np.float64)
     bound = np.array([r.bounding_radius() for r in sc.robots])
-    for i in range(len(sc.robots)):
-        for j in range(i + 1, len(sc.robots)):
-            d = float(np.hypot(*(starts[i] - starts[j])))
-            if d <= bound[i] + bound[j]:
-                raise ScenarioError(
-                    f"robots[{j}].start: overlaps robots[{i}].start (centres {d:.3f} m apart, "
-                    f"footprints need > {bound[i] + bound[j]:.3f} m)"
-                )
+    inner = np.array([r.inner_radius() for r in sc.robots])
+    n = len(sc.robots)
+    d = np.hypot(*(starts[:, None, :] - starts[None, :, :]).transpose(2, 0, 1))
+    clash = np.triu(d <= bound[:, None] + bound[None, :], k=1)
+    if np.any(clash):
+        i, j = (int(x) for x in np.argwhere(clash)[0])
+        raise ScenarioError(
+            f"robots[{j}].start: overlaps robots[{i}].start (centres {d[i, j]:.3f} m apart, "
+            f"footprints need > {bound[i] + bound[j]:.3f} m)"
+        )
     for k, poly in enumerate(sc.polygons):
         if len(poly) < 3 or not _finite(poly):
             raise ScenarioError(f"obstacles.polygons[{k}]: needs at least 3 finite vertices")
-    for i, r in enumerate(sc.robots):
-        p = starts[i]
-        g = np.asarray(r.goal, dtype=np.float64)
-        for k, poly in enumerate(sc.polygons):
-            if _point_in_polygon(p, poly):
+    for k, poly in enumerate(sc.polygons):
+        for i in range(n):
+            if _point_in_polygon(starts[i], poly):
                 raise ScenarioError(f"robots[{i}].start: lies inside obstacles.polygons[{k}]")
-            if _point_in_polygon(g, poly):
+            if _point_in_polygon(goals[i], poly):
                 raise ScenarioError(f"robots[{i}].goal: lies inside obstacles.polygons[{k}]")
-        for k, s in enumerate(sc.all_segments()):
-            if _point_segment_distance(p, s[:2], s[2:]) <= bound[i]:
-                raise ScenarioError(f"robots[{i}].start: footprint touches obstacles.segments[{k}]")
-            if _point_segment_distance(g, s[:2], s[2:]) <= r.inner_radius():
-                raise ScenarioError(f"robots[{i}].goal: lies on or too close to obstacles.segments[{k}]")
-        for k, c in enumerate(sc.circles):
-            if float(np.hypot(*(p - c[:2]))) <= bound[i] + c[2]:
-                raise ScenarioError(f"robots[{i}].start: footprint touches obstacles.circles[{k}]")
-            if float(np.hypot(*(g - c[:2]))) <= c[2] + r.inner_radius():
-                raise ScenarioError(f"robots[{i}].goal: lies inside or touching obstacles.circles[{k}]")
+    segs = sc.all_segments()
+    if len(segs):
+        ds = _points_segments_distance(starts, segs)
+        dg = _points_segments_distance(goals, segs)
+        bad_s = ds <= bound[:, None]
+        bad_g = dg <= inner[:, None]
+        for i in range(n):
+            if np.any(bad_s[i]):
+                raise ScenarioError(f"robots[{i}].start: footprint touches obstacles.segments[{int(np.argmax(bad_s[i]))}]")
+            if np.any(bad_g[i]):
+                raise ScenarioError(f"robots[{i}].goal: lies on or too close to obstacles.segments[{int(np.argmax(bad_g[i]))}]")
+    if len(sc.circles):
+        c = sc.circles
+        dcs = np.hypot(starts[:, None, 0] - c[None, :, 0], starts[:, None, 1] - c[None, :, 1])
+        dcg = np.hypot(goals[:, None, 0] - c[None, :, 0], goals[:, None, 1] - c[None, :, 1])
+        bad_s = dcs <= bound[:, None] + c[None, :, 2]
+        bad_g = dcg <= inner[:, None] + c[None, :, 2]
+        for i in range(n):
+            if np.any(bad_s[i]):
+                raise ScenarioError(f"robots[{i}].start: footprint touches obstacles.circles[{int(np.argmax(bad_s[i]))}]")
+            if np.any(bad_g[i]):
+                raise ScenarioError(f"robots[{i}].goal: lies inside or touching obstacles.circles[{int(np.argmax(bad_g[i]))}]")
+
+
+def _points_segments_distance(points: np.ndarray, segs: np.ndarray) -> np.ndarray:
+    """(P, S) distances from each point to each segment."""
+    a, b = segs[None, :, :2], segs[None, :, 2:]
+    ab = b - a
+    l2 = np.sum(ab * ab, axis=-1)
+    ap = points[:, None, :] - a
+    u = np.clip(np.sum(ap * ab, axis=-1) / np.where(l2 > 0, l2, 1.0), 0.0, 1.0)
+    diff = a + u[..., None] * ab - points[:, None, :]
+    return np.hypot(diff[..., 0], diff[..., 1])
 
 
 def _is_convex_ccw(poly: np.ndarray) -> bool:
