@@ -192,7 +192,7 @@ def test_bench_policy_reports_every_backend(capsys):
     assert main(["--robots", "3", "--repeats", "5", "--warmup", "1", "--json"]) == 0
     rep = json.loads(capsys.readouterr().out)
     assert rep["robots"] == 3 and rep["backend"] == "onnx"
-    assert set(rep["results"]) == {"torch", "torchscript", "onnx"}
+    assert set(rep["results"]) == {"torch", "torchscript", "onnx", "onnx_spin"}
     for r in rep["results"].values():
         assert r["median_ms"] > 0 and r["p90_ms"] >= r["median_ms"] * 0.999
         assert r["max_abs_diff_vs_torch"] <= 1e-5

@@ -2,8 +2,11 @@
 
 Times :meth:`drl_maca.rl.policy.LearnedPolicy.act` end to end (input checks, normalisation,
 network, clipping) for one batch of ``--robots`` observations, for each backend: torch eager,
-TorchScript (traced + frozen) and ONNX Runtime. The backends are run round-robin in blocks of
-50 calls so that load from other processes on a shared machine affects all of them alike.
+TorchScript (traced + frozen), ONNX Runtime (LearnedPolicy's default session options) and
+ONNX Runtime with spinning worker threads (``onnx_spin``). The backends are run round-robin
+in blocks of 50 calls so that load from other processes on a shared machine affects all of
+them alike; ``onnx_spin`` is timed alone afterwards, because its spinning workers keep a core
+busy between calls and would slow the others.
 Weights do not change the speed: without ``--model`` a randomly initialised network with a
 non-trivial normaliser is used. The JSON records the 1-minute load average before and after:
 timings are only meaningful on an otherwise idle machine.
@@ -18,7 +21,7 @@ import sys
 import time
 from typing import Optional
 
-ALL = ("torch", "torchscript", "onnx")
+ALL = ("torch", "torchscript", "onnx", "onnx_spin")
 PAPER_CPU_MS_10_ROBOTS = 3.0
 #: Timed calls per backend and block, and untimed calls at the start of each block.
 BLOCK = 50
@@ -54,6 +57,28 @@ def _loadavg() -> Optional[float]:
         return float(os.getloadavg()[0])
     except (AttributeError, OSError):
         return None
+
+
+def _time_round_robin(policies: dict, scans, goal, vel, repeats: int, warmup: int) -> dict:
+    """Per-call latencies [ms] of each policy's ``act``, in blocks of BLOCK calls, round-robin
+    (load changes from other processes hit every backend alike)."""
+    for pol in policies.values():
+        for _ in range(warmup):
+            pol.act(scans, goal, vel)
+    times = {name: [] for name in policies}
+    clock = time.perf_counter
+    done = 0
+    while done < repeats:
+        k = min(BLOCK, repeats - done)
+        for name, pol in policies.items():
+            for _ in range(BLOCK_WARMUP):
+                pol.act(scans, goal, vel)
+            for _ in range(k):
+                t0 = clock()
+                pol.act(scans, goal, vel)
+                times[name].append((clock() - t0) * 1e3)
+        done += k
+    return times
 
 
 def _percentile(sorted_ms: list, q: float) -> float:
@@ -101,73 +126,70 @@ def main(argv: Optional[list] = None) -> int:
 
         def make(backend):
             return LearnedPolicy.from_modules(policy, norm, deterministic=not args.stochastic,
-                                              backend=backend, threads=args.threads)
+                                              backend=backend.replace("_spin", ""),
+                                              threads=args.threads, spin="_spin" in backend)
     else:
         def make(backend):
             return LearnedPolicy(args.model, deterministic=not args.stochastic,
-                                 backend=backend, threads=args.threads)
+                                 backend=backend.replace("_spin", ""), threads=args.threads,
+                                 spin="_spin" in backend)
 
     load_before = _loadavg()
     names = ALL if args.backend == "all" else (args.backend,)
-    policies, init_s = {}, {}
-    for name in names:
-        t0 = time.perf_counter()
-        try:
-            policies[name] = make(name)
-        except RuntimeError as e:
-            print(f"drl-maca bench policy: backend {name} unavailable: {e}", file=sys.stderr)
-            continue
-        init_s[name] = time.perf_counter() - t0
-    if not policies:
-        return 1
-    any_pol = next(iter(policies.values()))
     rng = np.random.default_rng(1)
     n = args.robots
-    scans = rng.uniform(0.0, 4.0, (n, any_pol.frames, any_pol.num_beams)).astype(np.float32)
-    goal = np.stack([rng.uniform(0, 10, n), rng.uniform(-np.pi, np.pi, n)], 1).astype(np.float32)
-    vel = np.stack([rng.uniform(0, 1, n), rng.uniform(-1, 1, n)], 1).astype(np.float32)
-
-    for pol in policies.values():
-        for _ in range(args.warmup):
-            pol.act(scans, goal, vel)
-    # Blocks of BLOCK calls per backend, round-robin: load changes hit every backend alike,
-    # and one backend's idle worker threads (ONNX Runtime spins) do not slow the next one.
-    times = {name: [] for name in policies}
-    clock = time.perf_counter
-    done = 0
-    while done < args.repeats:
-        k = min(BLOCK, args.repeats - done)
-        for name, pol in policies.items():
-            for _ in range(BLOCK_WARMUP):
-                pol.act(scans, goal, vel)
-            for _ in range(k):
-                t0 = clock()
-                pol.act(scans, goal, vel)
-                times[name].append((clock() - t0) * 1e3)
-        done += k
-
-    ref = None
-    if "torch" in policies and not args.stochastic:
-        ref = policies["torch"].act(scans, goal, vel)
     results = {}
-    for name, pol in policies.items():
-        t = sorted(times[name])
-        r = {"backend": pol.backend, "median_ms": float(np.median(t)),
-             "p90_ms": _percentile(t, 90), "p99_ms": _percentile(t, 99), "min_ms": t[0],
-             "mean_ms": float(np.mean(t)), "init_s": init_s[name],
-             "per_robot_us": float(np.median(t)) * 1e3 / n}
-        if ref is not None:
-            r["max_abs_diff_vs_torch"] = float(np.max(np.abs(pol.act(scans, goal, vel) - ref)))
-        results[name] = r
+    ref = None
+    # Spinning ONNX Runtime workers keep a core busy between calls, which would slow every
+    # other backend timed in the same process: the spinning variant runs alone, last.
+    groups = [[x for x in names if not x.endswith("_spin")],
+              [x for x in names if x.endswith("_spin")]]
+    for group in groups:
+        policies, init_s = {}, {}
+        for name in group:
+            t0 = time.perf_counter()
+            try:
+                policies[name] = make(name)
+            except RuntimeError as e:
+                print(f"drl-maca bench policy: backend {name} unavailable: {e}", file=sys.stderr)
+                continue
+            init_s[name] = time.perf_counter() - t0
+        if not policies:
+            continue
+        any_pol = next(iter(policies.values()))
+        if ref is None:
+            f, b = any_pol.frames, any_pol.num_beams
+            scans = rng.uniform(0.0, 4.0, (n, f, b)).astype(np.float32)
+            goal = np.stack([rng.uniform(0, 10, n), rng.uniform(-np.pi, np.pi, n)], 1)
+            vel = np.stack([rng.uniform(0, 1, n), rng.uniform(-1, 1, n)], 1)
+            goal, vel = goal.astype(np.float32), vel.astype(np.float32)
+            ref = any_pol  # reference for the action check: torch when it is timed
+            if "torch" in policies:
+                ref = policies["torch"]
+            ref_act = ref.act(scans, goal, vel) if not args.stochastic else None
+        times = _time_round_robin(policies, scans, goal, vel, args.repeats, args.warmup)
+        for name, pol in policies.items():
+            t = sorted(times[name])
+            r = {"backend": pol.backend + ("_spin" if pol.spin else ""),
+                 "median_ms": float(np.median(t)),
+                 "p90_ms": _percentile(t, 90), "p99_ms": _percentile(t, 99), "min_ms": t[0],
+                 "mean_ms": float(np.mean(t)), "init_s": init_s[name],
+                 "per_robot_us": float(np.median(t)) * 1e3 / n}
+            if ref_act is not None:
+                r[f"max_abs_diff_vs_{ref.backend}"] = float(
+                    np.max(np.abs(pol.act(scans, goal, vel) - ref_act)))
+            results[name] = r
+        del policies, any_pol  # stop this group's worker threads before the next group
+    if not results:
+        return 1
     if "torch" in results:
         base = results["torch"]["median_ms"]
         for r in results.values():
             r["speedup_vs_torch_eager"] = base / r["median_ms"]
 
     if args.backend == "all":
-        auto = LearnedPolicy.from_modules(any_pol.policy, any_pol.normalizer, backend="auto") \
-            if args.model is None else LearnedPolicy(args.model, backend="auto")
-        chosen = auto.backend if auto.backend in results else next(iter(results))
+        auto_backend = make("auto").backend
+        chosen = auto_backend if auto_backend in results else next(iter(results))
     else:
         chosen = next(iter(results))
     try:

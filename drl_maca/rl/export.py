@@ -119,9 +119,11 @@ def make_session(model_bytes: bytes, threads: Optional[int] = None,
     * all graph optimisations (the NCHWc layout of the convolutions needs ``ORT_ENABLE_ALL``);
     * sequential execution, one inter-op thread (the graph is a chain);
     * ``threads`` intra-op threads (None: ONNX Runtime's default, one per physical core);
-    * worker threads do not spin between calls by default: on the shared 2-core machine,
-      spinning bought nothing at the median but its p90 was 4-6 ms instead of ~0.6 ms (spinning
-      workers compete with the simulator and other processes for the cores).
+    * worker threads do not spin between calls by default. Spinning cut the 10-robot median
+      from ~0.41-0.47 ms to ~0.26-0.34 ms on the 2-core machine, but a spinning worker burns a
+      whole core between calls (20.1 ms of CPU during a 20 ms pause after a call, vs 0.08 ms),
+      which the simulator or the other robots' nodes need, and its p90 rose to ~4.4 ms
+      whenever the cores were shared.
     """
     import onnxruntime as ort
 

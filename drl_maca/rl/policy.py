@@ -12,9 +12,11 @@ observation normaliser and returns clipped actions for a batch of robots. Backen
     an ONNX graph built from the weights (:func:`drl_maca.rl.export.build_onnx`) run by ONNX
     Runtime; checked against torch (max |diff| <= 1e-5) when the policy is created.
 ``"auto"`` (default)
-    ``"onnx"`` when onnxruntime is importable and the check passes, else ``"torch"``.
-    ``drl-maca bench policy`` measured ONNX Runtime ~4x faster than torch eager for 10 robots
-    on the 2-core development machine (see the bench's output for each backend).
+    ``"onnx"`` when onnxruntime is importable and the check passes, else ``"torch"`` (with a
+    ``RuntimeWarning`` and ``fallback_reason``). On the 2-core development machine
+    ``drl-maca bench policy --robots 10`` measured ONNX Runtime ~2x faster than this module's
+    torch eager path at the median, with far shorter tails under load (torch's OpenMP threads
+    stall when the cores are shared); see the bench output for each backend.
 
 Robustness: a row with any non-finite input (NaN / inf in its scans, goal or vel) gets the
 zero action (stop; v = 0, w = 0) and does not affect the other rows; ``act`` never raises
@@ -115,6 +117,10 @@ class LearnedPolicy:
         threads: intra-op threads. For ``"onnx"`` it sets the session's thread count (default:
             ONNX Runtime's choice, one per core). For the torch backends it calls
             ``torch.set_num_threads`` (process-wide!) only when given.
+        spin: ONNX Runtime worker threads spin-wait between calls: ~0.1-0.15 ms faster for
+            10 robots on an idle 2-core machine, but one core is kept busy all the time (the
+            simulator or the other robots' nodes lose it) and tails grow when cores are
+            shared. Default False; see :func:`drl_maca.rl.export.make_session`.
 
     Attributes:
         laser: the laser description the policy was trained with (beams, fov_rad, range_max,
@@ -128,17 +134,17 @@ class LearnedPolicy:
     """
 
     def __init__(self, model_dir, deterministic: bool = True, seed: int = 0,
-                 backend: str = "auto", threads: Optional[int] = None):
+                 backend: str = "auto", threads: Optional[int] = None, spin: bool = False):
         _check_args(backend, threads)
         loaded = load_model(model_dir)
         self._init(loaded.policy, loaded.normalizer, loaded.laser, loaded.meta,
-                   deterministic, seed, backend, threads)
+                   deterministic, seed, backend, threads, spin)
 
     @classmethod
     def from_modules(cls, policy: PolicyNet, normalizer: ObsNormalizer,
                      deterministic: bool = True, seed: int = 0, backend: str = "auto",
                      threads: Optional[int] = None, laser: Optional[dict] = None,
-                     meta: Optional[dict] = None) -> "LearnedPolicy":
+                     meta: Optional[dict] = None, spin: bool = False) -> "LearnedPolicy":
         """Build from in-memory networks (e.g. during training, or benchmarks); they are
         copied, so later training steps do not change this policy."""
         _check_args(backend, threads)
@@ -150,11 +156,12 @@ class LearnedPolicy:
                         init_log_std=policy.init_log_std, _skip_init=True)
         pol.load_state_dict(policy.state_dict())
         self._init(pol.eval(), state, laser or {}, meta or {}, deterministic, seed, backend,
-                   threads)
+                   threads, spin)
         return self
 
     # ------------------------------------------------------------------ setup
-    def _init(self, policy, normalizer, laser, meta, deterministic, seed, backend, threads):
+    def _init(self, policy, normalizer, laser, meta, deterministic, seed, backend, threads,
+              spin):
         self.policy = policy.to("cpu").eval()
         for p in self.policy.parameters():
             p.requires_grad_(False)
@@ -172,13 +179,14 @@ class LearnedPolicy:
         self._lo = np.array([0.0, -self.w_max], np.float32)
         self._hi = np.array([self.v_max, self.w_max], np.float32)
         self.threads = threads
+        self.spin = bool(spin)
         self.verify_error = None
         self.fallback_reason = None
         if threads is not None and backend in ("torch", "torchscript"):
             torch.set_num_threads(int(threads))
         if backend in ("auto", "onnx"):
             try:
-                self._setup_onnx(threads)
+                self._setup_onnx(threads, self.spin)
                 self.backend = "onnx"
                 return
             except Exception as e:  # onnxruntime missing / failing: torch is always there
@@ -197,11 +205,11 @@ class LearnedPolicy:
             self._run = self._run_torch
         self.backend = backend
 
-    def _setup_onnx(self, threads):
+    def _setup_onnx(self, threads, spin):
         from .export import VERIFY_ATOL, build_onnx, make_session, verify_session
 
         session = make_session(build_onnx(self.policy, self.normalizer).SerializeToString(),
-                               threads)
+                               threads, allow_spinning=spin)
         err = verify_session(session, self.policy, self.normalizer)
         if not err <= VERIFY_ATOL:
             raise RuntimeError(f"ONNX graph disagrees with torch (max |diff| {err:.3g})")
