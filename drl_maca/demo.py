@@ -1,9 +1,12 @@
 """``drl-maca demo``: robots on a circle swap sides in the simulator, driven by the best policy.
 
-Policy choice (``--policy auto``): the trained model in ``drl_maca.paths.default_model_dir()``
-(``models/stage2``) run deterministically when it exists and ``drl_maca.rl.policy`` can load it;
-otherwise a proportional go-to-goal controller (v = min(1, distance), w = clip(2 * angle, -1, 1))
-that ignores the laser -- a baseline that shows the simulator, not collision avoidance.
+Policy choice (``--policy auto``, the README's main job): when the shipped model
+(``drl_maca.paths.default_model_dir()``, ``models/stage2``) exists, the real ROS 2 fleet runs:
+``drl-maca fleet`` with sim_node and one policy_node process per robot over Fast DDS. Without a
+shipped model it runs the in-process simulator with the NH-ORCA baseline (ground-truth
+positions of all robots, as in the paper) and says so. ``--policy learned`` runs a model in the
+in-process simulator; ``--policy goal`` is a proportional go-to-goal controller
+(v = min(1, distance), w = clip(2 * angle, -1, 1)) that ignores the laser.
 
 Prints per-outcome counts and the success rate and writes a trajectory plot (PNG).
 Optional parts that are missing are reported in one line each instead of failing the demo.
@@ -33,9 +36,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of the scenario and simulator (default 0)")
     p.add_argument(
         "--policy",
-        choices=("auto", "learned", "goal"),
+        choices=("auto", "fleet", "learned", "nh-orca", "goal"),
         default="auto",
-        help="auto: trained model if available, else go-to-goal; learned: require the model; "
+        help="auto: ROS fleet with the shipped model if there is one, else NH-ORCA in-process; "
+        "fleet: ROS fleet (needs a model); learned: model in-process; nh-orca; "
         "goal: proportional go-to-goal controller",
     )
     p.add_argument("--model", type=Path, default=None, help="model directory (default: models/stage2)")
@@ -155,6 +159,17 @@ def main(argv: Optional[list] = None) -> int:
 
     from drl_maca import paths
 
+    model_dir = args.model if args.model is not None else paths.default_model_dir()
+    if args.policy == "fleet" or (args.policy == "auto" and (model_dir / "model.json").is_file()):
+        from drl_maca.ros import fleet
+
+        _say(f"ROS 2 fleet: sim_node + {args.robots} policy_node processes, model {model_dir}")
+        return fleet.main(["--scenario", "circle", "--robots", str(args.robots), "--seed", str(args.seed),
+                           "--model", str(model_dir)])
+    if args.policy == "auto":
+        _say(f"no shipped model in {model_dir} yet: running the NH-ORCA baseline in the in-process simulator")
+        args.policy = "nh-orca"
+
     cfg = SimConfig()
     scenario = get_generator("circle", num_robots=args.robots)(np.random.default_rng(args.seed))
     n = scenario.num_robots
@@ -162,8 +177,13 @@ def main(argv: Optional[list] = None) -> int:
 
     policy = None
     policy_name = short_name = "go-to-goal controller"
-    if args.policy in ("auto", "learned"):
-        model_dir = args.model if args.model is not None else paths.default_model_dir()
+    nh = None
+    if args.policy == "nh-orca":
+        from drl_maca.eval.policies import GroundTruth, make_controller
+
+        nh = make_controller("nh-orca")
+        policy_name = short_name = "NH-ORCA baseline"
+    if args.policy == "learned":
         try:
             policy = load_learned_policy(model_dir, cfg)
             policy_name = f"learned policy {model_dir} (deterministic)"
@@ -173,7 +193,7 @@ def main(argv: Optional[list] = None) -> int:
                 print(f"drl-maca demo: cannot use the learned policy: {exc}", file=sys.stderr)
                 return 1
             _say(f"no learned policy ({type(exc).__name__}: {exc})")
-    if policy is None:
+    if policy is None and nh is None:
         policy = goal_controller
         _say(
             "using the proportional go-to-goal controller (v = min(1, d), w = clip(2*angle, -1, 1)); "
@@ -185,6 +205,9 @@ def main(argv: Optional[list] = None) -> int:
     t0 = time.perf_counter()
     sim = MultiRobotSim([scenario], seed=args.seed, mode="eval", config=cfg)
     obs = sim.reset()
+    if nh is not None:
+        nh.reset(sim, seed=args.seed)
+        policy = lambda o: nh.act(o, GroundTruth.from_sim(sim))  # noqa: E731
     outcome = np.zeros(n, dtype=np.int8)
     poses = _robot_poses(sim)
     traj = [poses] if poses is not None else None

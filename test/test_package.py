@@ -401,3 +401,14 @@ def test_demo_learned_policy_missing_model_is_an_error(tmp_path, capsys):
 
     assert main(["--policy", "learned", "--model", str(tmp_path / "none"), "--no-plot"]) == 1
     assert "cannot use the learned policy: no trained model in" in capsys.readouterr().err
+
+def test_demo_without_shipped_model_runs_nh_orca(tmp_path, capsys):
+    from drl_maca.demo import main
+
+    # an empty directory stands in for a missing shipped model
+    assert main(["--robots", "4", "--model", str(tmp_path / "none"), "--no-plot"]) == 0
+    out = capsys.readouterr().out
+    assert "no shipped model" in out and "policy: NH-ORCA baseline" in out
+    counts = _outcome_counts(out)
+    assert sum(counts.values()) == 4
+    assert counts.get("arrived", 0) == 4, out  # NH-ORCA solves the 4-robot circle

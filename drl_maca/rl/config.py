@@ -19,10 +19,10 @@ Two update modes (field ``mode``):
     epochs, then the adaptive-beta rule.
 ``"fast"``
     The same rollout and GAE, but the update is PPO-clip (Schulman et al. 2017, eq. 7) on
-    shuffled minibatches for fewer epochs, a per-epoch KL early stop at ``fast_kl_stop``, value
-    minibatch epochs interleaved with the policy epochs, gradient-norm clipping, and a larger
-    learning rate: it makes ~10x more parameter updates per sample-pass than full-batch Adam, so
-    it learns far more per CPU second (see ``drl_maca/rl/ppo.py`` for the measurement).
+    shuffled minibatches (``minibatch_size``), a per-epoch KL early stop at ``fast_kl_stop``,
+    minibatch value epochs, gradient-norm clipping, and a larger learning rate: many more
+    parameter updates per pass over the samples than full-batch Adam, so it learns far more per
+    CPU second (numbers in ``config/ppo_fast.yaml``).
 """
 from __future__ import annotations
 
@@ -95,7 +95,7 @@ class PPOConfig:
     minibatch_size: int = 1024
     """Fast mode: samples per Adam step (0 = the whole batch). Paper mode always steps on the
     whole batch (Algorithm 1) and ignores this. Not in the paper."""
-    chunk_size: int = 2048
+    chunk_size: int = 512
     """Samples per forward/backward chunk when a full-batch gradient is accumulated (limits
     memory; does not change the maths). Not in the paper."""
     clip_range: float = 0.2
@@ -110,6 +110,10 @@ class PPOConfig:
     bf16: bool = False
     """Run the update's forward/backward under CPU bfloat16 autocast (AMX). Weights, Adam
     state, losses and the KL test stay fp32. Not in the paper; see ``drl-maca bench train``."""
+    rollout_backend: str = "auto"
+    """Inference backend of data collection: ``"onnx"`` (ONNX Runtime graph rebuilt from the
+    current weights every iteration), ``"torch"`` (eager) or ``"auto"`` (ONNX when available).
+    Not in the paper; changes only speed (means agree to 1e-5)."""
     seed: int = 0
     """Seed of everything (network init, action sampling, scenario draws). Not in the paper."""
     threads: int = 2
@@ -161,6 +165,8 @@ class PPOConfig:
         need(0 < self.clip_range < 1, "clip_range", "must be in (0, 1)")
         need(self.fast_kl_stop > 0, "fast_kl_stop", "must be > 0")
         need(self.max_grad_norm >= 0, "max_grad_norm", "must be >= 0 (0 = off)")
+        need(self.rollout_backend in ("auto", "onnx", "torch"), "rollout_backend",
+             "must be one of ('auto', 'onnx', 'torch')")
         need(self.seed >= 0, "seed", "must be >= 0")
         need(self.threads >= 1, "threads", "must be >= 1")
         need(self.checkpoint_every >= 1, "checkpoint_every", "must be >= 1 iteration")

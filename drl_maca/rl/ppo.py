@@ -229,9 +229,30 @@ class PPOLearner:
         })
         return stats
 
-    def _policy_paper(self, batch, adv, old_mean, old_log_std, old_logp) -> Dict[str, float]:
+    def paper_objective(self, batch, adv, old_mean, old_log_std, old_logp):
+        """Algorithm 1 line 12 on the full batch, built over chunks (graphs kept).
+
+        Returns ``(objective, surrogate, kl)`` tensors with gradients:
+        ``objective = mean(ratio * A) - beta*KL - xi*max(0, KL - 2 KL_target)^2``.
+        """
         cfg = self.cfg
         n = len(batch)
+        surr_terms, kl_terms = [], []
+        log_std = self.policy.log_std
+        for s in self._chunks(n):
+            mean = self._means(batch, s)
+            logp = gaussian_log_prob(batch.actions[s], mean, log_std)
+            ratio = torch.exp(logp - old_logp[s])
+            surr_terms.append((ratio * adv[s]).sum())
+            kl_terms.append(gaussian_kl(old_mean[s], old_log_std, mean, log_std).sum())
+        surr = torch.stack(surr_terms).sum() / n
+        kl = torch.stack(kl_terms).sum() / n
+        hinge = torch.clamp(kl - 2.0 * cfg.kl_target, min=0.0)
+        objective = surr - self.beta * kl - cfg.xi * hinge * hinge
+        return objective, surr, kl
+
+    def _policy_paper(self, batch, adv, old_mean, old_log_std, old_logp) -> Dict[str, float]:
+        cfg = self.cfg
         params = list(self.policy.parameters())
         epochs = 0
         early = 0
@@ -239,21 +260,10 @@ class PPOLearner:
         surr_val = float("nan")
         for _ in range(cfg.epochs_policy):
             self.opt_policy.zero_grad(set_to_none=True)
-            surr_terms, kl_terms = [], []
-            log_std = self.policy.log_std
-            for s in self._chunks(n):  # graphs of all chunks kept until the backward below
-                mean = self._means(batch, s)
-                logp = gaussian_log_prob(batch.actions[s], mean, log_std)
-                ratio = torch.exp(logp - old_logp[s])
-                surr_terms.append((ratio * adv[s]).sum())
-                kl_terms.append(gaussian_kl(old_mean[s], old_log_std, mean, log_std).sum())
-            surr = torch.stack(surr_terms).sum() / n
-            kl = torch.stack(kl_terms).sum() / n
+            objective, surr, kl = self.paper_objective(batch, adv, old_mean, old_log_std, old_logp)
             if float(kl.detach()) > 4.0 * cfg.kl_target:  # line 13: stop before stepping
                 early = 1
                 break
-            hinge = torch.clamp(kl - 2.0 * cfg.kl_target, min=0.0)
-            objective = surr - self.beta * kl - cfg.xi * hinge * hinge
             loss = -objective
             loss.backward()
             self._clip_grad(params)
@@ -318,7 +328,7 @@ class PPOLearner:
                     err = self._values(batch, s) - target[s]
                     part = (err * err).sum() / n
                     part.backward()
-                    total += float(part)
+                    total += float(part.detach())
                 self._clip_grad(params)
                 self.opt_value.step()
                 losses.append(total)

@@ -40,6 +40,10 @@ from drl_maca.rl.ppo import Batch
 #: Outcome codes of ``info["outcome"]`` (docs/sim_api.md) and their column names.
 OUTCOMES = ("arrived", "robot_collision", "obstacle_collision", "timeout")
 _LOG_2PI = float(np.log(2.0 * np.pi))
+#: Inference backends of the rollout: ONNX Runtime (graph rebuilt from the current weights at
+#: the start of every collection, ~10 ms; ~1.6x faster than torch eager for 58 robots on the
+#: 2-core machine), torch eager, or "auto" (ONNX if it works, else torch).
+ROLLOUT_BACKENDS = ("auto", "onnx", "torch")
 
 
 @dataclass
@@ -139,7 +143,14 @@ class RolloutCollector:
         rng: ``np.random.Generator`` for the action noise (owned by the caller, checkpointed).
     """
 
-    def __init__(self, sim, policy, normalizer, rng: np.random.Generator):
+    def __init__(self, sim, policy, normalizer, rng: np.random.Generator,
+                 backend: str = "auto", threads: Optional[int] = None):
+        if backend not in ROLLOUT_BACKENDS:
+            raise ValueError(f"backend must be one of {ROLLOUT_BACKENDS}, got {backend!r}")
+        self.backend = backend
+        self.threads = threads
+        self.backend_used = None
+        self._session = None
         if getattr(sim, "mode", "train") != "train":
             raise ValueError("RolloutCollector needs a simulator in mode='train' (auto-reset)")
         self.sim = sim
@@ -179,7 +190,31 @@ class RolloutCollector:
         self.ep_length[:] = 0
 
     # ------------------------------------------------------------------ collection
+    def _prepare_actor(self) -> None:
+        """Freeze the current policy + normaliser into the inference backend for one rollout."""
+        self._session = None
+        if self.backend in ("auto", "onnx"):
+            try:
+                from drl_maca.rl.export import build_onnx, make_session
+
+                model = build_onnx(self.policy, self.normalizer).SerializeToString()
+                self._session = make_session(model, self.threads)
+                self.backend_used = "onnx"
+                return
+            except Exception as exc:  # onnxruntime missing or export failing: torch
+                if self.backend == "onnx":
+                    raise RuntimeError(f"ONNX Runtime rollout backend unavailable: {exc}") from exc
+                self.backend = "torch"
+        self.backend_used = "torch"
+
     def _policy_mean(self, scans, goal, vel) -> np.ndarray:
+        """Action means (k, 2) float64 of raw observations (normalised with the current
+        statistics; the ONNX graph normalises inside, with the same float32 constants)."""
+        if self._session is not None:
+            m = self._session.run(None, {"scans": np.ascontiguousarray(scans),
+                                         "goal": np.ascontiguousarray(goal),
+                                         "vel": np.ascontiguousarray(vel)})[0]
+            return np.asarray(m, dtype=np.float64)
         s, g, v = self.normalizer.normalize(scans, goal, vel)
         with torch.inference_mode():
             m = self.policy(torch.from_numpy(s), torch.from_numpy(g), torch.from_numpy(v))
@@ -191,6 +226,7 @@ class RolloutCollector:
 
         t0 = time.perf_counter()
         sim = self.sim
+        self._prepare_actor()
         if self.obs is None:
             self.obs = sim.reset()
         n = sim.num_robots
@@ -204,7 +240,13 @@ class RolloutCollector:
         std = np.exp(log_std)
         logp_const = float(-(log_std.sum()) - _LOG_2PI)  # 2 dims: -sum(log s) - 2 * 0.5 log 2pi
         rewards, valids, terms, truncs = [], [], [], []
-        scans_l, goal_l, vel_l, act_l, logp_l = [], [], [], [], []
+        f, b = sim.config.frames, sim.config.num_beams
+        cap = int(t_max) + n  # the last step adds at most n samples to the > t_max batch
+        buf_scans = np.empty((cap, f, b), dtype=np.float32)
+        buf_goal = np.empty((cap, 2), dtype=np.float32)
+        buf_vel = np.empty((cap, 2), dtype=np.float32)
+        buf_act = np.empty((cap, 2), dtype=np.float32)
+        buf_logp = np.empty(cap, dtype=np.float64)
         tscans_l, tgoal_l, tvel_l = [], [], []
         actions = np.zeros((n, 2), dtype=np.float64)
         total = 0
@@ -216,16 +258,16 @@ class RolloutCollector:
             k = len(idx)
             actions[:] = 0.0
             if k:
-                o_s, o_g, o_v = obs.scans[idx], obs.goal[idx], obs.vel[idx]
+                sl = slice(total, total + k)
+                o_s = np.take(obs.scans, idx, axis=0, out=buf_scans[sl])
+                o_g = np.take(obs.goal, idx, axis=0, out=buf_goal[sl])
+                o_v = np.take(obs.vel, idx, axis=0, out=buf_vel[sl])
                 mean = self._policy_mean(o_s, o_g, o_v)
                 z = self.rng.standard_normal((k, 2))
                 a = mean + std * z
                 actions[idx] = a
-                scans_l.append(o_s)
-                goal_l.append(o_g)
-                vel_l.append(o_v)
-                act_l.append(a.astype(np.float32))
-                logp_l.append(logp_const - 0.5 * np.sum(z * z, axis=1))
+                buf_act[sl] = a
+                buf_logp[sl] = logp_const - 0.5 * np.sum(z * z, axis=1)
             obs, reward, term, trunc, info = sim.step(actions)
             valid = np.asarray(info["valid"], dtype=bool)
             if not np.array_equal(valid, acting):
@@ -260,8 +302,7 @@ class RolloutCollector:
             total += k
             steps += 1
         self.obs = obs
-        f = sim.config.frames
-        b = sim.config.num_beams
+        self._session = None
 
         def cat(lst, shape, dtype):
             return np.concatenate(lst).astype(dtype, copy=False) if lst else np.zeros(shape, dtype)
@@ -269,9 +310,8 @@ class RolloutCollector:
         ro = Rollout(
             rewards=np.stack(rewards), valid=np.stack(valids), terminated=np.stack(terms),
             truncated=np.stack(truncs),
-            scans=cat(scans_l, (0, f, b), np.float32), goal=cat(goal_l, (0, 2), np.float32),
-            vel=cat(vel_l, (0, 2), np.float32), actions=cat(act_l, (0, 2), np.float32),
-            logp=cat(logp_l, (0,), np.float64),
+            scans=buf_scans[:total], goal=buf_goal[:total], vel=buf_vel[:total],
+            actions=buf_act[:total], logp=buf_logp[:total],
             trunc_scans=cat(tscans_l, (0, f, b), np.float32),
             trunc_goal=cat(tgoal_l, (0, 2), np.float32), trunc_vel=cat(tvel_l, (0, 2), np.float32),
             last_scans=obs.scans.copy(), last_goal=obs.goal.copy(), last_vel=obs.vel.copy(),

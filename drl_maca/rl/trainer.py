@@ -172,7 +172,8 @@ class Trainer:
             self.init_meta = None
         self.action_rng = np.random.default_rng(seeds["actions"])
         self.minibatch_rng = np.random.default_rng(seeds["minibatch"])
-        self.collector = RolloutCollector(self.sim, self.policy, self.normalizer, self.action_rng)
+        self.collector = RolloutCollector(self.sim, self.policy, self.normalizer, self.action_rng,
+                                          backend=cfg.rollout_backend, threads=cfg.threads)
         self.learner = PPOLearner(self.policy, self.value, cfg, stage=self.stage)
         self.iteration = 0
         self.robot_steps = 0

@@ -1,0 +1,222 @@
+"""The trainer end to end: config files and overrides, outputs, determinism, the paper-mode
+iteration, and a real small learning run whose success rate rises from ~0 to >= 0.9."""
+import csv
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from drl_maca.rl import train_cli
+from drl_maca.rl.config import ConfigError, PPOConfig
+from drl_maca.rl.trainer import Trainer
+from drl_maca.sim import MultiRobotSim, RobotSpec, Scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+# ---------------------------------------------------------------------------- a small task
+def open_area(num_robots=2, side=5.0, trip=(1.5, 3.0), heading_noise=math.pi / 2,
+              time_limit=8.0, name="open_small"):
+    """Generator: robots in an empty square, goals 1.5-3 m away, headings within +-90 degrees
+    of the goal direction (so that a random policy almost never arrives within 0.1 m, but
+    driving forward is not a loss on average)."""
+
+    def gen(rng: np.random.Generator) -> Scenario:
+        robots, starts, goals = [], [], []
+        while len(robots) < num_robots:
+            s = rng.uniform(-side / 2, side / 2, 2)
+            ang = rng.uniform(-math.pi, math.pi)
+            g = s + rng.uniform(*trip) * np.array([math.cos(ang), math.sin(ang)])
+            if any(np.hypot(*(s - p)) < 0.6 for p in starts) or \
+                    any(np.hypot(*(g - q)) < 0.6 for q in goals):
+                continue
+            starts.append(s)
+            goals.append(g)
+            th = ang + rng.uniform(-heading_noise, heading_noise)
+            robots.append(RobotSpec(start=(float(s[0]), float(s[1]), float(th)),
+                                    goal=(float(g[0]), float(g[1]))))
+        return Scenario(name, robots, time_limit=time_limit)
+
+    return gen
+
+
+def evaluate(policy, normalizer, gens, seeds):
+    """Deterministic success rate (arrived / all robot-episodes) in eval mode."""
+    from drl_maca.rl.policy import LearnedPolicy
+
+    actor = LearnedPolicy.from_modules(policy, normalizer, deterministic=True, backend="torch")
+    arrived = total = 0
+    for seed in seeds:
+        sim = MultiRobotSim(gens, seed=seed, mode="eval")
+        obs = sim.reset()
+        while not sim.all_done:
+            obs, *_ = sim.step(actor.act(obs.scans, obs.goal, obs.vel))
+        arrived += int(np.sum(sim.outcome[sim.controlled] == 1))
+        total += int(np.sum(sim.controlled))
+    return arrived / total
+
+
+#: fast mode, sized for the small task (PPOConfig fields; see config/ppo_fast.yaml)
+SMALL_FAST = dict(mode="fast", t_max=2000, epochs_policy=10, epochs_value=10, minibatch_size=256,
+                  lr_policy=1e-3, lr_value=1e-3, clip_range=0.2, fast_kl_stop=0.05,
+                  max_grad_norm=0.5, value_target="gae", bf16=True, threads=2,
+                  checkpoint_every=1000, seed=0)
+
+
+# ---------------------------------------------------------------------------- config
+def test_shipped_configs_load_and_stage_files_are_table_one():
+    for name in ("stage1", "stage2", "fast"):
+        path = train_cli.resolve_config_path(name)
+        assert path == ROOT / "config" / f"ppo_{name}.yaml"
+        PPOConfig().with_yaml(str(path))
+    assert PPOConfig().with_yaml(str(ROOT / "config/ppo_stage1.yaml")) == PPOConfig()
+    c = PPOConfig()
+    assert (c.lam, c.gamma, c.t_max, c.epochs_policy, c.beta_init, c.kl_target, c.xi) == \
+        (0.95, 0.99, 8000, 20, 1.0, 15e-4, 50.0)
+    assert (c.lr_policy, c.lr_policy_stage2, c.epochs_value, c.lr_value) == (5e-5, 2e-5, 10, 1e-3)
+    assert (c.beta_high, c.alpha, c.beta_low) == (2.0, 1.5, 0.5)
+    assert c.policy_lr(1) == 5e-5 and c.policy_lr(2) == 2e-5
+    fast = PPOConfig().with_yaml(str(ROOT / "config/ppo_fast.yaml"))
+    assert fast.mode == "fast" and fast.minibatch_size > 0
+
+
+def test_config_errors_name_the_key(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("t_max: 100\nepoch_policy: 3\n")
+    with pytest.raises(ConfigError, match="unknown key 'epoch_policy'.*epochs_policy"):
+        PPOConfig().with_yaml(str(bad))
+    with pytest.raises(ConfigError, match="'t_max' expects a int"):
+        PPOConfig().with_overrides(["t_max=lots"])
+    with pytest.raises(ConfigError, match="mode: must be one of"):
+        PPOConfig().with_overrides(["mode=turbo"])
+    with pytest.raises(ConfigError, match="expected key=value"):
+        PPOConfig().with_overrides(["t_max"])
+    c = PPOConfig().with_overrides(["lr_policy=5e-4", "bf16=true", "t_max=123", "mode=fast"])
+    assert (c.lr_policy, c.bf16, c.t_max, c.mode) == (5e-4, True, 123, "fast")
+    assert PPOConfig.from_dict(c.to_dict()) == c
+
+
+def test_cli_usage_errors(tmp_path, capsys):
+    rc = train_cli.main(["--stage", "1", "--out", str(tmp_path / "r"), "--set", "tmax=5"])
+    assert rc == 2 and "unknown key 'tmax'" in capsys.readouterr().err
+    rc = train_cli.main(["--stage", "1", "--out", str(tmp_path / "r"), "--config",
+                         str(tmp_path / "missing.yaml")])
+    assert rc == 2 and "cannot read" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------- outputs
+def test_two_iterations_write_csv_tensorboard_model_checkpoint(tmp_path):
+    from drl_maca.rl.model_io import load_model
+    from drl_maca.rl.policy import LearnedPolicy
+
+    cfg = PPOConfig(**{**SMALL_FAST, "t_max": 200, "epochs_policy": 2, "epochs_value": 2,
+                       "checkpoint_every": 1})
+    tr = Trainer(cfg, 1, tmp_path, generators=[open_area(2, name="a"), open_area(3, name="b")],
+                 tensorboard=True, stream=None)
+    hist = tr.train(2)
+    assert [r["iteration"] for r in hist] == [1, 2]
+    assert all(r["samples"] > 200 for r in hist)
+    with open(tmp_path / "progress.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["iteration"]) for r in rows] == [1, 2]
+    for key in ("wall_time_s", "robot_steps", "robot_steps_per_s", "mean_episode_reward",
+                "success", "collision", "timeout", "kl", "beta", "entropy", "value_loss",
+                "explained_variance", "clip_fraction", "policy_epochs", "a/success",
+                "b/timeout", "a/mean_episode_reward"):
+        assert key in rows[0], key
+    assert int(rows[1]["robot_steps"]) == hist[0]["samples"] + hist[1]["samples"]
+    assert list((tmp_path / "tb").glob("events.out.tfevents.*"))
+    m = load_model(tmp_path / "model")
+    for key in ("config", "robot_steps", "wall_time_s", "iterations", "git_commit", "machine"):
+        assert key in m.meta, key
+    assert m.meta["iterations"] == 2 and m.meta["robot_steps"] == tr.robot_steps
+    assert m.meta["config"]["mode"] == "fast"
+    torch.testing.assert_close(m.policy.state_dict()["log_std"], tr.policy.log_std.detach())
+    np.testing.assert_array_equal(m.normalizer.mean("scan"), tr.normalizer.mean("scan"))
+    act = LearnedPolicy(tmp_path / "model").act(np.full((2, 3, 512), 4.0, np.float32),
+                                                np.ones((2, 2), np.float32),
+                                                np.zeros((2, 2), np.float32))
+    assert act.shape == (2, 2) and np.all(np.isfinite(act))
+    assert (tmp_path / "checkpoint.pt").is_file()
+    # a second run into the same directory without --resume is refused
+    with pytest.raises(ValueError, match="--resume"):
+        Trainer(cfg, 1, tmp_path, generators=[open_area(2)], tensorboard=False, stream=None)
+
+
+@pytest.mark.parametrize("mode", ["paper", "fast"])
+def test_same_seed_identical_first_two_iterations(tmp_path, mode):
+    cfg = PPOConfig(**{**SMALL_FAST, "mode": mode, "t_max": 300, "epochs_policy": 3,
+                       "epochs_value": 2, "lr_policy": 3e-4 if mode == "fast" else 5e-5})
+    runs = []
+    for k in range(2):
+        tr = Trainer(cfg, 1, tmp_path / f"run{k}", generators=[open_area(3)] * 2,
+                     tensorboard=False, stream=None)
+        hist = tr.train(2)
+        runs.append((hist, tr.policy.state_dict(), tr.value.state_dict(), tr.learner.beta))
+    skip = ("wall_time_s", "robot_steps_per_s", "rollout_steps_per_s", "collect_s", "batch_s",
+            "update_s")
+    for r0, r1 in zip(runs[0][0], runs[1][0]):
+        for key in r0:
+            if key not in skip:
+                assert (r0[key] == r1[key]) or (np.isnan(r0[key]) and np.isnan(r1[key])), key
+    for a, b in ((runs[0][1], runs[1][1]), (runs[0][2], runs[1][2])):
+        for name in a:
+            assert torch.equal(a[name], b[name]), name
+    assert runs[0][3] == runs[1][3]
+    # and a different seed gives a different run
+    other = Trainer(cfg.replace(seed=1), 1, tmp_path / "other", generators=[open_area(3)] * 2,
+                    tensorboard=False, stream=None)
+    other.train(1)
+    assert not torch.equal(other.policy.state_dict()["head.weight"], runs[0][1]["head.weight"])
+
+
+def test_paper_mode_stage1_iteration_obeys_early_stop(tmp_path):
+    """One Algorithm-1 iteration on the real stage-1 scenario (20 robots), with a learning
+    rate large enough that the KL passes 4 KL_target within the 20 epochs."""
+    cfg = PPOConfig(t_max=1000, lr_policy=2e-3, chunk_size=512)
+    tr = Trainer(cfg, 1, tmp_path, tensorboard=False, stream=None)
+    assert tr.sim.num_robots == 20 and tr.sim.group_names == ["random_open"]
+    row = tr.iterate()
+    assert row["samples"] > 1000
+    assert row["early_stop"] == 1.0 and 1 <= row["policy_epochs"] < 20
+    assert row["kl"] > 4 * cfg.kl_target
+    assert row["value_epochs"] == 10
+    assert row["beta"] == pytest.approx(1.5)  # KL > beta_high * KL_target -> beta * alpha
+
+
+def test_small_learning_run_success_rises_to_ninety_percent(tmp_path):
+    """Real learning: 8 independent open areas with 2 robots each, fast mode from scratch.
+
+    Success (arrival within 0.1 m) of the random-init policy is ~0; training stops once a
+    monitoring evaluation reaches 0.92, then a *fresh* deterministic evaluation (other seeds,
+    96 robot-episodes) must reach 0.9.
+    """
+    gens = [open_area(2)] * 8
+    cfg = PPOConfig(**SMALL_FAST)
+    tr = Trainer(cfg, 1, tmp_path, generators=gens, tensorboard=False, stream=None)
+    t0 = time.perf_counter()
+    start = evaluate(tr.policy, tr.normalizer, gens, seeds=[100, 101, 102])
+    curve = [(0, 0.0, float("nan"), start)]
+    first_train_success = None
+    for it in range(1, 91):
+        row = tr.iterate()
+        if first_train_success is None:
+            first_train_success = row["success"]
+        if it % 5 == 0:
+            s = evaluate(tr.policy, tr.normalizer, gens, seeds=[100, 101, 102])
+            curve.append((it, time.perf_counter() - t0, row["success"], s))
+            if s >= 0.92:
+                break
+    final = evaluate(tr.policy, tr.normalizer, gens, seeds=range(200, 206))
+    print("\nlearning curve (iteration, wall s, train success (stochastic), eval success "
+          "(deterministic)):")
+    for it, wall, tr_s, ev in curve:
+        print(f"  {it:3d} {wall:6.1f} s  train {tr_s:.2f}  eval {ev:.2f}")
+    print(f"final deterministic success {final:.3f} after {tr.iteration} iterations, "
+          f"{tr.robot_steps} robot-steps, {time.perf_counter() - t0:.0f} s")
+    assert start <= 0.15 and first_train_success <= 0.15
+    assert final >= 0.9
