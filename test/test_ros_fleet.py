@@ -62,7 +62,7 @@ def test_fleet_interrupted_stops_every_node(tmp_path):
     tag = uuid.uuid4().hex
     proc = subprocess.Popen(
         fleet_cmd("--scenario", "circle", "--robots", "3", "--controller", "straight", "--mode", "realtime",
-                  "--log-dir", str(tmp_path / "logs")),
+                  "--record", str(tmp_path / "interrupted.mcap"), "--log-dir", str(tmp_path / "logs")),
         env=ros_env(FLEET_TEST_TAG=tag), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     sim_log = tmp_path / "logs" / "sim_node.log"
     deadline = time.monotonic() + 90

@@ -4,7 +4,7 @@ What ``ros2 launch drl_maca fleet.launch.py`` does in a full ROS install, for th
 (no launch package)::
 
     drl-maca fleet --scenario circle --robots 10 [--model DIR] [--mode lockstep|realtime]
-                   [--timeout S] [--record FILE]
+                   [--timeout S] [--record FILE | --no-record]
 
 It starts ``python -m drl_maca.ros.sim_node`` and, for every policy-driven robot ``i``,
 ``python -m drl_maca.ros.policy_node --ros-args -r __ns:=/robot_<i> -p use_sim_time:=true ...``
@@ -14,6 +14,11 @@ every process: SIGINT, then SIGTERM, then SIGKILL, each after a grace period. Th
 the kernel to be terminated if this process dies (``DRL_MACA_PARENT_PID``), so none is left
 behind. Their output goes to ``<log dir>/<name>.log`` (a temporary directory unless
 ``--log-dir``).
+
+The run is recorded by default (:mod:`drl_maca.ros.recorder`, a separate process started before
+the simulator and stopped after it) into ``out/fleet_<timestamp>.mcap`` or ``--record FILE``;
+the end of the run prints where the bag is and the ``drl-maca replay`` command that scores it.
+``--no-record`` turns recording off.
 
 Exit status: 0 when an episode completed (whatever its outcome), 1 when it did not (time-out,
 the simulator died), 2 for usage errors (e.g. no model), 130 when interrupted.
@@ -56,7 +61,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="the simulator starts without robots that have not answered after this [s]")
     ap.add_argument("--lockstep-timeout", type=float, default=1.0,
                     help="lockstep: step without a missing command after this [s] (default 1)")
-    ap.add_argument("--record", default=None, metavar="FILE", help="record the run (needs the recorder)")
+    ap.add_argument("--record", default=None, metavar="FILE",
+                    help="MCAP bag of the run (default out/fleet_<timestamp>.mcap)")
+    ap.add_argument("--no-record", action="store_true", help="do not record the run")
     ap.add_argument("--log-dir", default=None, help="where the nodes' logs go (default: a temporary directory)")
     ap.add_argument("--json", action="store_true", help="also print the metrics as one JSON line")
     return ap
@@ -97,6 +104,24 @@ def sim_command(args, num_robots: int) -> list:
     return cmd
 
 
+def wait_for_log(children: "Children", name: str, texts: list, timeout: float, stop=None) -> bool:
+    """Wait until ``name``'s log holds every one of ``texts`` (False: it died or ``timeout`` s
+    passed first)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        log = children.tail(name, 10_000)
+        if all(t in log for t in texts):
+            return True
+        if name in children.dead() or (stop and stop.get("signal") is not None):
+            return False
+        time.sleep(0.05)
+    return False
+
+
+def recorder_command(args) -> list:
+    return [sys.executable, "-m", "drl_maca.ros.recorder", "--ros-args", "-p", f"output:={args.record}"]
+
+
 def policy_command(args, i: int, model_dir: Optional[str]) -> list:
     cmd = [sys.executable, "-m", "drl_maca.ros.policy_node", "--ros-args",
            "-r", f"__ns:=/robot_{i}", "-p", "use_sim_time:=true",
@@ -115,8 +140,11 @@ class Children:
         self.procs: dict = {}
         self._files: list = []
 
-    def start(self, name: str, cmd: list, env: dict) -> subprocess.Popen:
-        log = open(self.log_dir / f"{name}.log", "wb")
+    def start(self, name: str, cmd: list, env: dict, log_path: Optional[Path] = None) -> subprocess.Popen:
+        log_path = log_path or self.log_dir / f"{name}.log"
+        self.log_paths = getattr(self, "log_paths", {})
+        self.log_paths[name] = log_path
+        log = open(log_path, "wb")
         self._files.append(log)
         # Own session: a Ctrl-C in the terminal reaches only this supervisor, which then stops
         # the nodes in order (policies first, so that their last zero command reaches the sim).
@@ -151,7 +179,7 @@ class Children:
 
     def tail(self, name: str, lines: int = 15) -> str:
         try:
-            text = (self.log_dir / f"{name}.log").read_text(errors="replace")
+            text = getattr(self, "log_paths", {}).get(name, self.log_dir / f"{name}.log").read_text(errors="replace")
         except OSError:
             return ""
         return "\n".join(text.splitlines()[-lines:])
@@ -222,12 +250,18 @@ def main(argv: Optional[list] = None) -> int:
     if args.robots is not None and args.robots < 1:
         print("drl-maca fleet: --robots must be >= 1", file=sys.stderr)
         return 2
+    if args.no_record:
+        args.record = None
+    elif not args.record:
+        args.record = f"out/fleet_{time.strftime('%Y%m%d_%H%M%S')}.mcap"
     if args.record:
         import importlib.util
 
         if importlib.util.find_spec("drl_maca.ros.recorder") is None:
             _say(f"recording not available yet: --record {args.record} ignored")
             args.record = None
+        else:
+            args.record = str(Path(args.record).resolve())
     try:
         sc, controlled = _scenario_info(args.scenario, args.robots, args.seed)
     except (ValueError, OSError) as exc:
@@ -264,7 +298,17 @@ def main(argv: Optional[list] = None) -> int:
         _say(f"{sc.name}: {sc.num_robots} robots ({len(controlled)} policy-driven), mode {args.mode}, "
              f"controller {args.controller}" + (f" {model_dir}" if model_dir else "")
              + f", ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}, logs in {log_dir}")
+        if args.record:  # first, so that it discovers the simulator's topics before the first step
+            Path(args.record).parent.mkdir(parents=True, exist_ok=True)
+            children.start("recorder", recorder_command(args), env,
+                           log_path=Path(args.record).with_suffix(".recorder.log"))
+            wait_for_log(children, "recorder", ["recording to"], 15.0, stop)
         children.start("sim_node", sim_command(args, sc.num_robots), env)
+        if args.record:  # lockstep runs as fast as the policies answer: they start once the
+            # recorder has subscribed to every robot's odometry and scan (the sim waits for them)
+            want = [f"recording /robot_{i}/{t} " for i in range(sc.num_robots) for t in ("odom", "scan")]
+            if not wait_for_log(children, "recorder", want + ["recording /episode_summary "], 30.0, stop):
+                _say("warning: the recorder has not subscribed to every robot topic yet; starting anyway")
         for i in controlled:
             children.start(f"policy_node_{i}", policy_command(args, i, model_dir), env)
         # rclpy only after the fork/exec of every child.
@@ -301,8 +345,8 @@ def main(argv: Optional[list] = None) -> int:
             for name, rc in dead.items():
                 if name not in reported:
                     reported.add(name)
-                    _say(f"warning: {name} exited with status {rc} (its robot gets zero commands):\n"
-                         f"{children.tail(name, 8)}")
+                    what = "the run is not recorded" if name == "recorder" else "its robot gets zero commands"
+                    _say(f"warning: {name} exited with status {rc} ({what}):\n{children.tail(name, 8)}")
             if time.monotonic() - t0 > timeout:
                 _say(f"no episode result after {timeout:.0f} s; giving up (see {log_dir})")
                 break
@@ -310,9 +354,10 @@ def main(argv: Optional[list] = None) -> int:
         node.destroy_node()
     finally:
         t_stop = time.monotonic()
-        policies = [n for n in children.procs if n != "sim_node"]
+        policies = [n for n in children.procs if n not in ("sim_node", "recorder")]
         codes = children.stop(policies)
         codes.update(children.stop(["sim_node"]))
+        codes.update(children.stop(["recorder"]))  # last: it closes the bag (summary + index)
         _say(f"stopped {len(codes)} node processes in {time.monotonic() - t_stop:.1f} s")
         children.close()
         if rclpy_up:
@@ -322,6 +367,9 @@ def main(argv: Optional[list] = None) -> int:
     unclean = {n: c for n, c in codes.items() if c not in (0, -signal.SIGINT)}
     if unclean:
         _say(f"nodes that did not exit cleanly: {unclean}")
+    if args.record and Path(args.record).is_file():
+        _say(f"recorded the run to {args.record}")
+        _say(f"replay it with: drl-maca replay {args.record} --out {Path(args.record).with_suffix('')}_replay [--gif]")
     if summary is None:
         return status
     m = compute_metrics(summary)
