@@ -40,7 +40,8 @@ from typing import Callable, Optional, Sequence
 
 import numpy as np
 
-from drl_maca.sim.scenario import DEFAULT_RADIUS, RobotSpec, Scenario, ScenarioError, ScenarioGenerator
+from drl_maca.sim.scenario import (DEFAULT_RADIUS, RobotSpec, Scenario, ScenarioError, ScenarioGenerator,
+                                   _point_in_polygon)
 
 __all__ = [
     "SCENARIOS",
@@ -185,20 +186,9 @@ class _Obstacles:
         if len(self.circles):
             best = min(best, float(np.min(np.hypot(self.circles[:, 0] - p[0], self.circles[:, 1] - p[1]) - self.circles[:, 2])))
         for poly in self.polygons:
-            if _inside(p, poly):
+            if _point_in_polygon(p, poly):
                 return 0.0
         return max(best, 0.0)
-
-
-def _inside(p, poly) -> bool:
-    inside = False
-    n = len(poly)
-    for k in range(n):
-        a, b = poly[k], poly[(k + 1) % n]
-        if (a[1] > p[1]) != (b[1] > p[1]):
-            if p[0] < a[0] + (p[1] - a[1]) * (b[0] - a[0]) / (b[1] - a[1]):
-                inside = not inside
-    return inside
 
 
 def _place(
