@@ -175,10 +175,11 @@ def test_fast_mode_clip_objective_learns_and_stops_on_kl():
     with torch.no_grad():
         w = pol(b.scans, b.goal, b.vel)[:, 1]
     assert float(np.corrcoef(w.numpy(), b.goal[:, 1].numpy())[0, 1]) > 0.2
-    # a tiny KL bound stops after the first epoch
+    # a tiny KL bound stops within the first epoch (4 minibatches of 32): the first minibatch
+    # sees pi == pi_old (KL ~ 0) and steps, the next one is past the bound and does not
     pol2, val2 = nets()
     st2 = PPOLearner(pol2, val2, cfg.replace(fast_kl_stop=1e-9)).update(b, np.random.default_rng(0))
-    assert st2["policy_epochs"] == 1 and st2["early_stop"] == 1
+    assert st2["policy_epochs"] == 0.25 and st2["early_stop"] == 1
 
 
 def test_same_seed_same_update():

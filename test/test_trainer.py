@@ -1,7 +1,6 @@
 """The trainer end to end: config files and overrides, outputs, determinism, the paper-mode
 iteration, and a real small learning run whose success rate rises from ~0 to >= 0.9."""
 import csv
-import json
 import math
 import time
 from pathlib import Path
@@ -19,11 +18,10 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 # ---------------------------------------------------------------------------- a small task
-def open_area(num_robots=2, side=5.0, trip=(1.5, 3.0), heading_noise=math.pi / 2,
-              time_limit=8.0, name="open_small"):
-    """Generator: robots in an empty square, goals 1.5-3 m away, headings within +-90 degrees
-    of the goal direction (so that a random policy almost never arrives within 0.1 m, but
-    driving forward is not a loss on average)."""
+def open_area(num_robots=1, side=5.0, trip=(1.5, 3.0), heading_noise=math.pi,
+              time_limit=12.0, name="open_small"):
+    """Generator: robots in an empty square, goals 1.5-3 m away, random headings (within
+    ``heading_noise`` of the goal direction; pi = uniform), starts and goals 0.6 m apart."""
 
     def gen(rng: np.random.Generator) -> Scenario:
         robots, starts, goals = [], [], []
@@ -61,7 +59,7 @@ def evaluate(policy, normalizer, gens, seeds):
 
 
 #: fast mode, sized for the small task (PPOConfig fields; see config/ppo_fast.yaml)
-SMALL_FAST = dict(mode="fast", t_max=2000, epochs_policy=10, epochs_value=10, minibatch_size=256,
+SMALL_FAST = dict(mode="fast", t_max=2000, epochs_policy=10, epochs_value=5, minibatch_size=128,
                   lr_policy=1e-3, lr_value=1e-3, clip_range=0.2, fast_kl_stop=0.05,
                   max_grad_norm=0.5, value_target="gae", bf16=True, threads=2,
                   checkpoint_every=1000, seed=0)
@@ -189,34 +187,61 @@ def test_paper_mode_stage1_iteration_obeys_early_stop(tmp_path):
 
 
 def test_small_learning_run_success_rises_to_ninety_percent(tmp_path):
-    """Real learning: 8 independent open areas with 2 robots each, fast mode from scratch.
+    """Real learning from scratch: 16 independent open areas with one robot each, goals
+    1.5-3 m away, random headings, fast mode.
 
-    Success (arrival within 0.1 m) of the random-init policy is ~0; training stops once a
-    monitoring evaluation reaches 0.92, then a *fresh* deterministic evaluation (other seeds,
-    96 robot-episodes) must reach 0.9.
+    The random-init policy (deterministic and stochastic) almost never arrives (within 0.1 m).
+    Training stops once a monitoring evaluation (96 robot-episodes) reaches 0.95; then a *fresh*
+    deterministic evaluation on other seeds (160 robot-episodes) must reach 0.9.
     """
-    gens = [open_area(2)] * 8
+    gens = [open_area()] * 16
     cfg = PPOConfig(**SMALL_FAST)
     tr = Trainer(cfg, 1, tmp_path, generators=gens, tensorboard=False, stream=None)
     t0 = time.perf_counter()
-    start = evaluate(tr.policy, tr.normalizer, gens, seeds=[100, 101, 102])
+    monitor = range(100, 106)
+    start = evaluate(tr.policy, tr.normalizer, gens, seeds=monitor)
     curve = [(0, 0.0, float("nan"), start)]
     first_train_success = None
-    for it in range(1, 91):
+    for it in range(1, 41):
         row = tr.iterate()
         if first_train_success is None:
             first_train_success = row["success"]
         if it % 5 == 0:
-            s = evaluate(tr.policy, tr.normalizer, gens, seeds=[100, 101, 102])
+            s = evaluate(tr.policy, tr.normalizer, gens, seeds=monitor)
             curve.append((it, time.perf_counter() - t0, row["success"], s))
-            if s >= 0.92:
+            if s >= 0.95:
                 break
-    final = evaluate(tr.policy, tr.normalizer, gens, seeds=range(200, 206))
+    final = evaluate(tr.policy, tr.normalizer, gens, seeds=range(200, 210))
     print("\nlearning curve (iteration, wall s, train success (stochastic), eval success "
           "(deterministic)):")
     for it, wall, tr_s, ev in curve:
         print(f"  {it:3d} {wall:6.1f} s  train {tr_s:.2f}  eval {ev:.2f}")
     print(f"final deterministic success {final:.3f} after {tr.iteration} iterations, "
           f"{tr.robot_steps} robot-steps, {time.perf_counter() - t0:.0f} s")
-    assert start <= 0.15 and first_train_success <= 0.15
+    assert start <= 0.1 and first_train_success <= 0.1
     assert final >= 0.9
+
+
+def test_stage2_init_from_stage1_model(tmp_path):
+    """--init: stage 2 starts from a stage-1 model's weights and normaliser, lr_theta 2e-5,
+    on the 58 robots of the 7 stage-2 scenarios."""
+    from drl_maca.rl.model_io import load_model
+
+    s1 = Trainer(PPOConfig(**{**SMALL_FAST, "t_max": 200, "epochs_policy": 1, "epochs_value": 1}),
+                 1, tmp_path / "s1", generators=[open_area(2)] * 2, tensorboard=False, stream=None)
+    s1.train(1)
+    m = load_model(tmp_path / "s1" / "model")
+    cfg = PPOConfig(t_max=300, epochs_policy=1, epochs_value=1)
+    s2 = Trainer(cfg, 2, tmp_path / "s2", init_model=tmp_path / "s1" / "model",
+                 tensorboard=False, stream=None)
+    assert s2.sim.num_robots == 58 and len(s2.sim.group_names) == 7
+    for name, t in m.policy.state_dict().items():
+        assert torch.equal(s2.policy.state_dict()[name], t), name
+    for name, t in m.value.state_dict().items():
+        assert torch.equal(s2.value.state_dict()[name], t), name
+    np.testing.assert_array_equal(s2.normalizer.mean("goal"), m.normalizer.mean("goal"))
+    assert s2.learner.opt_policy.param_groups[0]["lr"] == 2e-5
+    row = s2.iterate()
+    assert row["samples"] > 300
+    assert s2.normalizer.count > m.normalizer.count  # statistics keep aggregating
+    assert s2.model_meta()["init_model"] == str(tmp_path / "s1" / "model")

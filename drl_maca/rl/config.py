@@ -19,7 +19,7 @@ Two update modes (field ``mode``):
     epochs, then the adaptive-beta rule.
 ``"fast"``
     The same rollout and GAE, but the update is PPO-clip (Schulman et al. 2017, eq. 7) on
-    shuffled minibatches (``minibatch_size``), a per-epoch KL early stop at ``fast_kl_stop``,
+    shuffled minibatches (``minibatch_size``), a per-minibatch KL early stop at ``fast_kl_stop``,
     minibatch value epochs, gradient-norm clipping, and a larger learning rate: many more
     parameter updates per pass over the samples than full-batch Adam, so it learns far more per
     CPU second (numbers in ``config/ppo_fast.yaml``).
@@ -89,7 +89,7 @@ class PPOConfig:
     use). Not in the paper beyond line 20's formula."""
     normalize_advantages: bool = True
     """Standardise advantages over the batch (zero mean, unit std) before the policy update.
-    Not in the paper; OpenAI baselines' PPO (which the paper's TensorFlow code follows) does it.
+    Not in the paper; the TensorFlow PPO codes of its time (OpenAI baselines) do it.
     It makes the surrogate's scale independent of the reward scale, which is what lets the
     fixed beta / KL_target of Table I mean the same thing for every reward design."""
     minibatch_size: int = 1024
@@ -101,9 +101,9 @@ class PPOConfig:
     clip_range: float = 0.2
     """PPO-clip epsilon of fast mode (Schulman et al. 2017: 0.2). Unused in paper mode."""
     fast_kl_stop: float = 0.02
-    """Fast mode: stop the policy epochs of an iteration once the mean KL[pi_old|pi] exceeds
-    this (the per-update trust region of PPO-clip codes, e.g. SB3's target_kl). Unused in paper
-    mode (which stops at 4 * kl_target, line 13)."""
+    """Fast mode: stop the policy epochs of an iteration, before the step, at the first
+    minibatch whose mean KL[pi_old|pi] exceeds this (the per-update trust region of PPO-clip
+    codes, e.g. SB3's target_kl). Unused in paper mode (which stops at 4 * kl_target, line 13)."""
     max_grad_norm: float = 0.0
     """Clip the global gradient norm of each Adam step to this (0 = no clipping, the paper).
     Not in the paper."""

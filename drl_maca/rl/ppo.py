@@ -26,8 +26,8 @@ surrogate and KL are linear in the per-sample terms, and the hinge's gradient is
 backward (memory ~0.1 MB per sample in fp32).
 
 Fast mode (``cfg.mode == "fast"``): the same data, but PPO-clip (Schulman et al. 2017, eq. 7)
-on shuffled minibatches of ``cfg.minibatch_size`` for ``epochs_policy`` epochs, stopping the
-epochs once the mean KL of the epoch exceeds ``cfg.fast_kl_stop``; the value network gets
+on shuffled minibatches of ``cfg.minibatch_size`` for ``epochs_policy`` epochs, stopping (before
+the step) at the first minibatch whose KL[pi_old | pi] exceeds ``cfg.fast_kl_stop``; the value network gets
 ``epochs_value`` minibatch epochs; optional gradient-norm clipping. beta is not used (kept for
 logging). Why it is faster per CPU second: full-batch Adam makes one parameter step per pass
 over 8000 samples, minibatch Adam ~8 at the same cost, and the clip bounds each sample's
@@ -275,16 +275,18 @@ class PPOLearner:
                 "early_stop": float(early)}
 
     def _policy_fast(self, batch, adv, old_mean, old_log_std, old_logp, rng) -> Dict[str, float]:
+        """PPO-clip minibatch epochs; stops (before stepping) on the first minibatch whose
+        KL[pi_old | pi] exceeds ``fast_kl_stop`` (a per-step trust region, as SB3's target_kl)."""
         cfg = self.cfg
         n = len(batch)
         mb = cfg.minibatch_size if cfg.minibatch_size > 0 else n
+        per_epoch = max(1, sum(1 for s in range(0, n, mb) if min(s + mb, n) - s >= 2))
         params = list(self.policy.parameters())
-        epochs = 0
+        steps = 0
         early = 0
         losses = []
         for _ in range(cfg.epochs_policy):
             perm = torch.from_numpy(rng.permutation(n))
-            kl_sum = 0.0
             for s in range(0, n, mb):
                 idx = perm[s:s + mb]
                 if len(idx) < 2:
@@ -293,26 +295,29 @@ class PPOLearner:
                     mean = self.policy(batch.scans[idx], batch.goal[idx], batch.vel[idx])
                 mean = mean.float()
                 log_std = self.policy.log_std
+                with torch.no_grad():
+                    kl_mb = float(gaussian_kl(old_mean[idx], old_log_std, mean,
+                                              log_std.detach()).mean())
+                if kl_mb > cfg.fast_kl_stop:
+                    early = 1
+                    break
                 logp = gaussian_log_prob(batch.actions[idx], mean, log_std)
                 ratio = torch.exp(logp - old_logp[idx])
                 a = adv[idx]
-                surr = torch.min(ratio * a, torch.clamp(ratio, 1 - cfg.clip_range, 1 + cfg.clip_range) * a)
+                surr = torch.min(ratio * a,
+                                 torch.clamp(ratio, 1 - cfg.clip_range, 1 + cfg.clip_range) * a)
                 loss = -surr.mean()
                 self.opt_policy.zero_grad(set_to_none=True)
                 loss.backward()
                 self._clip_grad(params)
                 self.opt_policy.step()
+                steps += 1
                 losses.append(float(loss.detach()))
-                with torch.no_grad():
-                    kl_sum += float(gaussian_kl(old_mean[idx], old_log_std, mean,
-                                                log_std.detach()).sum())
-            epochs += 1
-            if kl_sum / n > cfg.fast_kl_stop:
-                early = 1
+            if early:
                 break
         return {"policy_loss": float(np.mean(losses)) if losses else float("nan"),
                 "surrogate": -float(np.mean(losses)) if losses else float("nan"),
-                "policy_epochs": float(epochs), "early_stop": float(early)}
+                "policy_epochs": steps / per_epoch, "early_stop": float(early)}
 
     def _value_epochs(self, batch, rng, full_batch: bool) -> Dict[str, float]:
         cfg = self.cfg

@@ -153,6 +153,8 @@ class RolloutCollector:
         self._session = None
         if getattr(sim, "mode", "train") != "train":
             raise ValueError("RolloutCollector needs a simulator in mode='train' (auto-reset)")
+        if not np.any(sim.controlled):
+            raise ValueError("the simulator has no policy-driven robot: nothing to collect")
         self.sim = sim
         self.policy = policy
         self.normalizer = normalizer

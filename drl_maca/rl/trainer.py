@@ -7,9 +7,9 @@ collector and the PPO learner. Each iteration:
 1. collect > t_max valid samples from all robots of all groups (:mod:`rollout`);
 2. values, GAE, normaliser update, normalised batch;
 3. the PPO update (:mod:`ppo`, paper or fast mode) and the beta rule;
-4. write ``DIR/checkpoint.pt`` (every iteration, atomically: a ``kill -9`` loses at most the
-   iteration in progress), one row of ``DIR/progress.csv``, TensorBoard scalars in ``DIR/tb``
-   and one progress line on the terminal; every ``checkpoint_every`` iterations and at the end,
+4. one row of ``DIR/progress.csv``, TensorBoard scalars in ``DIR/tb``, then
+   ``DIR/checkpoint.pt`` (every iteration, atomically: a ``kill -9`` loses at most the
+   iteration in progress), and one progress line on the terminal; every ``checkpoint_every`` iterations and at the end,
    the model directory ``DIR/model`` (:func:`drl_maca.rl.model_io.save_model`).
 
 Stage 1 trains on ``stage1_generators()`` (20 robots, random open scenario); stage 2 on
@@ -339,7 +339,7 @@ class Trainer:
                 f"| R {_fmt(row['mean_episode_reward'], '7.2f')} "
                 f"| succ {_fmt(row['success'], '.2f')} coll {_fmt(row['collision'], '.2f')} "
                 f"tout {_fmt(row['timeout'], '.2f')} ({row['episodes']} ep) "
-                f"| KL {row['kl']:.2e} beta {row['beta']:.3g} ep {int(row['policy_epochs'])} "
+                f"| KL {row['kl']:.2e} beta {row['beta']:.3g} ep {row['policy_epochs']:.1f} "
                 f"| EV {_fmt(row['explained_variance'], '.2f')} | {row['wall_time_s']:7.1f} s")
 
     # ------------------------------------------------------------------ training
@@ -356,9 +356,11 @@ class Trainer:
         row = self._row(ro, stats, collect_s=ro.collect_s, batch_s=t1 - t0 - ro.collect_s,
                         update_s=t2 - t1, elapsed=t2 - t0)
         self.wall_time_s = row["wall_time_s"]
-        self.save_checkpoint()
+        # Logs first, then the checkpoint: a kill between the two leaves a CSV row beyond the
+        # checkpoint, which --resume drops and recomputes (never a missing row).
         self.history.append(row)
         self._write_logs(row)
+        self.save_checkpoint()
         self._say(self.progress_line(row))
         return row
 
