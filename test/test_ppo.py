@@ -99,11 +99,12 @@ def test_paper_objective_full_batch_equals_chunked_and_formula():
         obj, surr, kl = learner.paper_objective(b, b.advantages, old_mean, old_ls, old_logp)
         obj.backward()
         grads = torch.cat([q.grad.flatten() for q in p.parameters()])
-        outs.append((float(obj), float(surr), float(kl), grads))
+        outs.append((float(obj.detach()), float(surr.detach()), float(kl.detach()), grads))
         # the formula, written out independently
         with torch.no_grad():
             mean = p(b.scans, b.goal, b.vel)
-            ratio = torch.exp(log_prob(p.distribution(b.scans, b.goal, b.vel), b.actions) - old_logp)
+            dist = p.distribution(b.scans, b.goal, b.vel)
+            ratio = torch.exp(log_prob(dist, b.actions) - old_logp)
             kl_ref = torch.distributions.kl_divergence(
                 torch.distributions.Normal(old_mean, old_ls.exp().expand_as(old_mean)),
                 torch.distributions.Normal(mean, p.log_std.exp().expand_as(mean))).sum(-1).mean()
@@ -204,7 +205,8 @@ def test_bf16_gradient_close_to_fp32():
         pol.zero_grad(set_to_none=True)
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
             mean = pol(b.scans, b.goal, b.vel)
-        (-(gaussian_log_prob(b.actions, mean.float(), pol.log_std) * b.advantages).mean()).backward()
+        logp = gaussian_log_prob(b.actions, mean.float(), pol.log_std)
+        (-(logp * b.advantages).mean()).backward()
         grads.append(torch.cat([p.grad.flatten() for p in pol.parameters()]))
     cos = torch.nn.functional.cosine_similarity(grads[0], grads[1], dim=0)
     assert float(cos) > 0.999
@@ -229,7 +231,8 @@ def test_learner_state_roundtrip_keeps_configured_lr():
     other.load_state_dict(state)
     assert other.beta == 2.25
     assert other.opt_policy.param_groups[0]["lr"] == 2e-5  # stage 2's lr_theta wins
-    assert other.opt_policy.state_dict()["state"].keys() == learner.opt_policy.state_dict()["state"].keys()
+    assert (other.opt_policy.state_dict()["state"].keys()
+            == learner.opt_policy.state_dict()["state"].keys())
 
 
 def test_update_rejects_tiny_batch():

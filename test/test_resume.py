@@ -76,7 +76,7 @@ def test_checkpoint_files_are_atomic_and_pickle_free(tmp_path):
     # a pickle that would run code is refused (weights_only)
     evil = tmp_path / "evil.pt"
     with open(evil, "wb") as f:
-        pickle.dump({"format": ckpt.FORMAT, "x": _Evil()}, f)
+        pickle.dump({"format": ckpt.FORMAT, "x": _Evil()}, f, protocol=2)
     with pytest.raises(ckpt.CheckpointError):
         ckpt.load_checkpoint(evil)
     with pytest.raises(ckpt.CheckpointError, match="no checkpoint"):

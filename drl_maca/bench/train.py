@@ -39,7 +39,7 @@ def _median_time(fn, repeats: int) -> float:
     return statistics.median(times)
 
 
-def bench_rollout(steps: int, repeats: int, seed: int = 0) -> dict:
+def bench_rollout(steps: int, repeats: int, seed: int = 0, threads: int = 2) -> dict:
     import numpy as np
     import torch
 
@@ -53,7 +53,7 @@ def bench_rollout(steps: int, repeats: int, seed: int = 0) -> dict:
     policy = PolicyNet(sim.config.num_beams, sim.config.frames, sim.config.v_max,
                        sim.config.w_max, seed=seed)
     norm = ObsNormalizer(sim.config.num_beams, sim.config.frames)
-    col = RolloutCollector(sim, policy, norm, np.random.default_rng(seed))
+    col = RolloutCollector(sim, policy, norm, np.random.default_rng(seed), threads=threads)
     n = sim.num_robots
     t_max = steps * n
     warm = col.collect(2 * n)  # numba compilation, first scenario draws
@@ -84,6 +84,7 @@ def bench_rollout(steps: int, repeats: int, seed: int = 0) -> dict:
     return {
         "rollout_robot_steps_per_s": statistics.median(rates),
         "rollout_robots": n,
+        "rollout_backend": col.backend_used,
         "rollout_steps_per_collect": steps,
         "sim_only_robot_steps_per_s": steps * n / sim_s,
         "policy_inference_ms_all_robots": inf_s * 1e3,
@@ -191,7 +192,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         args.steps, args.samples, args.epochs, args.repeats = 20, 512, 1, 1
     t0 = time.perf_counter()
     result = {"benchmark": "train", "threads": args.threads}
-    result.update(bench_rollout(args.steps, args.repeats))
+    result.update(bench_rollout(args.steps, args.repeats, threads=args.threads))
     upd = bench_update(args.samples, args.epochs, args.repeats, args.minibatch)
     result["sample_updates_per_s"] = upd
     result["update_batch_samples"] = args.samples

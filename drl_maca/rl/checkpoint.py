@@ -244,8 +244,8 @@ def load_checkpoint(path) -> dict:
         raise CheckpointError(f"{path}: cannot read the checkpoint ({type(exc).__name__}: "
                               f"{exc}); delete it to start over") from None
     if not isinstance(data, dict) or data.get("format") != FORMAT:
-        raise CheckpointError(f"{path}: not a {FORMAT} checkpoint "
-                              f"(format {data.get('format') if isinstance(data, dict) else None!r})")
+        fmt = data.get("format") if isinstance(data, dict) else None
+        raise CheckpointError(f"{path}: not a {FORMAT} checkpoint (format {fmt!r})")
     return data
 
 

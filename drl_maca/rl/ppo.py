@@ -27,7 +27,8 @@ backward (memory ~0.1 MB per sample in fp32).
 
 Fast mode (``cfg.mode == "fast"``): the same data, but PPO-clip (Schulman et al. 2017, eq. 7)
 on shuffled minibatches of ``cfg.minibatch_size`` for ``epochs_policy`` epochs, stopping (before
-the step) at the first minibatch whose KL[pi_old | pi] exceeds ``cfg.fast_kl_stop``; the value network gets
+the step) at the first minibatch whose KL[pi_old | pi] exceeds ``cfg.fast_kl_stop``; the value
+network gets
 ``epochs_value`` minibatch epochs; optional gradient-norm clipping. beta is not used (kept for
 logging). Why it is faster per CPU second: full-batch Adam makes one parameter step per pass
 over 8000 samples, minibatch Adam ~8 at the same cost, and the clip bounds each sample's
@@ -77,7 +78,8 @@ class Batch:
         return int(self.actions.shape[0])
 
 
-def gaussian_log_prob(actions: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
+def gaussian_log_prob(actions: torch.Tensor, mean: torch.Tensor,
+                      log_std: torch.Tensor) -> torch.Tensor:
     """log N(actions; mean, exp(log_std)^2), summed over action dimensions -> (M,)."""
     z = (actions - mean) * torch.exp(-log_std)
     return (-0.5 * z * z - log_std - 0.5 * LOG_2PI).sum(dim=-1)

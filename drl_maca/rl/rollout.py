@@ -197,10 +197,24 @@ class RolloutCollector:
         self._session = None
         if self.backend in ("auto", "onnx"):
             try:
-                from drl_maca.rl.export import build_onnx, make_session
+                import onnxruntime as ort
+
+                from drl_maca.rl.export import build_onnx
 
                 model = build_onnx(self.policy, self.normalizer).SerializeToString()
-                self._session = make_session(model, self.threads)
+                so = ort.SessionOptions()
+                so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+                so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+                so.inter_op_num_threads = 1
+                if self.threads is not None:
+                    so.intra_op_num_threads = int(self.threads)
+                # No busy-waiting between calls: the simulator's numba threads run in between,
+                # and spinning ORT workers steal their cores (measured: 5k vs 21k robot-steps/s
+                # for 58 robots on 2 cores).
+                so.add_session_config_entry("session.intra_op.allow_spinning", "0")
+                so.log_severity_level = 3
+                self._session = ort.InferenceSession(model, sess_options=so,
+                                                     providers=["CPUExecutionProvider"])
                 self.backend_used = "onnx"
                 return
             except Exception as exc:  # onnxruntime missing or export failing: torch

@@ -9,8 +9,8 @@ Examples::
     drl-maca train --stage 1 --out runs/x --set t_max=4000 --set bf16=true --iterations 50
 
 Config layers, later ones win: Table I defaults (or, with ``--resume`` and an existing
-checkpoint, the checkpointed run's config), ``--config FILE`` (a path, or a name ``paper`` /
-``fast`` / ``stage1`` / ``stage2`` for ``config/ppo_<name>.yaml``), ``--set key=value`` (any
+checkpoint, the checkpointed run's config), ``--config FILE`` (a path, or a name ``stage1`` /
+``stage2`` / ``fast`` for ``config/ppo_<name>.yaml``), ``--set key=value`` (any
 field of :class:`drl_maca.rl.config.PPOConfig`), ``--seed``.
 """
 from __future__ import annotations
@@ -53,7 +53,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--resume", action="store_true",
                     help="continue the run checkpointed in --out (starts a new run if none)")
     ap.add_argument("--config", metavar="FILE.yaml",
-                    help="YAML file of PPOConfig fields, or paper|fast|stage1|stage2")
+                    help="YAML file of PPOConfig fields, or a shipped one by name: stage1 | "
+                         "stage2 (Table I, paper mode) | fast (config/ppo_fast.yaml)")
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                     help="override one config field (repeatable), e.g. --set t_max=4000")
     ap.add_argument("--no-tensorboard", action="store_true", help="do not write DIR/tb")
@@ -77,7 +78,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         cfg = cfg.with_overrides(args.overrides)
         if args.seed is not None:
             cfg = cfg.replace(seed=args.seed)
-        iterations = args.iterations if args.iterations is not None else DEFAULT_ITERATIONS[args.stage]
+        iterations = (args.iterations if args.iterations is not None
+                      else DEFAULT_ITERATIONS[args.stage])
         if iterations < 0:
             raise ConfigError(f"--iterations must be >= 0, got {iterations}")
         trainer = Trainer(cfg, args.stage, args.out, init_model=args.init, resume=args.resume,

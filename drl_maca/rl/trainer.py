@@ -9,7 +9,8 @@ collector and the PPO learner. Each iteration:
 3. the PPO update (:mod:`ppo`, paper or fast mode) and the beta rule;
 4. one row of ``DIR/progress.csv``, TensorBoard scalars in ``DIR/tb``, then
    ``DIR/checkpoint.pt`` (every iteration, atomically: a ``kill -9`` loses at most the
-   iteration in progress), and one progress line on the terminal; every ``checkpoint_every`` iterations and at the end,
+   iteration in progress), and one progress line on the terminal; every
+   ``checkpoint_every`` iterations and at the end,
    the model directory ``DIR/model`` (:func:`drl_maca.rl.model_io.save_model`).
 
 Stage 1 trains on ``stage1_generators()`` (20 robots, random open scenario); stage 2 on
@@ -379,7 +380,8 @@ class Trainer:
             "update_s": update_s,
             "episodes": es.episodes,
             "mean_episode_reward": es.mean_return(),
-            "mean_step_reward": float(ro.rewards[ro.valid].mean()) if ro.num_samples else float("nan"),
+            "mean_step_reward": (float(ro.rewards[ro.valid].mean()) if ro.num_samples
+                                 else float("nan")),
             "mean_episode_length": float(np.mean(es.lengths)) if es.lengths else float("nan"),
             "success": rates["success"],
             "collision": rates["collision"],
@@ -402,7 +404,8 @@ class Trainer:
             row[f"{name}/mean_episode_reward"] = float(np.mean(rets)) if rets else float("nan")
         return row
 
-    def train(self, iterations: int, on_iteration: Optional[Callable[[dict], None]] = None) -> List[dict]:
+    def train(self, iterations: int,
+              on_iteration: Optional[Callable[[dict], None]] = None) -> List[dict]:
         """Iterate until ``iterations`` in total (counting resumed ones); save the model."""
         self._open_logs()
         if self.iteration == 0 or self.resumed_exactly is not None:
