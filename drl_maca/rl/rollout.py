@@ -24,7 +24,8 @@ over the course of the entire training"):
 5. the batch is normalised with S_{k+1} for the PPO update (pi_old is re-evaluated on it, so
    the importance ratio is exactly 1 before the first step).
 
-Steps 2-5 are done by :meth:`RolloutCollector.make_batch`.
+Steps 2-5 are done by :meth:`PolicySampler.make_batch` (shared with the ROS topic collector of
+:mod:`drl_maca.ros.trainer_node`).
 """
 from __future__ import annotations
 
@@ -133,17 +134,22 @@ def _values_of(value_net, normalizer, scans, goal, vel, chunk: int, bf16: bool) 
     return out
 
 
-class RolloutCollector:
-    """Collects batches from a train-mode simulator with the shared stochastic policy.
+class PolicySampler:
+    """The shared stochastic policy, batched: action sampling and the PPO batch.
+
+    What every collector of training samples shares -- the in-process
+    :class:`RolloutCollector` and the ROS topic collector of ``drl_maca.ros.trainer_node``:
+    the inference backend (:meth:`_prepare_actor`, :meth:`_policy_mean`), the Gaussian action
+    noise and its log-probability (:meth:`_noise`, :meth:`_sample`) and steps 2-5 of the module
+    docstring (:meth:`make_batch`).
 
     Args:
-        sim: a ``MultiRobotSim`` in ``mode="train"``.
         policy: ``PolicyNet`` (mean network + ``log_std``).
         normalizer: ``ObsNormalizer`` (read during collection, updated in :meth:`make_batch`).
         rng: ``np.random.Generator`` for the action noise (owned by the caller, checkpointed).
     """
 
-    def __init__(self, sim, policy, normalizer, rng: np.random.Generator,
+    def __init__(self, policy, normalizer, rng: np.random.Generator,
                  backend: str = "auto", threads: Optional[int] = None):
         if backend not in ROLLOUT_BACKENDS:
             raise ValueError(f"backend must be one of {ROLLOUT_BACKENDS}, got {backend!r}")
@@ -151,45 +157,11 @@ class RolloutCollector:
         self.threads = threads
         self.backend_used = None
         self._session = None
-        if getattr(sim, "mode", "train") != "train":
-            raise ValueError("RolloutCollector needs a simulator in mode='train' (auto-reset)")
-        if not np.any(sim.controlled):
-            raise ValueError("the simulator has no policy-driven robot: nothing to collect")
-        self.sim = sim
         self.policy = policy
         self.normalizer = normalizer
         self.rng = rng
-        n = sim.num_robots
-        self.obs = None
-        self.ep_return = np.zeros(n, dtype=np.float64)
-        self.ep_length = np.zeros(n, dtype=np.int64)
-
-    # ------------------------------------------------------------------ state
-    def state_dict(self) -> dict:
-        """Numpy state that must survive a resume (the current observation, episode sums)."""
-        d = {"ep_return": self.ep_return.copy(), "ep_length": self.ep_length.copy()}
-        if self.obs is not None:
-            d.update(obs_scans=self.obs.scans.copy(), obs_goal=self.obs.goal.copy(),
-                     obs_vel=self.obs.vel.copy())
-        return d
-
-    def load_state_dict(self, d: dict) -> None:
-        from drl_maca.sim import Observation
-
-        self.ep_return = np.asarray(d["ep_return"], dtype=np.float64).copy()
-        self.ep_length = np.asarray(d["ep_length"], dtype=np.int64).copy()
-        if "obs_scans" in d:
-            self.obs = Observation(np.asarray(d["obs_scans"], np.float32).copy(),
-                                   np.asarray(d["obs_goal"], np.float32).copy(),
-                                   np.asarray(d["obs_vel"], np.float32).copy())
-        else:
-            self.obs = None
-
-    def restart_episodes(self) -> None:
-        """Forget the current episodes and re-draw every group (resume without a sim state)."""
-        self.obs = self.sim.reset()
-        self.ep_return[:] = 0.0
-        self.ep_length[:] = 0
+        self._std = None
+        self._logp_const = 0.0
 
     # ------------------------------------------------------------------ collection
     def _prepare_actor(self) -> None:
@@ -236,6 +208,101 @@ class RolloutCollector:
             m = self.policy(torch.from_numpy(s), torch.from_numpy(g), torch.from_numpy(v))
         return m.numpy().astype(np.float64)
 
+    def _noise(self) -> None:
+        """Freeze the current log-std for one rollout (the behaviour policy's noise)."""
+        log_std = self.policy.log_std.detach().numpy().astype(np.float64)
+        self._std = np.exp(log_std)
+        # 2 dims: -sum(log s) - 2 * 0.5 log 2pi
+        self._logp_const = float(-(log_std.sum()) - _LOG_2PI)
+
+    def _sample(self, mean: np.ndarray):
+        """Actions ``mean + std * z`` (k, 2) float64 and their log-probabilities (k,)."""
+        z = self.rng.standard_normal((len(mean), 2))
+        return mean + self._std * z, self._logp_const - 0.5 * np.sum(z * z, axis=1)
+
+    # ------------------------------------------------------------------ batch
+    def make_batch(self, ro: Rollout, value_net, cfg, update_normalizer: bool = True) -> Batch:
+        """Values, GAE, normaliser update, normalised torch batch (module docstring, 2-5)."""
+        chunk, bf16 = cfg.chunk_size, cfg.bf16
+        T, N = ro.valid.shape
+        v_flat = _values_of(value_net, self.normalizer, ro.scans, ro.goal, ro.vel, chunk, bf16)
+        values = np.zeros((T, N))
+        values[ro.valid] = v_flat
+        boot = np.zeros((T, N))
+        if ro.truncated.any():
+            boot[ro.truncated] = _values_of(value_net, self.normalizer, ro.trunc_scans,
+                                            ro.trunc_goal, ro.trunc_vel, chunk, bf16)
+        cont_last = ro.valid[-1] & ~ro.terminated[-1] & ~ro.truncated[-1]
+        last = np.zeros(N)
+        if cont_last.any():
+            last[cont_last] = _values_of(value_net, self.normalizer, ro.last_scans[cont_last],
+                                         ro.last_goal[cont_last], ro.last_vel[cont_last],
+                                         chunk, bf16)
+        res = compute_gae(ro.rewards, values, ro.valid, ro.terminated, ro.truncated, boot, last,
+                          gamma=cfg.gamma, lam=cfg.lam)
+        adv = res.advantages[ro.valid]
+        target = (res.returns if cfg.value_target == "return" else res.lambda_returns)[ro.valid]
+        if update_normalizer:
+            self.normalizer.update(ro.scans, ro.goal, ro.vel)
+        s, g, v = self.normalizer.normalize(ro.scans, ro.goal, ro.vel)
+        return Batch(
+            scans=torch.from_numpy(s), goal=torch.from_numpy(g), vel=torch.from_numpy(v),
+            actions=torch.from_numpy(ro.actions),
+            advantages=torch.from_numpy(adv.astype(np.float32)),
+            returns=torch.from_numpy(target.astype(np.float32)),
+            values=torch.from_numpy(v_flat.astype(np.float32)),
+        )
+
+
+class RolloutCollector(PolicySampler):
+    """Collects batches from a train-mode simulator with the shared stochastic policy.
+
+    Args:
+        sim: a ``MultiRobotSim`` in ``mode="train"``.
+        policy, normalizer, rng, backend, threads: see :class:`PolicySampler`.
+    """
+
+    def __init__(self, sim, policy, normalizer, rng: np.random.Generator,
+                 backend: str = "auto", threads: Optional[int] = None):
+        super().__init__(policy, normalizer, rng, backend=backend, threads=threads)
+        if getattr(sim, "mode", "train") != "train":
+            raise ValueError("RolloutCollector needs a simulator in mode='train' (auto-reset)")
+        if not np.any(sim.controlled):
+            raise ValueError("the simulator has no policy-driven robot: nothing to collect")
+        self.sim = sim
+        n = sim.num_robots
+        self.obs = None
+        self.ep_return = np.zeros(n, dtype=np.float64)
+        self.ep_length = np.zeros(n, dtype=np.int64)
+
+    # ------------------------------------------------------------------ state
+    def state_dict(self) -> dict:
+        """Numpy state that must survive a resume (the current observation, episode sums)."""
+        d = {"ep_return": self.ep_return.copy(), "ep_length": self.ep_length.copy()}
+        if self.obs is not None:
+            d.update(obs_scans=self.obs.scans.copy(), obs_goal=self.obs.goal.copy(),
+                     obs_vel=self.obs.vel.copy())
+        return d
+
+    def load_state_dict(self, d: dict) -> None:
+        from drl_maca.sim import Observation
+
+        self.ep_return = np.asarray(d["ep_return"], dtype=np.float64).copy()
+        self.ep_length = np.asarray(d["ep_length"], dtype=np.int64).copy()
+        if "obs_scans" in d:
+            self.obs = Observation(np.asarray(d["obs_scans"], np.float32).copy(),
+                                   np.asarray(d["obs_goal"], np.float32).copy(),
+                                   np.asarray(d["obs_vel"], np.float32).copy())
+        else:
+            self.obs = None
+
+    def restart_episodes(self) -> None:
+        """Forget the current episodes and re-draw every group (resume without a sim state)."""
+        self.obs = self.sim.reset()
+        self.ep_return[:] = 0.0
+        self.ep_length[:] = 0
+
+    # ------------------------------------------------------------------ collection
     def collect(self, t_max: int) -> Rollout:
         """Step the simulator until more than ``t_max`` valid samples were collected."""
         import time
@@ -252,9 +319,7 @@ class RolloutCollector:
         ep_returns: List[float] = []
         group_returns: List[List[float]] = [[] for _ in range(num_groups)]
         lengths: List[int] = []
-        log_std = self.policy.log_std.detach().numpy().astype(np.float64)
-        std = np.exp(log_std)
-        logp_const = float(-(log_std.sum()) - _LOG_2PI)  # 2 dims: -sum(log s) - 2 * 0.5 log 2pi
+        self._noise()
         rewards, valids, terms, truncs = [], [], [], []
         f, b = sim.config.frames, sim.config.num_beams
         cap = int(t_max) + n  # the last step adds at most n samples to the > t_max batch
@@ -279,11 +344,10 @@ class RolloutCollector:
                 o_g = np.take(obs.goal, idx, axis=0, out=buf_goal[sl])
                 o_v = np.take(obs.vel, idx, axis=0, out=buf_vel[sl])
                 mean = self._policy_mean(o_s, o_g, o_v)
-                z = self.rng.standard_normal((k, 2))
-                a = mean + std * z
+                a, logp = self._sample(mean)
                 actions[idx] = a
                 buf_act[sl] = a
-                buf_logp[sl] = logp_const - 0.5 * np.sum(z * z, axis=1)
+                buf_logp[sl] = logp
             obs, reward, term, trunc, info = sim.step(actions)
             valid = np.asarray(info["valid"], dtype=bool)
             if not np.array_equal(valid, acting):
@@ -336,36 +400,3 @@ class RolloutCollector:
         )
         ro.collect_s = time.perf_counter() - t0
         return ro
-
-    # ------------------------------------------------------------------ batch
-    def make_batch(self, ro: Rollout, value_net, cfg, update_normalizer: bool = True) -> Batch:
-        """Values, GAE, normaliser update, normalised torch batch (module docstring, 2-5)."""
-        chunk, bf16 = cfg.chunk_size, cfg.bf16
-        T, N = ro.valid.shape
-        v_flat = _values_of(value_net, self.normalizer, ro.scans, ro.goal, ro.vel, chunk, bf16)
-        values = np.zeros((T, N))
-        values[ro.valid] = v_flat
-        boot = np.zeros((T, N))
-        if ro.truncated.any():
-            boot[ro.truncated] = _values_of(value_net, self.normalizer, ro.trunc_scans,
-                                            ro.trunc_goal, ro.trunc_vel, chunk, bf16)
-        cont_last = ro.valid[-1] & ~ro.terminated[-1] & ~ro.truncated[-1]
-        last = np.zeros(N)
-        if cont_last.any():
-            last[cont_last] = _values_of(value_net, self.normalizer, ro.last_scans[cont_last],
-                                         ro.last_goal[cont_last], ro.last_vel[cont_last],
-                                         chunk, bf16)
-        res = compute_gae(ro.rewards, values, ro.valid, ro.terminated, ro.truncated, boot, last,
-                          gamma=cfg.gamma, lam=cfg.lam)
-        adv = res.advantages[ro.valid]
-        target = (res.returns if cfg.value_target == "return" else res.lambda_returns)[ro.valid]
-        if update_normalizer:
-            self.normalizer.update(ro.scans, ro.goal, ro.vel)
-        s, g, v = self.normalizer.normalize(ro.scans, ro.goal, ro.vel)
-        return Batch(
-            scans=torch.from_numpy(s), goal=torch.from_numpy(g), vel=torch.from_numpy(v),
-            actions=torch.from_numpy(ro.actions),
-            advantages=torch.from_numpy(adv.astype(np.float32)),
-            returns=torch.from_numpy(target.astype(np.float32)),
-            values=torch.from_numpy(v_flat.astype(np.float32)),
-        )
