@@ -361,6 +361,29 @@ def goal_polar(gx: float, gy: float, x: float, y: float, yaw: float) -> Tuple[fl
     return math.hypot(dx, dy), float(wrap_angle(math.atan2(dy, dx) - yaw))
 
 
+# ---------------------------------------------------------------------------- observation
+def push_scan(stack: np.ndarray, ranges: np.ndarray, fresh: bool) -> None:
+    """The paper's scan stack (frames, beams), oldest first, updated in place as the simulator
+    does: ``fresh`` (a new episode / goal) fills every frame with ``ranges``, otherwise the
+    frames shift by one and ``ranges`` becomes the newest."""
+    if fresh:
+        stack[:] = ranges
+    else:
+        stack[:-1] = stack[1:]
+        stack[-1] = ranges
+
+
+def goal_vel_obs(gx: float, gy: float, odom: "Odom", v_max: float, w_max: float):
+    """The goal and velocity parts of the observation from odometry: ``(goal, vel)``, each
+    (2,) float32 -- goal (distance [m], angle [rad]) as :func:`goal_polar`, velocity the
+    odometry twist (v [m/s], w [rad/s]) clipped to ``[0, v_max] x [-w_max, w_max]``."""
+    dist, ang = goal_polar(gx, gy, odom.x, odom.y, odom.yaw)
+    goal = np.array([dist, ang], dtype=np.float32)
+    vel = np.array([min(max(odom.v, 0.0), v_max), min(max(odom.w, -w_max), w_max)],
+                   dtype=np.float32)
+    return goal, vel
+
+
 # ---------------------------------------------------------------------------- builders
 def twist(v: float = 0.0, w: float = 0.0, msg=None):
     """``geometry_msgs/Twist`` with linear.x = v, angular.z = w (everything else 0)."""

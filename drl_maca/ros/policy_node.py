@@ -48,8 +48,8 @@ from sensor_msgs.msg import LaserScan
 
 from . import EXECUTORS, declare, exit_now, run_node
 from . import qos
-from .msgs import (LaserSpec, ScanError, ScanResampler, base_to_odom, goal_from_msg, goal_polar,
-                   odom_from_msg, scan_to_model, stamp_to_sec, twist)
+from .msgs import (LaserSpec, ScanError, ScanResampler, base_to_odom, goal_from_msg, goal_vel_obs,
+                   odom_from_msg, push_scan, scan_to_model, stamp_to_sec, twist)
 
 CONTROLLERS = ("learned", "straight")
 #: A stamp further than this ahead of the node clock means mismatched clocks [s].
@@ -285,12 +285,8 @@ class PolicyNode(Node):
             return
         self._scan_rx = now
         self._last_scan_key = key
-        if self._stack_fresh:
-            self._stack[:] = ranges
-            self._stack_fresh = False
-        else:
-            self._stack[:-1] = self._stack[1:]
-            self._stack[-1] = ranges
+        push_scan(self._stack, ranges, self._stack_fresh)
+        self._stack_fresh = False
         self._publish(*self._decide(now))
 
     def _decide(self, now: float):
@@ -306,15 +302,13 @@ class PolicyNode(Node):
             self._warn("odom-stale", f"odometry {now - self._odom_rx:.3f} s old; stopping")
             return 0.0, 0.0, "odometry stale"
         gx, gy = self._goal
-        dist, ang = goal_polar(gx, gy, od.x, od.y, od.yaw)
+        goal, vel = goal_vel_obs(gx, gy, od, self.v_bound, self.w_bound)
+        dist = math.hypot(gx - od.x, gy - od.y)
         if dist < self._params["goal_tolerance"]:
             self._goal_reached = True
             self.get_logger().info(f"goal ({gx:.3f}, {gy:.3f}) reached ({dist:.3f} m)")
             return 0.0, 0.0, "goal reached"
-        vel = np.array([[min(max(od.v, 0.0), self.v_bound),
-                         min(max(od.w, -self.w_bound), self.w_bound)]], dtype=np.float32)
-        goal = np.array([[dist, ang]], dtype=np.float32)
-        action = self.controller.act(self._stack[None], goal, vel)
+        action = self.controller.act(self._stack[None], goal[None], vel[None])
         return float(action[0, 0]), float(action[0, 1]), "driving"
 
     def _on_odom(self, msg: Odometry) -> None:

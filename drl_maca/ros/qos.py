@@ -22,6 +22,9 @@ Rules (REP 2003 "Sensor Data and Map QoS Settings" and the nav2 conventions):
   depth 1, so a monitor that connects late still gets the last result.
 * **Per-step information** (``robot_<i>/step_info``): reliable keep-last-100.
 * **Markers**: reliable keep-last-5 (RViz's default reliable reader connects).
+* **Training** (``sim_info``, ``train_step``): reliable transient-local depth 1 (a trainer that
+  starts or restarts later gets the current one); trainer_node reads scan and odom *reliably*
+  (keep-last-20): a training sample must not be lost.
 """
 from __future__ import annotations
 
@@ -60,6 +63,10 @@ EPISODE = _profile(1, latched=True)
 STEP_INFO = _profile(100)
 #: visualization_msgs/MarkerArray.
 MARKERS = _profile(5)
+#: sim_node's per-step ``train_step`` (sim_mode train): the latest one for a late trainer.
+TRAIN_STEP = _profile(1, latched=True)
+#: trainer_node's readers of scan / odom: reliable, deep enough for one step and its resends.
+TRAIN_SENSOR_SUB = _profile(20)
 
 __all__ = ["SENSOR_SUB", "SENSOR_PUB", "GOAL_LATCHED", "GOAL_VOLATILE", "CMD", "CLOCK", "TF",
-           "TF_STATIC", "EPISODE", "STEP_INFO", "MARKERS"]
+           "TF_STATIC", "EPISODE", "STEP_INFO", "MARKERS", "TRAIN_STEP", "TRAIN_SENSOR_SUB"]

@@ -56,10 +56,12 @@ Before each episode's first step the node publishes the initial observation and,
 """
 from __future__ import annotations
 
+import functools
 import json
 import math
 import sys
 import time
+import types
 
 import numpy as np
 from geometry_msgs.msg import Point, PoseStamped, Twist
@@ -82,6 +84,7 @@ except ImportError:  # pragma: no cover - depends on the installation
     TFMessage = None
 
 MODES = ("realtime", "lockstep")
+SIM_MODES = ("eval", "train")
 #: Field order of ``robot_<i>/step_info``.
 STEP_INFO_FIELDS = ("step", "reward", "arrival", "progress", "collision", "rotation",
                     "terminated", "truncated", "outcome")
@@ -92,6 +95,85 @@ _COLORS = {
     "active": (0.15, 0.45, 1.0), "arrived": (0.1, 0.8, 0.2), "robot_collision": (0.95, 0.1, 0.1),
     "obstacle_collision": (0.8, 0.1, 0.8), "timeout": (0.5, 0.5, 0.5), "noncooperative": (1.0, 0.55, 0.0),
 }
+
+
+def parse_scenario_args(text: str) -> dict:
+    """The ``scenario_args`` parameter: generator options as ``key=value`` pairs separated by
+    spaces or commas (values read as YAML scalars), or a YAML mapping ``{key: value, ...}``;
+    '' = none."""
+    import yaml
+
+    text = (text or "").strip()
+    if not text:
+        return {}
+    try:
+        if text.startswith("{"):
+            data = yaml.safe_load(text)
+        else:
+            data = {}
+            for tok in text.replace(",", " ").split():
+                key, sep, value = tok.partition("=")
+                if not sep or not key:
+                    raise ValueError(f"scenario_args: expected key=value, got {tok!r}")
+                data[key] = yaml.safe_load(value)
+    except yaml.YAMLError as exc:
+        raise ValueError(f"scenario_args is not valid YAML: {exc}") from None
+    if not isinstance(data, dict) or not all(isinstance(k, str) for k in data):
+        raise ValueError(f"scenario_args must give option names and values, got {text!r}")
+    return data
+
+
+#: Per-robot state kept for a robot that is re-drawn inside a train-mode step.
+_ENDED_FIELDS = ("pos", "theta", "vel_cmd", "steps", "path_length", "start", "goal", "radius")
+
+
+@functools.lru_cache(maxsize=None)
+def _train_mode_sim_class():
+    from drl_maca.sim import MultiRobotSim
+
+    class TrainModeSim(MultiRobotSim):
+        """``MultiRobotSim(mode="train")`` that keeps, for every robot re-drawn inside a step
+        (its group re-drawn, or the robot alone where the simulator respawns single robots),
+        its state at the end of that step: pose, velocity and episode record, so the node can
+        publish the robot's final observation and episode. ``ended``: robot -> dict."""
+
+        def __init__(self, scenarios, seed: int = 0, config=None):
+            self._stepping = False
+            self.ended: dict = {}
+            super().__init__(scenarios, seed=seed, mode="train", config=config)
+
+        def step(self, actions):
+            self.ended = {}
+            self._stepping = True
+            try:
+                return super().step(actions)
+            finally:
+                self._stepping = False
+
+        def _keep(self, lo: int, hi: int) -> None:
+            st = self.state
+            for i in range(lo, hi):
+                if i not in self.ended:
+                    rec = {k: np.copy(getattr(st, k)[i]) for k in _ENDED_FIELDS}
+                    rec["outcome"] = int(self.outcome[i])
+                    self.ended[i] = rec
+
+        def _load_group(self, g, sc):
+            if self._stepping:
+                self._keep(int(self.grp_start[g]), int(self.grp_start[g + 1]))
+            super()._load_group(g, sc)
+
+        def _respawn(self, i):  # the single-robot re-draw, where the simulator has one
+            if self._stepping:
+                self._keep(int(i), int(i) + 1)
+            return super()._respawn(i)
+
+    return TrainModeSim
+
+
+def TrainModeSim(scenarios, seed: int = 0, config=None):  # noqa: N802 -- a class factory
+    """A train-mode simulator that remembers the state of auto-reset robots (see the class)."""
+    return _train_mode_sim_class()(scenarios, seed=seed, config=config)
 
 
 def _color(name: str, alpha: float = 0.9) -> ColorRGBA:
@@ -112,16 +194,29 @@ class SimNode(Node):
                                 "scenario registry name (e.g. circle, corridor) or path to a .yaml "
                                 "scenario file")
         p["num_robots"] = declare(self, "num_robots", 0, "robot count (0: the scenario's default)")
+        p["scenario_args"] = declare(self, "scenario_args", "",
+                                     "options of a registered scenario's generator, 'key=value' "
+                                     "pairs, e.g. 'side=5.0 min_trip=1.5 max_trip=3.0' for "
+                                     "random_open (lengths in m); empty: none")
+        p["groups"] = declare(self, "groups", 1,
+                              "independent copies of the scenario (simulator groups) in one world "
+                              "(count; robots are numbered group after group)")
         p["seed"] = declare(self, "seed", 0, "simulator seed (scenario draws, start jitter)")
         p["jitter"] = declare(self, "jitter", -1.0,
                               "start-pose noise std [m] (negative: the scenario's default)")
         p["mode"] = declare(self, "mode", "realtime", "realtime (timer at rate_hz) or lockstep")
+        p["sim_mode"] = declare(self, "sim_mode", "eval",
+                                "eval: ended robots freeze, `episodes` episodes; train: a group is "
+                                "re-drawn as soon as it has ended (MultiRobotSim mode='train', "
+                                "for trainer_node; needs mode lockstep)")
+        train = p["sim_mode"] == "train"
         p["rate_hz"] = declare(self, "rate_hz", 10.0,
                                "realtime: steps per wall-clock second [Hz] (10 = real time)")
         p["cmd_timeout"] = declare(self, "cmd_timeout", 0.3,
                                    "realtime: a command older than this is replaced by zero [s]")
-        p["lockstep_timeout"] = declare(self, "lockstep_timeout", 1.0,
-                                        "lockstep: step without the missing commands after this [s]")
+        p["lockstep_timeout"] = declare(self, "lockstep_timeout", 0.0 if train else 1.0,
+                                        "lockstep: step without the missing commands after this [s] "
+                                        "(0: wait forever; default 0 with sim_mode train, else 1)")
         p["lockstep_resend"] = declare(self, "lockstep_resend", 0.25,
                                        "lockstep: re-publish unanswered scans after this [s]")
         p["lockstep_max_rate_hz"] = declare(self, "lockstep_max_rate_hz", 0.0,
@@ -132,7 +227,7 @@ class SimNode(Node):
                                        "robot has sent a command")
         p["start_timeout"] = declare(self, "start_timeout", 60.0,
                                      "start anyway after this [s] (0: wait forever)")
-        p["episodes"] = declare(self, "episodes", 1, "episodes to run (0: forever)")
+        p["episodes"] = declare(self, "episodes", 1, "episodes to run (0: forever; sim_mode eval)")
         p["frame_prefix"] = declare(self, "frame_prefix", "robot_",
                                     "robot i's frames are <frame_prefix><i>/odom, /base_link, "
                                     "/base_scan")
@@ -147,11 +242,17 @@ class SimNode(Node):
         self._validate()
         self.executor_kind = p["executor"]
         self.lockstep = p["mode"] == "lockstep"
+        self.train = train
         self.outcome_names = OUTCOME_NAMES
 
         kw = {"jitter": float(p["jitter"])} if p["jitter"] >= 0 else {}
+        kw.update(parse_scenario_args(p["scenario_args"]))
         gen = resolve_scenario(p["scenario"], p["num_robots"] or None, **kw)
-        self.sim = MultiRobotSim([gen], seed=int(p["seed"]), mode="eval")
+        gens = [gen] * int(p["groups"])
+        if self.train:
+            self.sim = TrainModeSim(gens, seed=int(p["seed"]))
+        else:
+            self.sim = MultiRobotSim(gens, seed=int(p["seed"]), mode="eval")
         cfg = self.cfg = self.sim.config
         n = self.n = self.sim.num_robots
         self.dt = float(cfg.dt)
@@ -176,6 +277,10 @@ class SimNode(Node):
             self.create_subscription(Twist, f"{ns}/cmd_vel", lambda m, i=i: self._on_cmd(i, m), qos.CMD)
         self.clock_pub = self.create_publisher(ClockMsg, "/clock", qos.CLOCK)
         self.summary_pub = self.create_publisher(String, "episode_summary", qos.EPISODE)
+        self.session = f"{time.time_ns():x}-{id(self) & 0xffff:x}"
+        self.info_pub = self.create_publisher(String, "sim_info", qos.EPISODE)
+        self.train_step_pub = (self.create_publisher(String, "train_step", qos.TRAIN_STEP)
+                               if self.train else None)
         self.marker_pub = self.create_publisher(MarkerArray, "markers", qos.MARKERS)
         self.tf_enabled = bool(p["publish_tf"]) and TFMessage is not None
         if p["publish_tf"] and TFMessage is None:
@@ -203,8 +308,11 @@ class SimNode(Node):
         self.finished = False  # run_node keeps spinning; True only if stepping failed fatally
         self.records: list = []
         self._last_step_mono = -math.inf
+        self._new_rows = np.ones(n, dtype=bool)   # robots whose episode begins at this stamp
+        self._final_step = None                   # stamp step of their final observation
 
         self.obs = self.sim.reset()
+        self.info_pub.publish(String(data=json.dumps(self.sim_info())))
         self._begin_episode()
 
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -215,7 +323,8 @@ class SimNode(Node):
         if p["marker_rate_hz"] > 0:
             self.create_timer(1.0 / p["marker_rate_hz"], self._publish_markers_safe, clock=self._steady)
         self.get_logger().info(
-            f"{self.sim.group_names[0]}: {n} robots ({int(self.controlled.sum())} policy-driven), "
+            f"{self.sim.group_names[0]}: {n} robots ({int(self.controlled.sum())} policy-driven) in "
+            f"{len(gens)} group(s), sim_mode {p['sim_mode']}, "
             f"mode {p['mode']}" + ("" if self.lockstep else f" at {p['rate_hz']:g} Hz")
             + f", TF {'on' if self.tf_enabled else 'off'}")
 
@@ -224,13 +333,19 @@ class SimNode(Node):
         p = self._params
         if p["mode"] not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {p['mode']!r}")
+        if p["sim_mode"] not in SIM_MODES:
+            raise ValueError(f"sim_mode must be one of {SIM_MODES}, got {p['sim_mode']!r}")
+        if p["sim_mode"] == "train" and p["mode"] != "lockstep":
+            raise ValueError("sim_mode train needs mode lockstep (the trainer answers every step)")
+        if not (isinstance(p["groups"], int) and not isinstance(p["groups"], bool) and p["groups"] >= 1):
+            raise ValueError(f"parameter groups must be an integer >= 1, got {p['groups']!r}")
         if p["executor"] not in EXECUTORS:
             raise ValueError(f"executor must be one of {EXECUTORS}, got {p['executor']!r}")
-        for key in ("rate_hz", "cmd_timeout", "lockstep_timeout", "lockstep_resend"):
+        for key in ("rate_hz", "cmd_timeout", "lockstep_resend"):
             v = p[key]
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
                 raise ValueError(f"parameter {key} must be a positive number, got {v!r}")
-        for key in ("lockstep_max_rate_hz", "start_timeout", "marker_rate_hz"):
+        for key in ("lockstep_timeout", "lockstep_max_rate_hz", "start_timeout", "marker_rate_hz"):
             v = p[key]
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"parameter {key} must be a number >= 0, got {v!r}")
@@ -256,6 +371,29 @@ class SimNode(Node):
     def sim_time(self) -> float:
         return self.total_steps * self.dt
 
+    def sim_info(self) -> dict:
+        """What a trainer needs to know about this world (published on ``sim_info``)."""
+        cfg, sim = self.cfg, self.sim
+        return {
+            "session": self.session, "sim_mode": self._params["sim_mode"],
+            "mode": self._params["mode"], "scenario": str(self._params["scenario"]),
+            "seed": int(self._params["seed"]), "num_robots": int(self.n),
+            "controlled": [bool(c) for c in self.controlled],
+            "group": [int(g) for g in sim.group], "group_names": list(sim.group_names),
+            "dt": self.dt, "v_max": float(cfg.v_max), "w_max": float(cfg.w_max),
+            "frames": int(cfg.frames),
+            "laser": {"beams": int(cfg.num_beams), "fov_rad": float(cfg.fov),
+                      "range_max": float(cfg.range_max), "offset": float(cfg.laser_offset)},
+        }
+
+    def _publish_train_step(self) -> None:
+        """train mode: the stamp step of the observation just published, the robots that act
+        on it, the robots whose episode begins with it and where their final observation was."""
+        active = np.flatnonzero(self.controlled & self.sim.active).tolist()
+        data = {"session": self.session, "step": int(self.total_steps), "active": active,
+                "new": np.flatnonzero(self._new_rows).tolist(), "final_step": self._final_step}
+        self.train_step_pub.publish(String(data=json.dumps(data)))
+
     # ------------------------------------------------------------------ publishing
     def _publish_observation(self, rows=None) -> None:
         """/clock, odometry (+ TF), then scans, all stamped with the current simulated time."""
@@ -276,26 +414,47 @@ class SimNode(Node):
             sec_to_stamp(t, msg.header.stamp)
             msg.ranges = ranges_array(scans[i])
             self.scan_pubs[i].publish(msg)
+        if rows is None and self.train:
+            self._publish_train_step()
 
-    def _publish_goals(self) -> None:
+    def _publish_final_observation(self, rows: np.ndarray, final_obs, ended: dict) -> None:
+        """train mode: odometry and scan of the re-drawn robots as they were at the end of the
+        step (before the re-draw), stamped with the step's time."""
+        t = self.sim_time
+        scans = rep117_ranges(final_obs.scans[:, -1, :], self.spec.range_max)
+        for i in np.flatnonzero(rows):
+            e = ended[int(i)]
+            fill_odom(self.odom_msgs[i], t, e["pos"][0], e["pos"][1], e["theta"],
+                      e["vel_cmd"][0], e["vel_cmd"][1])
+            self.odom_pubs[i].publish(self.odom_msgs[i])
+            msg = self.scan_msgs[i]
+            sec_to_stamp(t, msg.header.stamp)
+            msg.ranges = ranges_array(scans[i])
+            self.scan_pubs[i].publish(msg)
+
+    def _publish_goals(self, rows=None) -> None:
         t = self.sim_time
         st = self.sim.state
-        for i in range(self.n):
+        for i in (range(self.n) if rows is None else np.flatnonzero(rows)):
             gx, gy = st.goal[i]
             yaw = math.atan2(gy - st.start[i, 1], gx - st.start[i, 0])
             self.goal_pubs[i].publish(make_goal(self.frames[i][0], t, gx, gy, yaw))
 
-    def _robot_record(self, i: int) -> dict:
-        st = self.sim.state
-        out = int(self.sim.outcome[i])
+    def _robot_record(self, i: int, ended: dict = None) -> dict:
+        """Robot i's episode record; ``ended``: its state before a train-mode re-draw."""
+        if ended is None:
+            st, k, out = self.sim.state, i, int(self.sim.outcome[i])
+        else:  # one robot's fields
+            st = types.SimpleNamespace(**{f: np.asarray(ended[f])[None] for f in _ENDED_FIELDS})
+            k, out = 0, int(ended["outcome"])
         return {
             "robot": i, "episode": self.episode, "controlled": bool(self.controlled[i]),
             "outcome": self.outcome_names[out], "outcome_code": out,
             "terminated": out in (1, 2, 3), "truncated": out == 4,
-            "steps": int(st.steps[i]), "time_s": round(float(st.steps[i]) * self.dt, 6),
-            "path_length_m": float(st.path_length[i]), "return": float(self.returns[i]),
-            "start": [float(v) for v in st.start[i]], "goal": [float(v) for v in st.goal[i]],
-            "radius": float(st.radius[i]),
+            "steps": int(st.steps[k]), "time_s": round(float(st.steps[k]) * self.dt, 6),
+            "path_length_m": float(st.path_length[k]), "return": float(self.returns[i]),
+            "start": [float(v) for v in st.start[k]], "goal": [float(v) for v in st.goal[k]],
+            "radius": float(st.radius[k]),
         }
 
     # ------------------------------------------------------------------ episodes
@@ -317,7 +476,8 @@ class SimNode(Node):
         self._last_step_mono = -math.inf
         self._publish_goals()
         self._publish_markers_safe(clear=True)
-        self.phase = "starting" if self._params["wait_for_robots"] else "running"
+        # train mode: no start gate, the lockstep wait holds the world until the trainer answers
+        self.phase = "starting" if self._params["wait_for_robots"] and not self.train else "running"
         self._start_mono = time.monotonic()
         self._publish_observation()
         self._mark_published()
@@ -414,15 +574,37 @@ class SimNode(Node):
             msg = Float32MultiArray(data=data)
             msg.layout.dim = self._info_layout
             self.info_pubs[i].publish(msg)
+        reset = np.zeros(self.n, dtype=bool)
+        ended = getattr(self.sim, "ended", {}) if self.train else {}
+        for g in info["reset_groups"]:
+            reset[self.sim.grp_start[g]:self.sim.grp_start[g + 1]] = True
+        reset[np.asarray(info.get("reset_robots", []), dtype=np.int64)] = True
+        if not all(int(i) in ended for i in np.flatnonzero(reset)):
+            self.get_logger().error("the simulator re-drew robots without the node seeing their "
+                                    "final state (MultiRobotSim internals changed?)")
+            self.phase = "finished"
+            return
         for i in np.flatnonzero(term | trunc):
-            rec = self._robot_record(int(i))
+            e = ended.get(int(i)) if reset[i] else None
+            rec = self._robot_record(int(i), e)
             self.ep_pubs[i].publish(String(data=json.dumps(rec)))
         k = self._trail.shape[0]
         self._trail[self._trail_count % k] = self.sim.state.pos
         self._trail_count += 1
+        if self.train:
+            self.returns[term | trunc] = 0.0
+            self._new_rows = reset
+            self._final_step = None
+            if reset.any():
+                # final observation of the re-drawn robots at this step's stamp, then their new
+                # episode one stamp later (so no reader takes the new first scan for a repeat)
+                self._publish_final_observation(reset, info["final_obs"], ended)
+                self._final_step = int(self.total_steps)
+                self.total_steps += 1
+                self._publish_goals(reset)
         self._publish_observation()
         self._mark_published()
-        if self.sim.all_done:
+        if not self.train and self.sim.all_done:
             self._end_episode()
 
     def _begin_running(self) -> None:
@@ -514,7 +696,8 @@ class SimNode(Node):
                 self._lockstep_advance()
                 return
             waited = self._wait_set()
-            if now - self._wait_mono > self._params["lockstep_timeout"]:
+            timeout = self._params["lockstep_timeout"]
+            if timeout > 0 and now - self._wait_mono > timeout:
                 late = waited & ~self.answered
                 self.lagging |= late
                 self.get_logger().warning(
