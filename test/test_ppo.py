@@ -110,7 +110,7 @@ def test_paper_objective_full_batch_equals_chunked_and_formula():
                 torch.distributions.Normal(mean, p.log_std.exp().expand_as(mean))).sum(-1).mean()
             ref = (ratio * b.advantages).mean() - 1.7 * kl_ref - 50.0 * max(0.0, kl_ref - 2e-6) ** 2
         assert float(kl_ref) > 2e-6  # the hinge is active
-        assert float(obj) == pytest.approx(float(ref), rel=1e-4)
+        assert float(obj.detach()) == pytest.approx(float(ref), rel=1e-4)
     assert outs[0][0] == pytest.approx(outs[1][0], rel=1e-5)
     assert outs[0][2] == pytest.approx(outs[1][2], rel=1e-5)
     torch.testing.assert_close(outs[0][3], outs[1][3], rtol=1e-4, atol=1e-6)

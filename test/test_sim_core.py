@@ -197,6 +197,51 @@ def test_train_mode_resets_finished_group_and_keeps_final_obs():
     assert np.array_equal(obs.scans[0, 0], obs.scans[0, 2]) and sim.active[0]
 
 
+def test_respawn_redraws_single_robots_with_own_time_limit():
+    """respawn=True (train mode, random_open): an ended robot gets a new start and goal at once
+    (fresh scan stack, its own time limit); the others drive on; the group never resets."""
+    from drl_maca.sim.scenarios import MIN_SEPARATION, get_generator
+
+    gen = get_generator("random_open", 6)
+    sim = MultiRobotSim([gen], seed=5, mode="train", respawn=True)
+    obs = sim.reset()
+    assert sim.respawn_group.tolist() == [True]
+    limit0 = int(sim.robot_limit[1])
+    goal0 = sim.state.goal[0].copy()
+    events = []
+    for t in range(limit0 + 5):
+        ang = obs.goal[0, 1]
+        a = np.zeros((6, 2))  # robot 0 drives to its goal, the others stand still
+        a[0] = (max(math.cos(ang), 0.0), float(np.clip(ang / 0.4, -1, 1)))
+        obs, r, term, trunc, info = sim.step(a)
+        assert sim.active.all() and len(info["reset_groups"]) == 0
+        if len(info["reset_robots"]):
+            events.append((t, info["reset_robots"].tolist(), term.copy(), trunc.copy()))
+            if 0 in info["reset_robots"]:
+                assert term[0] and not np.array_equal(sim.state.goal[0], goal0)
+                assert not np.array_equal(info["final_obs"].goal[0], obs.goal[0])  # old episode
+                assert sim.state.steps[0] == 0 and np.all(sim.state.vel_cmd[0] == 0)
+                d = np.hypot(*(sim.state.pos[1:] - sim.state.pos[0]).T)
+                assert d.min() >= MIN_SEPARATION - 1e-9  # a free start
+                trip = math.hypot(*(sim.state.goal[0] - sim.state.pos[0]))
+                assert 2.0 <= trip <= 8.0
+                assert sim.robot_limit[0] == math.ceil(max(15.0, 2 * trip) / 0.1 - 1e-6)
+                assert np.array_equal(obs.scans[0, 0], obs.scans[0, 2])  # fresh scan stack
+                goal0 = sim.state.goal[0].copy()
+    # robot 0 ended (arrived or hit a standing robot) before the others' time limit, alone
+    assert events and events[0][1] == [0] and events[0][0] < limit0 - 1
+    # the standing robots were truncated at their own limit and redrawn together
+    hit_early = set().union(*[set(e[1]) for e in events if e[0] < limit0 - 1])
+    untouched = sorted(set(range(1, 6)) - hit_early)
+    at_limit = [e for e in events if e[0] == limit0 - 1]
+    assert len(untouched) >= 3 and at_limit and set(untouched) <= set(at_limit[0][1])
+    assert all(at_limit[0][3][i] and not at_limit[0][2][i] for i in untouched)
+    assert sim.episode_counts[0, 4] >= len(untouched) and sim.episode_counts[0].sum() >= len(untouched) + 2
+    # without respawn (or in eval mode) nothing is redrawn one at a time
+    assert MultiRobotSim([gen], seed=5, mode="train").respawn_group.tolist() == [False]
+    assert MultiRobotSim([gen], seed=5, mode="eval", respawn=True).respawn_group.tolist() == [False]
+
+
 def test_scan_stack_shifts_oldest_first():
     sim, obs0 = make_sim([RobotSpec(start=(0, 0, 0), goal=(5, 0))], segments=[[2, -10, 2, 10]])
     assert np.array_equal(obs0.scans[0, 0], obs0.scans[0, 1]) and np.array_equal(obs0.scans[0, 1], obs0.scans[0, 2])

@@ -245,3 +245,33 @@ def test_stage2_init_from_stage1_model(tmp_path):
     assert row["samples"] > 300
     assert s2.normalizer.count > m.normalizer.count  # statistics keep aggregating
     assert s2.model_meta()["init_model"] == str(tmp_path / "s1" / "model")
+
+
+def test_stage1_density_curriculum_shrinks_on_success_and_resumes(tmp_path):
+    """curriculum_side: the random_open square starts at 30 m, shrinks by curriculum_shrink after
+    each iteration whose success reaches curriculum_success (0 here: always), never below the
+    scenario's own side, and is restored by --resume. Respawned robots start inside it."""
+    from drl_maca.sim.scenarios import make_random_open
+
+    cfg = PPOConfig(**{**SMALL_FAST, "t_max": 700, "epochs_policy": 1, "epochs_value": 1,
+                       "curriculum_side": 30.0, "curriculum_success": 0.0,
+                       "curriculum_shrink": 0.5, "checkpoint_every": 1})
+    gen = make_random_open(4)  # own side: 8 m
+    tr = Trainer(cfg, 1, tmp_path / "run", generators=[gen], tensorboard=False, stream=None)
+    assert tr.sim.respawn_group.tolist() == [True]
+    assert tr.curriculum_side == 30.0 and gen.params["side"] == 30.0
+    assert np.abs(tr.sim.state.pos).max() <= 15.0
+    sides = [tr.iterate()["curriculum_side"] for _ in range(3)]
+    assert sides == [30.0, 15.0, 8.0] and tr.curriculum_side == 8.0 and gen.params["side"] == 8.0
+    gen2 = make_random_open(4)
+    back = Trainer(cfg, 1, tmp_path / "run", generators=[gen2], resume=True, tensorboard=False,
+                   stream=None)
+    assert back.curriculum_side == 8.0 and gen2.params["side"] == 8.0
+    # a success threshold that is never met keeps the square where it is; 0 turns it off
+    hold = Trainer(cfg.replace(curriculum_success=1.0), 1, tmp_path / "hold",
+                   generators=[make_random_open(4)], tensorboard=False, stream=None)
+    hold.iterate()
+    assert hold.curriculum_side == 30.0
+    off = Trainer(cfg.replace(curriculum_side=0.0), 1, tmp_path / "off",
+                  generators=[make_random_open(4)], tensorboard=False, stream=None)
+    assert off.curriculum_side is None and "curriculum_side" not in off.iterate()

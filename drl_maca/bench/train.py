@@ -72,15 +72,23 @@ def bench_rollout(steps: int, repeats: int, seed: int = 0, threads: int = 2) -> 
 
     sim_s = _median_time(sim_only, max(1, repeats // 2))
     obs = col.obs
-    s, g, v = (torch.from_numpy(a) for a in norm.normalize(obs.scans, obs.goal, obs.vel))
+    col._prepare_actor()  # the backend the rollout uses (ONNX Runtime or torch)
 
     def infer():
-        with torch.inference_mode():
-            policy(s, g, v)
+        col._policy_mean(obs.scans, obs.goal, obs.vel)
 
     for _ in range(5):
         infer()
     inf_s = _median_time(infer, 50)
+    s, g, v = (torch.from_numpy(a) for a in norm.normalize(obs.scans, obs.goal, obs.vel))
+
+    def infer_torch():
+        with torch.inference_mode():
+            policy(s, g, v)
+
+    for _ in range(5):
+        infer_torch()
+    torch_s = _median_time(infer_torch, 50)
     return {
         "rollout_robot_steps_per_s": statistics.median(rates),
         "rollout_robots": n,
@@ -88,6 +96,7 @@ def bench_rollout(steps: int, repeats: int, seed: int = 0, threads: int = 2) -> 
         "rollout_steps_per_collect": steps,
         "sim_only_robot_steps_per_s": steps * n / sim_s,
         "policy_inference_ms_all_robots": inf_s * 1e3,
+        "policy_inference_ms_all_robots_torch_eager": torch_s * 1e3,
     }
 
 
@@ -211,7 +220,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     else:
         print(f"rollout (58 robots, stage 2): {result['rollout_robot_steps_per_s']:,.0f} "
               f"robot-steps/s (simulator alone {result['sim_only_robot_steps_per_s']:,.0f}; "
-              f"inference {result['policy_inference_ms_all_robots']:.2f} ms per call)")
+              f"inference {result['policy_inference_ms_all_robots']:.2f} ms per call with "
+              f"{result['rollout_backend']}, torch eager "
+              f"{result['policy_inference_ms_all_robots_torch_eager']:.2f} ms)")
         for k, v in upd.items():
             print(f"update {k}: {v:,.0f} sample-updates/s")
         print(f"bf16 check: {result['bf16_check']}")

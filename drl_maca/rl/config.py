@@ -114,6 +114,28 @@ class PPOConfig:
     """Inference backend of data collection: ``"onnx"`` (ONNX Runtime graph rebuilt from the
     current weights every iteration), ``"torch"`` (eager) or ``"auto"`` (ONNX when available).
     Not in the paper; changes only speed (means agree to 1e-5)."""
+    respawn: bool = True
+    """Re-draw each robot of the stage-1 ``random_open`` scenario on its own as soon as it ends
+    (new start and goal; :class:`~drl_maca.sim.MultiRobotSim` ``respawn``), instead of waiting
+    until all 20 robots of the group have ended. Keeps the robot density constant and removes
+    the parked robots that otherwise pile up as obstacles. The paper does not say how episodes
+    end in training; the public reimplementation resets robots individually too. Not in the
+    paper."""
+    curriculum_side: float = 30.0
+    """Stage-1 density curriculum: side [m] of the ``random_open`` square at the start of
+    training (0 = off: the scenario's own side from the first iteration). The square then
+    shrinks by ``curriculum_shrink`` after every iteration whose success rate reaches
+    ``curriculum_success``, down to the scenario's side (11.2 m for 20 robots). Why: in the
+    dense square a fresh policy meets other robots before it has learnt to seek its goal; the
+    -15 collisions then teach it to stand still (measured: mean speed 0.08 m/s, success 0 after
+    200k samples), while with few encounters it learns goal seeking in ~40 iterations and the
+    encounters are added as it gets better. Not in the paper (it does not give the size)."""
+    curriculum_success: float = 0.6
+    """Success rate of an iteration at which the stage-1 square shrinks (see
+    ``curriculum_side``). Not in the paper."""
+    curriculum_shrink: float = 0.97
+    """Factor on the side of the stage-1 square per qualifying iteration (see
+    ``curriculum_side``). Not in the paper."""
     seed: int = 0
     """Seed of everything (network init, action sampling, scenario draws). Not in the paper."""
     threads: int = 2
@@ -167,6 +189,9 @@ class PPOConfig:
         need(self.max_grad_norm >= 0, "max_grad_norm", "must be >= 0 (0 = off)")
         need(self.rollout_backend in ("auto", "onnx", "torch"), "rollout_backend",
              "must be one of ('auto', 'onnx', 'torch')")
+        need(self.curriculum_side >= 0, "curriculum_side", "must be >= 0 m (0 = off)")
+        need(0 <= self.curriculum_success <= 1, "curriculum_success", "must be in [0, 1]")
+        need(0 < self.curriculum_shrink < 1, "curriculum_shrink", "must be in (0, 1)")
         need(self.seed >= 0, "seed", "must be >= 0")
         need(self.threads >= 1, "threads", "must be >= 1")
         need(self.checkpoint_every >= 1, "checkpoint_every", "must be >= 1 iteration")

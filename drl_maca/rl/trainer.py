@@ -25,6 +25,7 @@ nothing in training draws from it.
 from __future__ import annotations
 
 import csv
+import json
 import math
 import os
 import platform
@@ -122,7 +123,7 @@ class Trainer:
         saved = None
         if resume and self.ckpt_path.is_file():
             saved = ckpt.load_checkpoint(self.ckpt_path)
-            meta = ckpt.json.loads(saved["meta_json"])
+            meta = json.loads(saved["meta_json"])
             if int(meta["stage"]) != int(stage):
                 raise ckpt.CheckpointError(
                     f"{self.ckpt_path} is a stage-{meta['stage']} run; resume it with --stage "
@@ -139,7 +140,17 @@ class Trainer:
         self.sim_config = sim_config or SimConfig()
         sc = self.sim_config
         self.generators = list(generators) if generators is not None else stage_generators(stage)
-        self.sim = MultiRobotSim(self.generators, seed=seeds["sim"], mode="train", config=sc)
+        self.sim = MultiRobotSim(self.generators, seed=seeds["sim"], mode="train", config=sc,
+                                 respawn=cfg.respawn)
+        # Stage-1 density curriculum (PPOConfig.curriculum_side): the square of random_open
+        # generators starts large and shrinks to the scenario's own side as success rises.
+        self._curriculum = [g for g in self.generators
+                            if getattr(g, "name", None) == "random_open" and "side" in g.params]
+        self._curriculum_final = {id(g): float(g.params["side"]) for g in self._curriculum}
+        self.curriculum_side = None
+        if self._curriculum and cfg.curriculum_side > 0:
+            self._set_curriculum_side(max(cfg.curriculum_side,
+                                          max(self._curriculum_final.values())))
         self.init_model = str(init_model) if init_model else None
         if init_model and saved is None:
             from drl_maca.rl.model_io import load_model
@@ -190,6 +201,18 @@ class Trainer:
         self._tb_enabled = bool(tensorboard)
         self._git = git_commit()
 
+    def _set_curriculum_side(self, side: float) -> None:
+        """Set the square side [m] of every stage-1 generator (never below its own side)."""
+        self.curriculum_side = float(side)
+        for g in self._curriculum:
+            g.params["side"] = max(float(side), self._curriculum_final[id(g)])
+
+    def _advance_curriculum(self, success: float) -> None:
+        if self.curriculum_side is None or not (success >= self.cfg.curriculum_success):
+            return
+        final = max(self._curriculum_final.values())
+        self._set_curriculum_side(max(final, self.curriculum_side * self.cfg.curriculum_shrink))
+
     # ------------------------------------------------------------------ checkpoint
     @staticmethod
     def saved_config(out_dir) -> Optional[PPOConfig]:
@@ -200,7 +223,7 @@ class Trainer:
         path = Path(out_dir) / ckpt.CHECKPOINT_FILE
         if not path.is_file():
             return None
-        meta = ckpt.json.loads(ckpt.load_checkpoint(path)["meta_json"])
+        meta = json.loads(ckpt.load_checkpoint(path)["meta_json"])
         return PPOConfig.from_dict(meta["config"])
 
     def checkpoint_payload(self) -> dict:
@@ -217,9 +240,10 @@ class Trainer:
             "sim_exact": sim_state is not None,
             "init_model": self.init_model,
             "group_names": list(self.sim.group_names),
+            "curriculum_side": self.curriculum_side,
         }
         return {
-            "meta_json": ckpt.json.dumps(meta),
+            "meta_json": json.dumps(meta),
             "policy": self.policy.state_dict(),
             "value": self.value.state_dict(),
             "learner": self.learner.state_dict(),
@@ -233,7 +257,7 @@ class Trainer:
         ckpt.save_checkpoint(self.ckpt_path, self.checkpoint_payload())
 
     def _restore(self, saved: dict) -> None:
-        meta = ckpt.json.loads(saved["meta_json"])
+        meta = json.loads(saved["meta_json"])
         self.policy.load_state_dict(saved["policy"])
         self.value.load_state_dict(saved["value"])
         self.learner.load_state_dict(saved["learner"])
@@ -245,6 +269,8 @@ class Trainer:
         self.robot_steps = int(meta["robot_steps"])
         self.wall_time_s = float(meta["wall_time_s"])
         self.init_model = meta.get("init_model")
+        if meta.get("curriculum_side") is not None and self._curriculum:
+            self._set_curriculum_side(float(meta["curriculum_side"]))
         if saved.get("sim") is not None:
             ckpt.restore_sim_state(self.sim, saved["sim"])
             self.collector.load_state_dict(ckpt.decode(saved["collector"]))
@@ -356,6 +382,9 @@ class Trainer:
         self.robot_steps += ro.num_samples
         row = self._row(ro, stats, collect_s=ro.collect_s, batch_s=t1 - t0 - ro.collect_s,
                         update_s=t2 - t1, elapsed=t2 - t0)
+        if self.curriculum_side is not None:
+            row["curriculum_side"] = self.curriculum_side  # the side this batch was drawn in
+            self._advance_curriculum(row["success"])
         self.wall_time_s = row["wall_time_s"]
         # Logs first, then the checkpoint: a kill between the two leaves a CSV row beyond the
         # checkpoint, which --resume drops and recomputes (never a missing row).

@@ -261,6 +261,22 @@ class NamedGenerator:
         args = ", ".join(f"{k}={v!r}" for k, v in self.params.items())
         return f"NamedGenerator({self.name!r}, num_robots={self.num_robots}, {args})"
 
+    @property
+    def supports_respawn(self) -> bool:
+        """True if single robots can be re-drawn while the others keep driving (see
+        :meth:`respawn`; only ``random_open``, the stage-1 scenario, so far)."""
+        return self.name in _RESPAWN
+
+    def respawn(self, rng: np.random.Generator, k: int, pos: np.ndarray, goals: np.ndarray):
+        """A new episode for robot ``k`` of a running scenario: ``(start (x, y, theta), goal (x, y),
+        time_limit [s])``, or ``None`` if no free start / goal was found this time (try again
+        later). ``pos`` / ``goals`` are the (n, 2) current positions and goals of the group's
+        robots (row ``k`` is ignored). Draws only from ``rng``."""
+        if not self.supports_respawn:
+            raise ValueError(f"scenario {self.name!r} does not support single-robot respawn")
+        return _RESPAWN[self.name](rng, k, np.asarray(pos, dtype=float), np.asarray(goals, dtype=float),
+                                   **self.params)
+
 
 # ============================================================================ stage 1
 def _build_random_open(rng, *, n, radius, side, min_trip, max_trip):
@@ -278,6 +294,27 @@ def _build_random_open(rng, *, n, radius, side, min_trip, max_trip):
     return Scenario("random_open", robots, time_limit=time_limit_for(lengths, train=True))
 
 
+def _respawn_random_open(rng, k, pos, goals, *, n, radius, side, min_trip, max_trip, tries=200):
+    """Single-robot redraw of :func:`make_random_open`: a start >= MIN_SEPARATION from every other
+    robot's *current* position, a goal ``min_trip..max_trip`` away and >= MIN_SEPARATION from
+    every other goal, both in the square; the time limit of a one-robot trip."""
+    h = 0.5 * side
+    others = np.delete(np.arange(len(pos)), k)
+    op, og = pos[others], goals[others]
+    for _ in range(tries):
+        s = rng.uniform(-h, h, 2)
+        if len(op) and np.min(np.hypot(*(op - s).T)) < MIN_SEPARATION:
+            continue
+        for _ in range(20):
+            g = rng.uniform(-h, h, 2)
+            d = _dist(g, s)
+            if min_trip <= d <= max_trip and (not len(og) or np.min(np.hypot(*(og - g).T)) >= MIN_SEPARATION):
+                theta = float(rng.uniform(-math.pi, math.pi))
+                return (float(s[0]), float(s[1]), theta), (float(g[0]), float(g[1])), \
+                    time_limit_for([d], train=True)
+    return None
+
+
 def make_random_open(num_robots=None, *, radius=DEFAULT_RADIUS, side=None, min_trip=2.0, max_trip=8.0):
     """Stage 1: no obstacles; starts and goals uniform in a square of side
     ``max(8, 2.5 sqrt(N))`` m (11.2 m for 20 robots), starts and goals each >= 0.6 m apart,
@@ -288,6 +325,10 @@ def make_random_open(num_robots=None, *, radius=DEFAULT_RADIUS, side=None, min_t
         raise ValueError(f"need 0 < min_trip <= max_trip, got {min_trip}, {max_trip}")
     return NamedGenerator("random_open", _build_random_open, n, n=n, radius=radius, side=side,
                           min_trip=float(min_trip), max_trip=float(max_trip))
+
+
+#: Scenarios whose robots can be re-drawn one at a time (:meth:`NamedGenerator.respawn`).
+_RESPAWN = {"random_open": _respawn_random_open}
 
 
 # ============================================================================ stage 2 (Fig. 6)

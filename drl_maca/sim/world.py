@@ -15,7 +15,10 @@ a step runs in numbered phases:
 Episode handling (documented choice): a robot that ends stops and stays where it is, as an
 obstacle for the others (an arrived robot sits on its goal). In ``mode="train"`` a group is
 re-drawn from its generator once all of its policy-driven robots have ended or its time limit has
-passed; in ``mode="eval"`` nothing is reset.
+passed; in ``mode="eval"`` nothing is reset. With ``respawn=True`` (train mode), groups whose
+generator supports it (``gen.supports_respawn``, the stage-1 ``random_open``) instead re-draw
+each robot alone as soon as it ends (new start and goal, its own time limit), so the group keeps
+its robot density and nobody waits for the slowest robot.
 """
 from __future__ import annotations
 
@@ -96,9 +99,12 @@ class MultiRobotSim:
             trajectory, bit for bit.
         mode: ``"train"`` (auto-reset finished groups) or ``"eval"`` (freeze ended robots).
         config: robot, laser and reward constants.
+        respawn: train mode only: re-draw single robots of groups whose generator supports it
+            (``supports_respawn``) as soon as they end, instead of waiting for the whole group.
     """
 
-    def __init__(self, scenarios: Sequence, seed: int = 0, mode: str = "train", config: SimConfig | None = None):
+    def __init__(self, scenarios: Sequence, seed: int = 0, mode: str = "train", config: SimConfig | None = None,
+                 respawn: bool = False):
         if mode not in ("train", "eval"):
             raise ValueError(f"mode must be 'train' or 'eval', got {mode!r}")
         if isinstance(scenarios, Scenario) or callable(scenarios):
@@ -130,6 +136,14 @@ class MultiRobotSim:
         self.outcome = np.zeros(self.num_robots, dtype=np.int8)
         self.group_steps = np.zeros(self.num_groups, dtype=np.int64)
         self.group_limit = np.zeros(self.num_groups, dtype=np.int64)
+        self.robot_limit = np.zeros(self.num_robots, dtype=np.int64)
+        """(N,) time limit [steps] of each robot's current episode (the group's, or its own
+        after a respawn)."""
+        self.respawn_group = np.array(
+            [mode == "train" and bool(respawn) and bool(getattr(src, "supports_respawn", False))
+             for src in scenarios], dtype=bool)
+        """(G,) groups whose robots are re-drawn one at a time (see ``respawn``)."""
+        self._respawn_robot = self.respawn_group[self.group] & self.controlled
         n, cfg = self.num_robots, self.config
         self._scan_new = np.zeros((n, cfg.num_beams), dtype=np.float64)
         self._no_rows = np.zeros(n, dtype=bool)
@@ -183,7 +197,30 @@ class MultiRobotSim:
         self.outcome[lo:hi] = OUTCOME_NONE
         self.group_steps[g] = 0
         self.group_limit[g] = int(math.ceil(sc.time_limit / self.config.dt - 1e-9))
+        self.robot_limit[lo:hi] = self.group_limit[g]
         self.scenarios[g] = sc
+
+    def _respawn(self, i: int) -> bool:
+        """Re-draw robot ``i`` alone (respawn groups); False if its generator found no free spot."""
+        g = int(self.group[i])
+        lo, hi = int(self.grp_start[g]), int(self.grp_start[g + 1])
+        st = self.state
+        got = self._sources[g].respawn(self.rng, i - lo, st.pos[lo:hi], st.goal[lo:hi])
+        if got is None:
+            return False
+        start, goal, limit = got
+        st.pos[i] = start[:2]
+        st.theta[i] = math.atan2(math.sin(start[2]), math.cos(start[2]))
+        st.start[i] = (start[0], start[1], st.theta[i])
+        st.goal[i] = goal
+        st.vel_cmd[i] = 0.0
+        st.path_length[i] = 0.0
+        st.steps[i] = 0
+        st.prev_dist[i] = math.hypot(goal[0] - start[0], goal[1] - start[1])
+        self.active[i] = True
+        self.outcome[i] = OUTCOME_NONE
+        self.robot_limit[i] = int(math.ceil(limit / self.config.dt - 1e-9))
+        return True
 
     def _rebuild_obstacles(self) -> None:
         segs = [sc.all_segments() for sc in self.scenarios]
@@ -244,7 +281,8 @@ class MultiRobotSim:
 
         # 4-5. goals, rewards, dones
         self.group_steps += 1
-        time_up = (self.group_steps >= self.group_limit)[self.group]
+        group_up = (self.group_steps >= self.group_limit) & ~self.respawn_group
+        time_up = group_up[self.group] | (st.steps >= self.robot_limit)
         terms = {k: np.empty(n, dtype=np.float32) for k in REWARD_TERMS}
         reward = np.empty(n, dtype=np.float32)
         terminated = np.empty(n, dtype=bool)
@@ -273,21 +311,30 @@ class MultiRobotSim:
             "reset_groups": np.zeros(0, dtype=np.int64),
         }
 
-        # 7. auto-reset of finished groups (train mode)
+        # 7. auto-reset (train mode): single robots of respawn groups, then finished groups
+        info["reset_robots"] = np.zeros(0, dtype=np.int64)
         if self.mode == "train":
-            busy = np.zeros(self.num_groups, dtype=bool)
-            np.logical_or.at(busy, self.group, self.active & self.controlled)
-            finished = np.flatnonzero(~busy | (self.group_steps >= self.group_limit))
-            if len(finished):
+            rows = np.zeros(n, dtype=bool)
+            redo = np.flatnonzero(self._respawn_robot & ~self.active)
+            if len(redo):
                 info["final_obs"] = obs.copy()
-                rows = np.zeros(n, dtype=bool)
+                done = [i for i in redo.tolist() if self._respawn(i)]
+                rows[done] = True
+                info["reset_robots"] = np.asarray(done, dtype=np.int64)
+            busy = self.respawn_group.copy()  # respawn groups never finish as a whole
+            np.logical_or.at(busy, self.group, self.active & self.controlled)
+            finished = np.flatnonzero(~busy | ((self.group_steps >= self.group_limit) & ~self.respawn_group))
+            if len(finished):
+                if not len(redo):
+                    info["final_obs"] = obs.copy()
                 for g in finished:
                     self._load_group(int(g), self._draw(int(g)))
                     rows[self.grp_start[g]:self.grp_start[g + 1]] = True
                 self._rebuild_obstacles()
+                info["reset_groups"] = finished.astype(np.int64)
+            if rows.any():
                 self._update_footprints()
                 self._observe(rows, fresh=rows)
-                info["reset_groups"] = finished.astype(np.int64)
         return self._obs, reward, terminated & self.controlled, truncated & self.controlled, info
 
     # ------------------------------------------------------------------ internals
