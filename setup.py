@@ -22,6 +22,7 @@ CONSOLE_SCRIPTS = [
     "drl-maca = drl_maca.cli:main",
     "policy_node = drl_maca.ros.policy_node:main",
     "sim_node = drl_maca.ros.sim_node:main",
+    "trainer_node = drl_maca.ros.trainer_node:main",
 ]
 
 

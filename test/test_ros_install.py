@@ -1,4 +1,4 @@
-"""`ros2 run drl_maca policy_node|sim_node` works from a colcon install: the executables are in
+"""`ros2 run drl_maca policy_node|sim_node|trainer_node` works from a colcon install: the executables are in
 <prefix>/lib/drl_maca/ of the prefix that ament_index_python finds, and they run."""
 import os
 import shutil
@@ -36,15 +36,16 @@ def install(tmp_path_factory):
 def test_ros2_run_lookup_finds_both_executables(install):
     code = ("import os; from ament_index_python.packages import get_package_prefix as g; p = g('drl_maca');"
             "print(p); [print(os.access(os.path.join(p, 'lib', 'drl_maca', e), os.X_OK)) "
-            "for e in ('policy_node', 'sim_node')]")
+            "for e in ('policy_node', 'sim_node', 'trainer_node')]")
     env = dict(os.environ, AMENT_PREFIX_PATH=f"{install}{os.pathsep}{sys.prefix}")
     res = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=60)
     assert res.returncode == 0, res.stderr
-    assert res.stdout.split() == [str(install), "True", "True"]
+    assert res.stdout.split() == [str(install), "True", "True", "True"]
     assert (install / "share" / "drl_maca" / "launch" / "fleet.launch.py").is_file()
 
 
-@pytest.mark.parametrize("exe,param", [("policy_node", "controller:=bogus"), ("sim_node", "mode:=bogus")])
+@pytest.mark.parametrize("exe,param", [("policy_node", "controller:=bogus"), ("sim_node", "mode:=bogus"),
+                                       ("trainer_node", "executor:=bogus")])
 def test_installed_executables_start_and_validate_parameters(install, exe, param):
     site = sorted(install.glob("lib/python3*/site-packages"))
     env = ros_env(AMENT_PREFIX_PATH=f"{install}{os.pathsep}{sys.prefix}", PYTHONPATH=str(site[0]))

@@ -7,6 +7,8 @@ Sub-commands (each a module with ``main(argv) -> int`` that prints its results, 
 - ``train``  -> ``drl_maca.bench.train``  PPO update / rollout throughput
 - ``policy`` -> ``drl_maca.bench.policy`` policy inference latency
 - ``ros``    -> ``drl_maca.ros.bench``    scan -> cmd_vel latency of a policy_node over DDS
+- ``ros-train`` -> ``drl_maca.ros.bench_train`` training throughput over ROS topics (1 and 2
+  sim_nodes) next to the in-process trainer
 
 Every benchmark's JSON carries ``"machine": machine_info()`` so numbers can be compared only
 between runs on the same kind of machine.
@@ -24,6 +26,8 @@ BENCHMARKS = {
     "train": ("drl_maca.bench.train", "PPO rollout and update throughput"),
     "policy": ("drl_maca.bench.policy", "policy inference latency and throughput"),
     "ros": ("drl_maca.ros.bench", "scan -> cmd_vel latency of one policy_node over DDS"),
+    "ros-train": ("drl_maca.ros.bench_train",
+                  "training robot-steps/s over ROS topics (1, 2 sim_nodes) vs in-process"),
 }
 
 

@@ -28,7 +28,6 @@ status 0), with status 1 if no simulator is left, 2 for an invalid configuration
 from __future__ import annotations
 
 import json
-import os
 import signal
 import sys
 import time
@@ -197,10 +196,10 @@ class TrainerNode(Node):
         p["tensorboard"] = declare(self, "tensorboard", True, "write TensorBoard scalars to out/tb")
         p["executor"] = declare(self, "executor", "events",
                                 "rclpy executor: events (EventsExecutor) or single")
-        if not p["out"]:
-            raise ValueError("parameter out (the run directory) is required")
         if p["executor"] not in EXECUTORS:
             raise ValueError(f"executor must be one of {EXECUTORS}, got {p['executor']!r}")
+        if not p["out"]:
+            raise ValueError("parameter out (the run directory) is required")
         if p["stage"] not in (1, 2):
             raise ValueError(f"stage must be 1 or 2, got {p['stage']!r}")
         for key in ("sim_timeout", "discovery_timeout", "sync_window"):
@@ -298,7 +297,7 @@ class TrainerNode(Node):
 
 def main(args=None) -> int:
     """Entry point (``ros2 run drl_maca trainer_node``); ends the process (see :func:`exit_now`)."""
-    exit_now(train_main(args)) if os.environ.get("DRL_NO_EXIT") is None else train_main(args)
+    exit_now(train_main(args))
 
 
 def train_main(args=None) -> int:
