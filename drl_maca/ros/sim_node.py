@@ -53,6 +53,15 @@ Before each episode's first step the node publishes the initial observation and,
 ``wait_for_robots``, holds the world until every policy-driven robot has answered once (or
 ``start_timeout`` passed). In eval mode robots that end freeze where they are; after
 ``episodes`` episodes (0 = forever) the world stays frozen and the node keeps publishing.
+
+Simulator modes (``sim_mode``): ``eval`` (the above) or ``train`` (for ``trainer_node``; needs
+``mode:=lockstep``): ``MultiRobotSim(mode="train")`` over ``groups`` copies of the scenario,
+each group re-drawn as soon as it has ended, no start gate, ``lockstep_timeout`` 0 (wait
+forever) by default. After a re-draw the re-drawn robots' final odometry and scan (their state at
+the end of the step) are published at the step's stamp, then their new goals and the next
+observation one stamp later. Two more topics: ``sim_info`` (std_msgs/String JSON, transient
+local: robots, groups, laser, ``session``) and ``train_step`` (JSON, transient local, after every
+observation: ``step``, ``active``, ``new``, ``final_step``); see docs/ros_training.md.
 """
 from __future__ import annotations
 
