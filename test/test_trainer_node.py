@@ -215,6 +215,17 @@ def test_two_simulators_one_killed_mid_rollout(tmp_path):
         # and collection continues with the remaining simulator only
         ro = col.collect(100)
         assert ro.valid[:, :3].any() and not ro.valid[:, 3:].any()
+        # a new sim_node process in the dead one's namespace is taken back
+        sims.append(NodeProcess("drl_maca.ros.sim_node", sim_args("/s1", OPEN, seed=7, groups=3),
+                                tmp_path / "sim1b.log"))
+        for _ in range(20):
+            ro = col.collect(100)
+            if ro.valid[:, 3:].any():
+                break
+        assert ro.valid[:, 3:].any() and ro.valid[:, :3].any(), sims[-1].text()
+        assert col.joins == 3 and col.dropped == 1
+        cfg_b = cfg.replace(t_max=100)
+        assert np.isfinite(col.make_batch(ro, value, cfg_b).advantages.numpy()).all()
     finally:
         graph.close()
         for s in sims:
@@ -292,13 +303,29 @@ def test_trainer_node_sigkill_then_resume(tmp_path):
         sim.stop()
 
 
-def evaluate(model_dir, groups=16, seeds=range(200, 206)):
-    """Deterministic success rate of a saved model, in-process, on the training task."""
+def _actor(source):
+    """Deterministic actor of a model directory or of a checkpoint.pt."""
+    from drl_maca.rl import checkpoint as ckpt
+    from drl_maca.rl.network import PolicyNet
+    from drl_maca.rl.normalizer import ObsNormalizer
     from drl_maca.rl.policy import LearnedPolicy
+
+    if Path(source).is_dir():
+        return LearnedPolicy(source, deterministic=True, backend="torch")
+    saved = ckpt.load_checkpoint(source)
+    policy, norm = PolicyNet(), ObsNormalizer()
+    policy.load_state_dict(saved["policy"])
+    norm.load_state_dict(ckpt.tensor_dict_to_arrays(saved["normalizer"]))
+    return LearnedPolicy.from_modules(policy, norm, deterministic=True, backend="torch")
+
+
+def evaluate(source, seeds, groups=16):
+    """Deterministic success rate (arrived / robot-episodes), in-process, on the training task
+    (one robot per open area, goals 1.5-3 m), of a model directory or a checkpoint."""
     from drl_maca.sim import MultiRobotSim
     from drl_maca.sim.scenarios import get_generator
 
-    actor = LearnedPolicy(model_dir, deterministic=True, backend="torch")
+    actor = _actor(source)
     gen = get_generator("random_open", 1, side=5.0, min_trip=1.5, max_trip=3.0)
     arrived = total = 0
     for seed in seeds:
@@ -316,32 +343,46 @@ LEARN_OVERRIDES = ("t_max=2000 epochs_policy=10 epochs_value=5 minibatch_size=12
                    "max_grad_norm=0.5 value_target=gae bf16=true threads=1 checkpoint_every=1000")
 
 
+@pytest.mark.timeout(1800)
 def test_learning_through_topics_two_simulators(tmp_path):
-    """16 one-robot open areas (goals 1.5-3 m) in two sim_nodes; trainer_node in fast mode.
-    The run is stopped (SIGINT: the model is saved) once the training success reaches 0.9;
-    the saved model's deterministic success must be >= 0.8, the random start's ~0."""
+    """Real learning from scratch through topics: 16 one-robot open areas (goals 1.5-3 m, random
+    headings) in two sim_nodes, trainer_node in fast mode (the in-process learning test's
+    settings). After every iteration the test evaluates checkpoint.pt deterministically
+    (32 robot-episodes); at >= 0.9 it stops the trainer with SIGINT (which saves the model).
+    The random-init policy almost never arrives; the saved model, evaluated on other seeds
+    (96 robot-episodes), must reach >= 0.8."""
+    from drl_maca.rl import checkpoint as ckpt
     from drl_maca.rl.model_io import save_model
     from drl_maca.rl.network import PolicyNet, ValueNet
     from drl_maca.rl.normalizer import ObsNormalizer
 
     save_model(tmp_path / "init", PolicyNet(seed=0), ValueNet(seed=0), ObsNormalizer(), {})
-    start = evaluate(tmp_path / "init", seeds=range(200, 202))
+    start = evaluate(tmp_path / "init", seeds=range(100, 102))
     out = tmp_path / "run"
     sims = [NodeProcess("drl_maca.ros.sim_node", sim_args(f"/l{k}", OPEN, seed=10 + k, groups=8),
-                        tmp_path / f"sim{k}.log", limit=1500) for k in range(2)]
+                        tmp_path / f"sim{k}.log", limit=1800) for k in range(2)]
     tr = NodeProcess("drl_maca.ros.trainer_node",
                      trainer_args(out, ["/l0", "/l1"], 40, overrides=LEARN_OVERRIDES),
-                     tmp_path / "trainer.log", limit=1500)
+                     tmp_path / "trainer.log", limit=1800)
     t0 = time.monotonic()
+    curve = []
     try:
-        def good():
-            rows = read_progress(out / "progress.csv")
-            return not tr.alive() or (rows and rows[-1]["success"] not in ("", "nan")
-                                      and float(rows[-1]["success"]) >= 0.9)
-
-        assert wait_for(good, 1400, period=1.0), tr.text()
-        if tr.alive():
-            tr.signal(signal.SIGINT)
+        while tr.alive() and time.monotonic() - t0 < 1600:
+            time.sleep(2.0)
+            path = out / "checkpoint.pt"
+            if not path.is_file():
+                continue
+            try:
+                it = json.loads(ckpt.load_checkpoint(path)["meta_json"])["iteration"]
+            except ckpt.CheckpointError:  # being replaced: next time
+                continue
+            if curve and curve[-1][0] == it:
+                continue
+            curve.append((it, round(time.monotonic() - t0), evaluate(path, seeds=range(100, 102))))
+            if curve[-1][2] >= 0.9:
+                break
+        assert tr.alive(), tr.text()
+        tr.signal(signal.SIGINT)
         assert tr.proc.wait(300) == 0, tr.text()
     finally:
         for s in sims:
@@ -349,12 +390,13 @@ def test_learning_through_topics_two_simulators(tmp_path):
         if tr.alive():
             tr.kill()
     rows = read_progress(out / "progress.csv")
-    final = evaluate(out / "model")
+    final = evaluate(out / "model", seeds=range(200, 206))
     print(f"\nlearning over topics: {len(rows)} iterations, {rows[-1]['robot_steps']} robot-steps, "
-          f"{time.monotonic() - t0:.0f} s; train success "
-          f"{[round(float(r['success']), 2) if r['success'] not in ('', 'nan') else None for r in rows]}"
-          f"; deterministic success {start:.2f} -> {final:.2f}")
+          f"{time.monotonic() - t0:.0f} s; (iteration, wall s, deterministic success): {curve}; "
+          f"train success (stochastic) {[r['success'][:4] for r in rows]}; "
+          f"final deterministic success {start:.2f} -> {final:.2f}")
+    assert "interrupted" in tr.text()
     assert start <= 0.1
     first = float(rows[0]["success"]) if rows[0]["success"] not in ("", "nan") else 0.0
-    assert first <= 0.2
+    assert first <= 0.1
     assert final >= 0.8

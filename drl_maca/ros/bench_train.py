@@ -123,6 +123,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
     cfg = PPOConfig.for_stage(1).with_yaml(str(resolve_config_path("fast")))
     cfg = cfg.replace(t_max=int(args.t_max), checkpoint_every=10 ** 6)
+    # like for like: the in-process stage-1 extras (per-robot respawn, density curriculum) off,
+    # as over topics (group re-draws, the scenario's own square)
+    extras = {k: v for k, v in (("respawn", False), ("curriculum_side", 0.0)) if hasattr(cfg, k)}
+    cfg = cfg.replace(**extras)
     counts = [int(s) for s in args.sims.split(",") if s.strip()]
     result = {"config": {"mode": cfg.mode, "t_max": cfg.t_max, "threads": cfg.threads,
                          "robots_per_sim": args.robots, "iterations": args.iterations},

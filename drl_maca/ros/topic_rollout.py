@@ -203,6 +203,16 @@ class SimLink:
     # ------------------------------------------------------------------ episode state
     def reset_state(self) -> None:
         """Forget everything about the simulator's episodes (joining, or re-joining)."""
+        if self._session is not None and self._session != self.info["session"]:
+            # a restarted simulator counts its stamps from 0 again: what is newer than its
+            # current stamp belongs to the previous process
+            now = int(self.latest["step"]) if self.latest is not None else -1
+            for dicts in (self.scans, self.odoms, self.goals):
+                for d in dicts:
+                    for key in [k for k in d if k > now]:
+                        del d[key]
+            for key in [k for k in self.infos if k > now]:
+                del self.infos[key]
         self._session = self.info["session"]
         self.recorded[:] = False
         self.ep_return[:] = 0.0

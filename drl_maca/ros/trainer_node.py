@@ -232,7 +232,10 @@ class TrainerNode(Node):
         cfg = cfg.with_overrides([t for t in p["overrides"].replace(",", " ").split() if t])
         if p["seed"] >= 0:
             cfg = cfg.replace(seed=int(p["seed"]))
-        return cfg
+        # simulator-side choices of the in-process trainer that sim_node does not make: off, so
+        # that the run's recorded config says what happened
+        extras = {k: v for k, v in (("respawn", False), ("curriculum_side", 0.0)) if hasattr(cfg, k)}
+        return cfg.replace(**extras)
 
     def _discover(self) -> list:
         """Spin until every simulator's sim_info came (or the discovery time-out)."""
