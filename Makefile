@@ -38,13 +38,14 @@ $(info note: ROS_DISTRO=$(ROS_DISTRO) is sourced in this shell; make uses the ve
 unexport PYTHONPATH LD_LIBRARY_PATH CMAKE_PREFIX_PATH COLCON_PREFIX_PATH
 endif
 
-.PHONY: help venv test demo bench clean distclean
+.PHONY: help venv test demo bench reproduce clean distclean
 
 help:
 	@echo "make demo    run the demo (creates .venv on first use)"
 	@echo "make test    run the test suite (creates .venv on first use)"
 	@echo "make venv    create/update .venv from requirements*.txt and install drl_maca (editable)"
 	@echo "make bench   simulator benchmark: drl-maca bench sim --robots 58 --json"
+	@echo "make reproduce  train stage 1 then stage 2 from scratch into runs/ (recipe of models/)"
 	@echo "make clean   remove build outputs (build/ install/ log/ out/ caches); keeps .venv"
 	@echo "make distclean  clean and also remove .venv"
 
@@ -73,6 +74,17 @@ demo: $(STAMP)
 
 bench: $(STAMP)
 	"$(VENV)/bin/drl-maca" bench sim --robots 58 --json
+
+# The shipped models' recipe: stage 1 from scratch, stage 2 from stage 1's model (README,
+# "Training"). Resumable: re-running continues both runs from their checkpoints. Copy
+# runs/stage{1,2}/model to models/ to ship them (see README).
+STAGE1_ITERATIONS ?= 450
+STAGE2_ITERATIONS ?= 600
+reproduce: $(STAMP)
+	"$(VENV)/bin/drl-maca" train --stage 1 --out runs/stage1 --config fast --seed 0 \
+	  --iterations $(STAGE1_ITERATIONS) --resume
+	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/stage1/model --out runs/stage2 \
+	  --config fast_stage2 --seed 0 --iterations $(STAGE2_ITERATIONS) --resume
 
 clean:
 	rm -rf build install log out .pytest_cache *.egg-info

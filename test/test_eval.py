@@ -173,3 +173,34 @@ def test_learned_controller_runs_a_saved_model(tmp_path):
     assert m["robots"] == 2 and m["arrived"] + m["robot_collisions"] + m["obstacle_collisions"] + m["timeouts"] == 2
     steps = np.diff(a.traj[:, :, :2], axis=0)
     assert np.all(np.hypot(steps[..., 0], steps[..., 1]) <= 1.0 * 0.1 + 1e-9)  # v <= v_max
+
+
+def test_results_page_runs_each_method_once_and_reuses_finished_evaluations(tmp_path):
+    """drl-maca results: one page with the model and the baseline on the same seeds; a second
+    run reuses the finished evaluations (same records, no new episodes); a changed model is
+    evaluated again."""
+    import json
+
+    from drl_maca.eval import results as results_mod
+    from drl_maca.rl.model_io import save_model
+    from drl_maca.rl.network import PolicyNet
+    from drl_maca.rl.normalizer import ObsNormalizer
+
+    model = tmp_path / "tiny"
+    save_model(model, PolicyNet(512, 3, 1.0, 1.0, seed=0), None, ObsNormalizer(512, 3), {"note": "a"})
+    out = tmp_path / "page"
+    argv = ["--model", str(model), "--baseline", "straight", "--out", str(out), "--suite", "circle",
+            "--robots", "4", "--repeats", "2", "--workers", "1"]
+    assert results_mod.main(argv) == 0
+    page = (out / "README.md").read_text()
+    assert "| Success Rate | tiny |" in page and "Straight" in page and "(paper)" in page
+    assert (out / "figures" / "circle_4__tiny.png").is_file()
+    first = json.loads((out / "circle" / "tiny" / "results.json").read_text())
+    base = json.loads((out / "circle" / "straight" / "results.json").read_text())
+    assert first["records"][0]["seeds"] == base["records"][0]["seeds"]  # same seeds
+    mtime = (out / "circle" / "tiny" / "results.json").stat().st_mtime_ns
+    assert results_mod.main(argv) == 0
+    assert (out / "circle" / "tiny" / "results.json").stat().st_mtime_ns == mtime  # reused
+    save_model(model, PolicyNet(512, 3, 1.0, 1.0, seed=1), None, ObsNormalizer(512, 3), {"note": "b"})
+    assert results_mod.main(argv) == 0
+    assert (out / "circle" / "tiny" / "results.json").stat().st_mtime_ns != mtime  # re-run

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from drl_maca.rl.config import PPOConfig
+from drl_maca.rl.config import ConfigError, PPOConfig
 from drl_maca.rl.network import PolicyNet, ValueNet, entropy, log_prob
 from drl_maca.rl.ppo import (Batch, PPOLearner, gaussian_entropy, gaussian_kl,
                              gaussian_log_prob, update_beta)
@@ -181,6 +181,31 @@ def test_fast_mode_clip_objective_learns_and_stops_on_kl():
     pol2, val2 = nets()
     st2 = PPOLearner(pol2, val2, cfg.replace(fast_kl_stop=1e-9)).update(b, np.random.default_rng(0))
     assert st2["policy_epochs"] == 0.25 and st2["early_stop"] == 1
+
+
+def test_preact_penalty_pulls_a_saturated_sigmoid_back():
+    """preact_penalty: with zero advantages the surrogate has no gradient, so only the penalty
+    moves the head; a v pre-activation of +8 (sigmoid slope 3e-4) comes down, and the mean
+    of v is still the sigmoid of it. Off (0): the head does not move."""
+    b = make_batch(128)
+    b = Batch(scans=b.scans, goal=b.goal, vel=b.vel, actions=b.actions,
+              advantages=torch.zeros(128), returns=b.returns, values=b.values)
+    moved = {}
+    for c in (0.0, 3e-3):
+        pol, val = nets()
+        with torch.no_grad():
+            pol.head.bias.copy_(torch.tensor([8.0, 0.0]))
+        cfg = PPOConfig(mode="fast", minibatch_size=32, epochs_policy=4, epochs_value=1,
+                        lr_policy=1e-3, fast_kl_stop=10.0, normalize_advantages=False,
+                        preact_penalty=c)
+        PPOLearner(pol, val, cfg).update(b, np.random.default_rng(0))
+        with torch.no_grad():
+            mean, pre = pol.mean_and_preactivation(b.scans, b.goal, b.vel)
+        torch.testing.assert_close(mean[:, 0], torch.sigmoid(pre[:, 0]))
+        moved[c] = float(pre[:, 0].mean()) - 8.0
+    assert abs(moved[0.0]) < 0.05 and moved[3e-3] < -0.01
+    with pytest.raises(ConfigError):
+        PPOConfig(preact_penalty=-1.0)
 
 
 def test_same_seed_same_update():

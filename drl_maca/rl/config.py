@@ -114,6 +114,14 @@ class PPOConfig:
     """Inference backend of data collection: ``"onnx"`` (ONNX Runtime graph rebuilt from the
     current weights every iteration), ``"torch"`` (eager) or ``"auto"`` (ONNX when available).
     Not in the paper; changes only speed (means agree to 1e-5)."""
+    preact_penalty: float = 0.0
+    """Fast mode: weight of ``mean((pre-activation of the v and w heads)^2)`` added to the policy
+    loss (0 = off, the paper). The mean of v is ``sigmoid(x) * v_max``: where full speed is
+    always right (stage 1) PPO drives ``x`` to ~8, where sigmoid's slope is 3e-4, and the
+    policy then cannot learn to slow down for other robots (measured on our stage-1 model:
+    v = 0.78 m/s with a wall 0.5 m away all around). 1e-3 keeps ``|x|`` below ~4 and is
+    negligible against the PPO gradient where the slope is healthy. Unused in paper mode.
+    Not in the paper."""
     respawn: bool = True
     """Re-draw each robot of the stage-1 ``random_open`` scenario on its own as soon as it ends
     (new start and goal; :class:`~drl_maca.sim.MultiRobotSim` ``respawn``), instead of waiting
@@ -192,6 +200,7 @@ class PPOConfig:
         need(self.curriculum_side >= 0, "curriculum_side", "must be >= 0 m (0 = off)")
         need(0 <= self.curriculum_success <= 1, "curriculum_success", "must be in [0, 1]")
         need(0 < self.curriculum_shrink < 1, "curriculum_shrink", "must be in (0, 1)")
+        need(self.preact_penalty >= 0, "preact_penalty", "must be >= 0 (0 = off)")
         need(self.seed >= 0, "seed", "must be >= 0")
         need(self.threads >= 1, "threads", "must be >= 1")
         need(self.checkpoint_every >= 1, "checkpoint_every", "must be >= 1 iteration")

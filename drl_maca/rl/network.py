@@ -29,7 +29,7 @@ explored; the paper's tiny KL target (1.5e-3 per update) then shrinks it gradual
 from __future__ import annotations
 
 import math
-from typing import Optional, Sequence, Union
+from typing import Tuple, Optional, Sequence, Union
 
 import torch
 from torch import nn
@@ -162,10 +162,16 @@ class PolicyNet(_Trunk):
 
     def forward(self, scans: torch.Tensor, goal: torch.Tensor, vel: torch.Tensor) -> torch.Tensor:
         """Action mean (B, 2) = (v, w) for normalised inputs (B, frames, beams), (B, 2), (B, 2)."""
+        return self.mean_and_preactivation(scans, goal, vel)[0]
+
+    def mean_and_preactivation(self, scans: torch.Tensor, goal: torch.Tensor,
+                               vel: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+        """(mean (B, 2), pre-activation (B, 2)): the head's outputs before sigmoid / tanh (the
+        trainer's ``preact_penalty`` keeps them out of saturation)."""
         out = self.head(self.features(scans, goal, vel))
         v = torch.sigmoid(out[:, 0:1]) * self.v_max
         w = torch.tanh(out[:, 1:2]) * self.w_max
-        return torch.cat((v, w), dim=1)
+        return torch.cat((v, w), dim=1), out
 
     def distribution(self, scans: torch.Tensor, goal: torch.Tensor,
                      vel: torch.Tensor) -> torch.distributions.Normal:

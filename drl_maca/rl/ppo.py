@@ -294,7 +294,8 @@ class PPOLearner:
                 if len(idx) < 2:
                     continue
                 with _autocast(cfg.bf16):
-                    mean = self.policy(batch.scans[idx], batch.goal[idx], batch.vel[idx])
+                    mean, pre = self.policy.mean_and_preactivation(
+                        batch.scans[idx], batch.goal[idx], batch.vel[idx])
                 mean = mean.float()
                 log_std = self.policy.log_std
                 with torch.no_grad():
@@ -309,6 +310,8 @@ class PPOLearner:
                 surr = torch.min(ratio * a,
                                  torch.clamp(ratio, 1 - cfg.clip_range, 1 + cfg.clip_range) * a)
                 loss = -surr.mean()
+                if cfg.preact_penalty > 0:
+                    loss = loss + cfg.preact_penalty * pre.float().pow(2).sum(-1).mean()
                 self.opt_policy.zero_grad(set_to_none=True)
                 loss.backward()
                 self._clip_grad(params)

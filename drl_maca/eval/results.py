@@ -1,0 +1,192 @@
+"""``drl-maca results``: every evaluation suite of the paper, learned model and NH-ORCA side by side.
+
+Runs ``drl-maca eval`` once per suite (the same seeds for both methods), then writes one Markdown
+page with all tables, the paper's own numbers (marked as the paper's) and the trajectory
+figures, ready to be linked from the README::
+
+    drl-maca results --model models/stage2 --out docs/results          # 50 repeats, ~15 min
+    drl-maca results --model runs/stage2/model --out /tmp/r --repeats 5 --suite circle
+
+Outputs in ``--out``: ``README.md`` (the page), ``<suite>/<method>/`` (each evaluation's
+results.json, results.md, table.md, plots/) and ``figures/`` (the trajectory figures of the
+cases in :data:`FIGURE_CASES`, linked from the page). An evaluation already in
+``<suite>/<method>/`` with the same policy, repeats and seed is reused (so an interrupted page
+resumes, and the baseline runs once).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+from typing import Optional, Sequence
+
+#: Suites in the order of the page, with the heading and what the paper reports for them.
+SUITES = (
+    ("circle", "Circle scenarios (paper Table II layout)",
+     "Paper, Table II: success 1.0 up to 15 robots and 0.965 at 20 (their policy); their "
+     "NH-ORCA 1.0 / 0.967 / 0.925 / 0.89 / 0.90 / 0.807 / 0.78."),
+    ("random", "Random scenarios (5 fixed layouts x 15 robots)",
+     "Paper Fig. 9: random scenarios, success and extra time reported only as curves."),
+    ("group_swap", "Group swap", "Paper Fig. 9 (curves only)."),
+    ("group_crossing", "Group crossing", "Paper Fig. 9 (curves only)."),
+    ("corridor", "Corridor (two groups swap through a corridor)",
+     "Paper Sec. V-C: their policy solves it, NH-ORCA deadlocks."),
+    ("heterogeneous", "Generalization: heterogeneous robots (never trained on)",
+     "Paper Sec. V-D (qualitative)."),
+    ("noncooperative", "Generalization: non-cooperative agents (never trained on)",
+     "Paper Sec. V-D (qualitative)."),
+    ("circle100", "Generalization: 100-robot circle (never trained on)",
+     "Paper Sec. V-D (qualitative, Fig. 10)."),
+)
+#: Trajectory figures kept on the page (case label of ``drl-maca eval``; for the circle suite
+#: the largest circle evaluated is kept too).
+FIGURE_CASES = ("circle_20", "random_eval_0", "group_swap", "group_crossing", "corridor",
+                "heterogeneous", "noncooperative", "circle100")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="drl-maca results", description=__doc__.split("\n\n")[0])
+    p.add_argument("--model", default=None,
+                   help="learned model directory (default: the shipped models/stage2)")
+    p.add_argument("--baseline", default="nh-orca", help="baseline policy (default nh-orca)")
+    p.add_argument("--out", required=True, help="output directory of the page")
+    p.add_argument("--repeats", type=int, default=50, help="repeats per case (default 50)")
+    p.add_argument("--circle-repeats", type=int, default=None,
+                   help="repeats of the circle suite (default: --repeats)")
+    p.add_argument("--circle100-repeats", type=int, default=10,
+                   help="repeats of the 100-robot circle (default 10; it is slow)")
+    p.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
+    p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument("--robots", default=None, metavar="4,6,8",
+                   help="circle suite only: these robot counts (default 4,6,8,10,12,15,20)")
+    p.add_argument("--suite", action="append", default=None, choices=[s for s, _, _ in SUITES],
+                   help="only these suites (repeatable; default all)")
+    return p
+
+
+def _suite_args(suite: str, policy: str, out: Path, repeats: int, seed: int, workers: int,
+                robots: Optional[str] = None) -> list:
+    extra = ["--robots", robots] if robots and suite == "circle" else []
+    return ["--policy", policy, "--suite", suite, "--repeats", str(repeats), "--seed", str(seed),
+            "--workers", str(workers)] + extra + ["--out", str(out)]
+
+
+def _cached(sub: Path, policy: str, repeats: int, seed: int,
+            robots: Optional[str] = None) -> Optional[dict]:
+    """A finished evaluation in ``sub`` of the same policy, repeats and seed (a model must also
+    be unchanged: its model.json is compared), or None. Lets an interrupted page resume and
+    the baseline be run once for several models' pages."""
+    try:
+        res = json.loads((sub / "results.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    st = res.get("settings", {})
+    if st.get("policies") != [policy] or st.get("repeats") != repeats or st.get("seed") != seed:
+        return None
+    if robots is not None and [c.get("num_robots") for c in st.get("cases", [])] != \
+            [int(x) for x in robots.split(",")]:
+        return None
+    model_json = Path(policy) / "model.json"
+    if model_json.is_file():
+        stamp = sub / "model.json"
+        if not stamp.is_file() or stamp.read_bytes() != model_json.read_bytes():
+            return None
+    return res
+
+
+def run(args) -> Path:
+    from drl_maca.eval import cli as eval_cli
+    from drl_maca.eval.report import failures_table, main_table
+    from drl_maca.paths import default_model_dir
+
+    model = args.model or str(default_model_dir())
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    figs = out / "figures"
+    figs.mkdir(exist_ok=True)
+    chosen = args.suite or [s for s, _, _ in SUITES]
+    meta = {}
+    try:
+        meta = json.loads((Path(model) / "model.json").read_text(encoding="utf-8")).get("training", {})
+    except (OSError, ValueError):
+        pass
+    sections = []
+    t0 = time.time()
+    for suite, title, paper in SUITES:
+        if suite not in chosen:
+            continue
+        reps = args.circle100_repeats if suite == "circle100" else args.repeats
+        if suite == "circle" and args.circle_repeats is not None:
+            reps = args.circle_repeats
+        parts, cmds = [], []
+        for policy in (model, args.baseline):
+            sub = out / suite / eval_cli._safe(Path(policy).name or policy)
+            ev = _suite_args(suite, policy, sub, reps, args.seed, args.workers, args.robots)
+            cmds.append("drl-maca eval " + " ".join(ev))
+            cached = _cached(sub, policy, reps, args.seed, args.robots if suite == "circle" else None)
+            if cached is None:
+                cached = eval_cli.run(eval_cli.build_parser().parse_args(ev))
+                if (Path(policy) / "model.json").is_file():
+                    shutil.copy2(Path(policy) / "model.json", sub / "model.json")
+            parts.append(cached)
+        results = {"suite": suite, "records": [r for part in parts for r in part["records"]],
+                   "settings": parts[0]["settings"]}
+        elapsed = sum(float(part.get("elapsed_s") or 0.0) for part in parts)
+        records = results["records"]
+        methods = list(dict.fromkeys(r["policy"] for r in records))
+        cases = list(dict.fromkeys(r["scenario"] for r in records))
+        sec = [f"## {title}", "", f"{reps} repeats per case, {elapsed:.0f} s of evaluation:", ""]
+        sec += [f"    {c}" for c in cmds]
+        sec += ["", main_table(results), "", "Failures (summed over repeats):", "",
+                failures_table(records, methods, cases, cases), "",
+                f"*{paper}* (the paper's numbers, not ours)", ""]
+        keep = set(FIGURE_CASES) | ({cases[-1]} if suite == "circle" and cases else set())
+        for part_dir in sorted((out / suite).iterdir()):
+            plots = part_dir / "plots"
+            if not plots.is_dir():
+                continue
+            for case in cases:
+                if case not in keep:
+                    continue
+                for png in sorted(plots.glob(f"{eval_cli._safe(case)}__*.png")):
+                    shutil.copy2(png, figs / png.name)
+        for case in cases:
+            if case in keep:
+                for png in sorted(figs.glob(f"{eval_cli._safe(case)}__*.png")):
+                    sec.append(f"![{png.stem}](figures/{png.name})")
+        sections.append("\n".join(sec) + "\n")
+    head = [
+        "# Results: the shipped model against NH-ORCA",
+        "",
+        f"Generated by `drl-maca results --model {model} --out {out}` in {time.time() - t0:.0f} s. "
+        "Deterministic policy (action = mean), the same seeds for both methods, metrics of the "
+        "paper Sec. V-B (time, distance and speed over the successful robots; failures counted "
+        "separately). Cells: mean / std over repeats. Rows marked *(paper)* are the paper's own "
+        "numbers, copied from its Table II, not measured here.",
+        "",
+        f"Model: `{model}`: stage {meta.get('stage')}, {meta.get('iterations')} iterations, "
+        f"{meta.get('robot_steps')} robot-steps, {meta.get('wall_time_s')} s of training "
+        f"(from its model.json).",
+        "",
+    ]
+    page = "\n".join(head) + "\n" + "\n".join(sections)
+    (out / "README.md").write_text(page, encoding="utf-8")
+    return out / "README.md"
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    args = build_parser().parse_args(list(argv) if argv is not None else None)
+    try:
+        page = run(args)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"drl-maca results: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {page}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
