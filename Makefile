@@ -79,7 +79,7 @@ bench: $(STAMP)
 # "Training"). Resumable: re-running continues both runs from their checkpoints. Copy
 # runs/stage{1,2}/model to models/ to ship them (see README).
 STAGE1_ITERATIONS ?= 450
-STAGE2_ITERATIONS ?= 600
+STAGE2_ITERATIONS ?= 500
 reproduce: $(STAMP)
 	"$(VENV)/bin/drl-maca" train --stage 1 --out runs/stage1 --config fast --seed 0 \
 	  --iterations $(STAGE1_ITERATIONS) --resume
