@@ -76,8 +76,8 @@ bench: $(STAMP)
 	"$(VENV)/bin/drl-maca" bench sim --robots 58 --json
 
 # The shipped models' recipe: stage 1 from scratch, stage 2 from stage 1's model (README,
-# "Training"). Resumable: re-running continues both runs from their checkpoints. Copy
-# runs/stage{1,2}/model to models/ to ship them (see README).
+# "Training"). Resumable: re-running continues both runs from their checkpoints. The
+# deployable copies land in runs/shipped/ (copy them to models/ to ship them).
 STAGE1_ITERATIONS ?= 450
 STAGE2_ITERATIONS ?= 500
 reproduce: $(STAMP)
@@ -85,6 +85,9 @@ reproduce: $(STAMP)
 	  --iterations $(STAGE1_ITERATIONS) --resume
 	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/stage1/model --out runs/stage2 \
 	  --config fast_stage2 --seed 0 --iterations $(STAGE2_ITERATIONS) --resume
+	"$(VENV)/bin/drl-maca" ship-model runs/stage1 runs/shipped/stage1
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2 runs/shipped/stage2
+	@echo "trained; to ship: cp -r runs/shipped/stage1 runs/shipped/stage2 models/"
 
 clean:
 	rm -rf build install log out .pytest_cache *.egg-info

@@ -22,6 +22,7 @@ COMMANDS: Mapping[str, Tuple[str, str]] = {
     "results": ("drl_maca.eval.results", "all evaluation suites, model vs NH-ORCA, one Markdown page"),
     "bench": ("drl_maca.bench", "benchmarks (sim, train, policy), JSON output"),
     "export-onnx": ("drl_maca.rl.export", "export a trained policy to ONNX"),
+    "ship-model": ("drl_maca.rl.ship", "deployable copy (policy + normaliser + curve) of a run's model"),
     "fleet": ("drl_maca.ros.fleet", "run the simulator and one policy node per robot in ROS 2"),
     "replay": ("drl_maca.replay", "replay a recorded run"),
 }

@@ -329,3 +329,25 @@ def test_loading_never_calls_pickle_or_torch_load(saved, monkeypatch):
     raw = (d / WEIGHTS_FILE).read_bytes()
     (hlen,) = struct.unpack("<Q", raw[:8])
     assert raw[8:9] == b"{" and 8 + hlen < len(raw)  # a safetensors file
+
+
+def test_ship_model_keeps_policy_normaliser_meta_and_curve(tmp_path):
+    from drl_maca.rl import ship
+    from drl_maca.rl.model_io import load_model, save_model
+    from drl_maca.rl.network import PolicyNet, ValueNet
+    from drl_maca.rl.normalizer import ObsNormalizer
+
+    run = tmp_path / "run"
+    pol, norm = PolicyNet(512, 3, seed=3), ObsNormalizer(512, 3)
+    norm.update(np.full((5, 3, 512), 2.0, np.float32), np.ones((5, 2), np.float32),
+                np.zeros((5, 2), np.float32))
+    save_model(run / "model", pol, ValueNet(512, 3, seed=4), norm, {"iterations": 7, "robot_steps": 70})
+    (run / "progress.csv").write_text("iteration,success\n1,0.5\n")
+    assert ship.main([str(run), str(tmp_path / "out")]) == 0
+    m = load_model(tmp_path / "out")
+    assert m.value is None and m.meta["iterations"] == 7 and m.meta["shipped_from"] == str(run)
+    for k, t in pol.state_dict().items():
+        assert torch.equal(m.policy.state_dict()[k], t), k
+    np.testing.assert_array_equal(m.normalizer.mean("scan"), norm.mean("scan"))
+    assert (tmp_path / "out" / "progress.csv").read_text().startswith("iteration,success")
+    assert ship.main([str(tmp_path / "missing"), str(tmp_path / "o2")]) == 2

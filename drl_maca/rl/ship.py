@@ -1,0 +1,54 @@
+"""``drl-maca ship-model RUN_DIR DEST``: the deployable copy of a training run's model.
+
+Writes ``DEST/model.safetensors`` + ``DEST/model.json`` with the policy and its observation
+normaliser only (the value network is needed to continue training, not to drive: without it a
+model is half the size, ~4.3 MB), and copies the run's ``progress.csv`` (the training curve)
+next to them. The training metadata of model.json (configuration, robot-steps, wall time,
+machine, git commit) is kept verbatim, plus ``shipped_from`` (the run directory). Use
+``RUN_DIR/model`` itself to continue training (``--init``), it keeps the value network::
+
+    drl-maca ship-model runs/stage2 models/stage2
+"""
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+from pathlib import Path
+from typing import Optional, Sequence
+
+
+def ship(run_dir, dest) -> Path:
+    from drl_maca.rl.model_io import load_model, save_model
+
+    run_dir, dest = Path(run_dir), Path(dest)
+    src = run_dir / "model"
+    m = load_model(src)
+    meta = dict(m.meta)
+    meta["shipped_from"] = str(run_dir)
+    meta["value_net_dropped"] = True
+    save_model(dest, m.policy, None, m.normalizer, meta, laser=m.laser or None)
+    curve = run_dir / "progress.csv"
+    if curve.is_file():
+        shutil.copy2(curve, dest / "progress.csv")
+    return dest
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    ap = argparse.ArgumentParser(prog="drl-maca ship-model", description=__doc__.split("\n\n")[0])
+    ap.add_argument("run_dir", help="training run directory (holds model/ and progress.csv)")
+    ap.add_argument("dest", help="destination model directory, e.g. models/stage2")
+    args = ap.parse_args(list(argv) if argv is not None else None)
+    from drl_maca.rl.model_io import ModelFormatError
+
+    try:
+        dest = ship(args.run_dir, args.dest)
+    except (ModelFormatError, ValueError, FileNotFoundError) as exc:
+        print(f"drl-maca ship-model: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {dest} (policy + normaliser, {sum(p.stat().st_size for p in dest.iterdir())} bytes)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
