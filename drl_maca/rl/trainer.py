@@ -94,6 +94,30 @@ def _fmt(x: float, spec: str) -> str:
     return "nan" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, spec)
 
 
+def open_run_dir(out_dir, stage: int, resume: bool, stage_opt: str = "--stage",
+                 out_opt: str = "--out", resume_how: str = "pass --resume"):
+    """Create ``out_dir`` and return ``(out, checkpoint path, saved checkpoint or None)``.
+
+    Refuses to start over an existing run unless ``resume`` and to resume a run of another
+    stage; the ``*_opt`` / ``resume_how`` words name the caller's options in the messages."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / ckpt.CHECKPOINT_FILE
+    saved = None
+    if resume and path.is_file():
+        saved = ckpt.load_checkpoint(path)
+        meta = json.loads(saved["meta_json"])
+        if int(meta["stage"]) != int(stage):
+            raise ckpt.CheckpointError(
+                f"{path} is a stage-{meta['stage']} run; resume it with {stage_opt} "
+                f"{meta['stage']} (or choose another {out_opt})")
+    elif not resume and path.is_file():
+        raise ckpt.CheckpointError(
+            f"{out} already holds a training run ({path.name}); {resume_how} to continue it, "
+            f"or choose another {out_opt}")
+    return out, path, saved
+
+
 class Trainer:
     """One training run in ``out_dir`` (see module docstring).
 
@@ -116,22 +140,8 @@ class Trainer:
         from drl_maca.rl.normalizer import ObsNormalizer
         from drl_maca.sim import MultiRobotSim, SimConfig
 
-        self.out = Path(out_dir)
-        self.out.mkdir(parents=True, exist_ok=True)
-        self.ckpt_path = self.out / ckpt.CHECKPOINT_FILE
+        self.out, self.ckpt_path, saved = open_run_dir(out_dir, stage, resume)
         self.stream = stream
-        saved = None
-        if resume and self.ckpt_path.is_file():
-            saved = ckpt.load_checkpoint(self.ckpt_path)
-            meta = json.loads(saved["meta_json"])
-            if int(meta["stage"]) != int(stage):
-                raise ckpt.CheckpointError(
-                    f"{self.ckpt_path} is a stage-{meta['stage']} run; resume it with --stage "
-                    f"{meta['stage']} (or choose another --out)")
-        elif not resume and self.ckpt_path.is_file():
-            raise ckpt.CheckpointError(
-                f"{self.out} already holds a training run ({self.ckpt_path.name}); pass --resume "
-                f"to continue it, or choose another --out")
         self.cfg = cfg
         self.stage = int(stage)
         torch.set_num_threads(cfg.threads)

@@ -45,7 +45,7 @@ def _topic_trainer_class():
     import torch
 
     from drl_maca.rl import checkpoint as ckpt
-    from drl_maca.rl.trainer import Trainer, _seeds
+    from drl_maca.rl.trainer import Trainer, _seeds, open_run_dir
 
     class TopicTrainer(Trainer):
         """:class:`~drl_maca.rl.trainer.Trainer` whose samples come from a
@@ -64,22 +64,10 @@ def _topic_trainer_class():
             from drl_maca.rl.ppo import PPOLearner
             from drl_maca.sim import SimConfig
 
-            self.out = Path(out_dir)
-            self.out.mkdir(parents=True, exist_ok=True)
-            self.ckpt_path = self.out / ckpt.CHECKPOINT_FILE
+            self.out, self.ckpt_path, saved = open_run_dir(
+                out_dir, stage, resume, stage_opt="stage", out_opt="out",
+                resume_how="set resume:=true")
             self.stream = stream
-            saved = None
-            if resume and self.ckpt_path.is_file():
-                saved = ckpt.load_checkpoint(self.ckpt_path)
-                meta = json.loads(saved["meta_json"])
-                if int(meta["stage"]) != int(stage):
-                    raise ckpt.CheckpointError(
-                        f"{self.ckpt_path} is a stage-{meta['stage']} run; resume it with stage "
-                        f"{meta['stage']} (or choose another out)")
-            elif not resume and self.ckpt_path.is_file():
-                raise ckpt.CheckpointError(
-                    f"{self.out} already holds a training run ({self.ckpt_path.name}); set "
-                    "resume:=true to continue it, or choose another out")
             self.cfg = cfg
             self.stage = int(stage)
             torch.set_num_threads(cfg.threads)
