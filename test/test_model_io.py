@@ -351,3 +351,38 @@ def test_ship_model_keeps_policy_normaliser_meta_and_curve(tmp_path):
     np.testing.assert_array_equal(m.normalizer.mean("scan"), norm.mean("scan"))
     assert (tmp_path / "out" / "progress.csv").read_text().startswith("iteration,success")
     assert ship.main([str(tmp_path / "missing"), str(tmp_path / "o2")]) == 2
+
+
+def test_ship_model_records_the_init_lineage(tmp_path):
+    """ship-model follows init_model back to the from-scratch run: lineage newest first and
+    lineage_total the sums (hand-computed); a missing ancestor leaves the total unknown."""
+    from drl_maca.rl import ship
+    from drl_maca.rl.model_io import load_model, save_model
+    from drl_maca.rl.network import PolicyNet
+    from drl_maca.rl.normalizer import ObsNormalizer
+
+    def run(name, stage, steps, wall, init=None):
+        meta = {"stage": stage, "iterations": steps // 10, "robot_steps": steps,
+                "wall_time_s": wall}
+        if init:
+            meta["init_model"] = str(tmp_path / init / "model")
+        save_model(tmp_path / name / "model", PolicyNet(512, 3, seed=0), None,
+                   ObsNormalizer(512, 3), meta)
+
+    run("s1", 1, 1000, 10.0)
+    run("s2", 2, 4000, 30.5, init="s1")
+    run("s2b", 2, 2000, 20.25, init="s2")
+    assert ship.main([str(tmp_path / "s2b"), str(tmp_path / "out")]) == 0
+    meta = load_model(tmp_path / "out").meta
+    assert [x["robot_steps"] for x in meta["lineage"]] == [2000, 4000, 1000]
+    assert [x["stage"] for x in meta["lineage"]] == [2, 2, 1]
+    assert meta["lineage"][1]["model"] == str(tmp_path / "s2" / "model")
+    assert meta["lineage_total"] == {"robot_steps": 7000, "wall_time_s": 60.75, "runs": 3}
+    # the stage-1 run is gone: the chain is listed up to it, the total is unknown
+    import shutil
+
+    shutil.rmtree(tmp_path / "s1")
+    assert ship.main([str(tmp_path / "s2b"), str(tmp_path / "out2")]) == 0
+    meta = load_model(tmp_path / "out2").meta
+    assert meta["lineage"][-1] == {"model": str(tmp_path / "s1" / "model"), "missing": True}
+    assert meta["lineage_total"] is None

@@ -10,7 +10,7 @@ import torch
 from drl_maca.rl.config import ConfigError, PPOConfig
 from drl_maca.rl.network import PolicyNet, ValueNet, entropy, log_prob
 from drl_maca.rl.ppo import (Batch, PPOLearner, gaussian_entropy, gaussian_kl,
-                             gaussian_log_prob, update_beta)
+                             gaussian_log_prob, preactivation_penalty, update_beta)
 
 BEAMS = 64  # a smaller laser keeps these tests fast; the networks take any beam count >= 9
 
@@ -206,6 +206,43 @@ def test_preact_penalty_pulls_a_saturated_sigmoid_back():
     assert abs(moved[0.0]) < 0.05 and moved[3e-3] < -0.01
     with pytest.raises(ConfigError):
         PPOConfig(preact_penalty=-1.0)
+
+
+def test_preactivation_penalty_hand_computed():
+    """relu(|x| - m)^2 summed over the two heads, averaged over rows; m = 0 is x^2."""
+    pre = torch.tensor([[4.0, -1.0], [2.0, -3.5]])
+    # m = 0: (16 + 1 + 4 + 12.25) / 2
+    assert float(preactivation_penalty(pre)) == pytest.approx(33.25 / 2)
+    # m = 3: row 1 -> (4-3)^2 + 0 = 1, row 2 -> 0 + 0.5^2 = 0.25
+    assert float(preactivation_penalty(pre, 3.0)) == pytest.approx(1.25 / 2)
+    assert float(preactivation_penalty(pre, 10.0)) == 0.0
+
+
+def test_preact_margin_leaves_a_cruise_preactivation_alone():
+    """With zero advantages only the penalty moves the head: a v pre-activation of +2 (v =
+    0.88 v_max) is pulled down by the plain quadratic, hardly with a margin of 3, while +8
+    (saturated) is pulled down by both."""
+    b = make_batch(128)
+    b = Batch(scans=b.scans, goal=b.goal, vel=b.vel, actions=b.actions,
+              advantages=torch.zeros(128), returns=b.returns, values=b.values)
+    moved = {}
+    for start in (2.0, 8.0):
+        for margin in (0.0, 3.0):
+            pol, val = nets()
+            with torch.no_grad():
+                pol.head.bias.copy_(torch.tensor([start, 0.0]))
+            cfg = PPOConfig(mode="fast", minibatch_size=32, epochs_policy=4, epochs_value=1,
+                            lr_policy=1e-3, fast_kl_stop=10.0, normalize_advantages=False,
+                            preact_penalty=3e-3, preact_margin=margin)
+            PPOLearner(pol, val, cfg).update(b, np.random.default_rng(0))
+            with torch.no_grad():
+                _, pre = pol.mean_and_preactivation(b.scans, b.goal, b.vel)
+            moved[start, margin] = float(pre[:, 0].mean()) - start
+    # (rows spread around the bias: the few beyond 3 still feel a little of the penalty)
+    assert moved[2.0, 0.0] < -0.5 and abs(moved[2.0, 3.0]) < 0.02
+    assert moved[8.0, 0.0] < -0.01 and moved[8.0, 3.0] < -0.005
+    with pytest.raises(ConfigError):
+        PPOConfig(preact_margin=-1.0)
 
 
 def test_same_seed_same_update():

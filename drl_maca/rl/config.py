@@ -122,6 +122,13 @@ class PPOConfig:
     v = 0.78 m/s with a wall 0.5 m away all around). 1e-3 keeps ``|x|`` below ~4 and is
     negligible against the PPO gradient where the slope is healthy. Unused in paper mode.
     Not in the paper."""
+    preact_margin: float = 0.0
+    """Fast mode: the penalty above acts only on the part of ``|x|`` beyond this margin,
+    ``preact_penalty * mean(relu(|x| - preact_margin)^2)`` (0 = the plain quadratic). With
+    the plain quadratic, 3e-3 also pulls the cruise pre-activation towards 0 and capped the
+    deterministic cruise speed of models/stage2 (first release) at ~0.74 m/s; a margin of 3
+    leaves ``v`` free up to sigmoid(3) = 0.95 v_max and ``w`` up to tanh(3) = 0.995 w_max while
+    still stopping saturation (slope of sigmoid at 3: 0.045, at 8: 3e-4). Not in the paper."""
     respawn: bool = True
     """Re-draw each robot of the stage-1 ``random_open`` scenario on its own as soon as it ends
     (new start and goal; :class:`~drl_maca.sim.MultiRobotSim` ``respawn``), instead of waiting
@@ -201,6 +208,8 @@ class PPOConfig:
         need(0 <= self.curriculum_success <= 1, "curriculum_success", "must be in [0, 1]")
         need(0 < self.curriculum_shrink < 1, "curriculum_shrink", "must be in (0, 1)")
         need(self.preact_penalty >= 0, "preact_penalty", "must be >= 0 (0 = off)")
+        need(self.preact_margin >= 0, "preact_margin",
+             "must be >= 0 (0 = penalise the whole pre-activation)")
         need(self.seed >= 0, "seed", "must be >= 0")
         need(self.threads >= 1, "threads", "must be >= 1")
         need(self.checkpoint_every >= 1, "checkpoint_every", "must be >= 1 iteration")

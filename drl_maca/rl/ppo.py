@@ -101,6 +101,13 @@ def gaussian_entropy(log_std: torch.Tensor) -> torch.Tensor:
     return (log_std + 0.5 * (1.0 + LOG_2PI)).sum()
 
 
+def preactivation_penalty(pre: torch.Tensor, margin: float = 0.0) -> torch.Tensor:
+    """``mean over rows of sum over heads of relu(|pre| - margin)^2`` (PPOConfig.preact_penalty
+    and preact_margin): zero inside ``[-margin, margin]``, quadratic beyond it."""
+    excess = torch.relu(pre.abs() - margin) if margin > 0 else pre
+    return excess.pow(2).sum(-1).mean()
+
+
 def update_beta(beta: float, kl: float, cfg: PPOConfig) -> float:
     """Algorithm 1 lines 23-28: beta*alpha if KL > beta_high*KL_target, beta/alpha if KL <
     beta_low*KL_target, else unchanged."""
@@ -311,7 +318,8 @@ class PPOLearner:
                                  torch.clamp(ratio, 1 - cfg.clip_range, 1 + cfg.clip_range) * a)
                 loss = -surr.mean()
                 if cfg.preact_penalty > 0:
-                    loss = loss + cfg.preact_penalty * pre.float().pow(2).sum(-1).mean()
+                    loss = loss + cfg.preact_penalty * preactivation_penalty(pre.float(),
+                                                                             cfg.preact_margin)
                 self.opt_policy.zero_grad(set_to_none=True)
                 loss.backward()
                 self._clip_grad(params)

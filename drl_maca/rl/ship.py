@@ -4,7 +4,10 @@ Writes ``DEST/model.safetensors`` + ``DEST/model.json`` with the policy and its 
 normaliser only (the value network is needed to continue training, not to drive: without it a
 model is half the size, ~4.3 MB), and copies the run's ``progress.csv`` (the training curve)
 next to them. The training metadata of model.json (configuration, robot-steps, wall time,
-machine, git commit) is kept verbatim, plus ``shipped_from`` (the run directory). Use
+machine, git commit) is kept verbatim, plus ``shipped_from`` (the run directory) and
+``lineage``: the chain of ``--init`` models this one was trained from (read from their
+model.json files), newest first, each with stage, iterations, robot-steps and wall time, and
+``lineage_total`` (the sums from scratch) when the chain reaches a run trained from scratch. Use
 ``RUN_DIR/model`` itself to continue training (``--init``), it keeps the value network::
 
     drl-maca ship-model runs/stage2 models/stage2
@@ -18,6 +21,46 @@ from pathlib import Path
 from typing import Optional, Sequence
 
 
+def lineage(meta: dict, max_depth: int = 16) -> tuple:
+    """``(links, total)``: this model's own training entry then one per ``init_model``
+    ancestor (``{"model", "stage", "iterations", "robot_steps", "wall_time_s"}``; an ancestor
+    whose model.json cannot be read is listed with ``"missing": true`` and ends the chain);
+    ``total`` sums robot-steps and wall time when the chain ends in a from-scratch run, else
+    None."""
+    import json
+
+    def entry(model, m):
+        return {"model": model, "stage": m.get("stage"), "iterations": m.get("iterations"),
+                "robot_steps": m.get("robot_steps"), "wall_time_s": m.get("wall_time_s")}
+
+    links = [entry(meta.get("shipped_from"), meta)]
+    cur = meta
+    complete = True
+    seen = set()
+    while cur.get("init_model") and len(links) <= max_depth:
+        path = Path(cur["init_model"])
+        if str(path.resolve()) in seen:
+            complete = False
+            break
+        seen.add(str(path.resolve()))
+        try:
+            cur = json.loads((path / "model.json").read_text())["training"]
+        except (OSError, ValueError, KeyError, TypeError):
+            links.append({"model": str(path), "missing": True})
+            complete = False
+            break
+        links.append(entry(str(path), cur))
+    total = None
+    if complete and not cur.get("init_model"):
+        try:
+            total = {"robot_steps": int(sum(x["robot_steps"] for x in links)),
+                     "wall_time_s": float(sum(x["wall_time_s"] for x in links)),
+                     "runs": len(links)}
+        except (TypeError, KeyError):
+            total = None
+    return links, total
+
+
 def ship(run_dir, dest) -> Path:
     from drl_maca.rl.model_io import load_model, save_model
 
@@ -27,6 +70,7 @@ def ship(run_dir, dest) -> Path:
     meta = dict(m.meta)
     meta["shipped_from"] = str(run_dir)
     meta["value_net_dropped"] = True
+    meta["lineage"], meta["lineage_total"] = lineage(meta)
     save_model(dest, m.policy, None, m.normalizer, meta, laser=m.laser or None)
     curve = run_dir / "progress.csv"
     if curve.is_file():
