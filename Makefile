@@ -24,8 +24,9 @@ PYTEST_ARGS ?= test
 # re-executes the venv's python), so always run the venv's python / scripts.
 export AMENT_PREFIX_PATH := $(VENV)
 export RMW_IMPLEMENTATION := rmw_fastrtps_cpp
-# UDP only: Fast DDS shared-memory transport fails in containers without a usable /dev/shm.
-export FASTDDS_BUILTIN_TRANSPORTS := UDPv4
+# UDP only: Fast DDS shared-memory transport fails in containers without a usable /dev/shm;
+# 4 MiB socket buffers (capped by net.core.rmem_max): see FASTDDS_TRANSPORTS in drl_maca/ros.
+export FASTDDS_BUILTIN_TRANSPORTS := UDPv4?sockets_size=4194304
 export PYTHONUNBUFFERED := 1
 # A DDS domain of our own per make run (0..101) so parallel runs do not see each other's nodes.
 ifeq ($(origin ROS_DOMAIN_ID),undefined)

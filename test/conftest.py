@@ -7,9 +7,12 @@ import os
 import sys
 from pathlib import Path
 
-# UDP only (no Fast DDS shared-memory segments) and a DDS domain of this test session, so that
-# concurrent test runs on one machine do not discover each other's nodes.
-os.environ.setdefault("FASTDDS_BUILTIN_TRANSPORTS", "UDPv4")
+# UDP only (no Fast DDS shared-memory segments) with large socket buffers (as every node the
+# project starts, drl_maca.ros.FASTDDS_TRANSPORTS) and a DDS domain of this test session, so
+# that concurrent test runs on one machine do not discover each other's nodes.
+from drl_maca.ros import FASTDDS_TRANSPORTS  # noqa: E402  (imports no rclpy)
+
+os.environ.setdefault("FASTDDS_BUILTIN_TRANSPORTS", FASTDDS_TRANSPORTS)
 os.environ.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
 if "ROS_DOMAIN_ID" not in os.environ:
     os.environ["ROS_DOMAIN_ID"] = str(os.getpid() % 102)

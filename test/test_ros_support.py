@@ -11,13 +11,17 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
+from drl_maca.ros import FASTDDS_TRANSPORTS
+
 ROOT = Path(__file__).resolve().parent.parent
 DOMAIN_ID = 120 + os.getpid() % 100
 
 
 def ros_env(**extra) -> dict:
     env = dict(os.environ)
-    env.update(ROS_DOMAIN_ID=str(DOMAIN_ID), FASTDDS_BUILTIN_TRANSPORTS="UDPv4",
+    env.update(ROS_DOMAIN_ID=str(DOMAIN_ID), FASTDDS_BUILTIN_TRANSPORTS=FASTDDS_TRANSPORTS,
                RMW_IMPLEMENTATION="rmw_fastrtps_cpp", PYTHONUNBUFFERED="1", OMP_NUM_THREADS="1")
     env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
     env.update({k: str(v) for k, v in extra.items()})
@@ -119,4 +123,54 @@ def make_test_model(directory: Path) -> Path:
 def test_domain_is_private_to_this_run():
     env = ros_env()
     assert 120 <= DOMAIN_ID <= 219 and env["ROS_DOMAIN_ID"] == str(DOMAIN_ID)
-    assert env["FASTDDS_BUILTIN_TRANSPORTS"] == "UDPv4"
+    assert env["FASTDDS_BUILTIN_TRANSPORTS"] == FASTDDS_TRANSPORTS == "UDPv4?sockets_size=4194304"
+
+
+_SOCKET_PROBE = r'''
+import os, subprocess, time, rclpy
+rclpy.init()
+node = rclpy.create_node("socket_probe")
+try:
+    time.sleep(0.5)
+    inodes = set()
+    for fd in os.listdir("/proc/self/fd"):
+        try:
+            target = os.readlink(f"/proc/self/fd/{fd}")
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[8:-1])
+    lines = subprocess.run(["ss", "-uamne"], capture_output=True, text=True).stdout.splitlines()
+    for i, line in enumerate(lines):
+        if any(f"ino:{x} " in line + " " for x in inodes):
+            mem = line if "skmem" in line else (lines[i + 1] if i + 1 < len(lines) else "")
+            print("RB", mem.split("rb", 1)[1].split(",", 1)[0])
+finally:
+    node.destroy_node()
+    rclpy.try_shutdown()
+'''
+
+
+def test_nodes_get_large_udp_receive_buffers():
+    """FASTDDS_TRANSPORTS reaches Fast DDS: the UDP sockets a node opens for user data get a
+    receive buffer of min(4 MiB, net.core.rmem_max) (the kernel reports twice what was set),
+    not the system default of ~208 KiB under which a trainer reading two simulators lost
+    scans."""
+    import shutil
+
+    rmem_max = int(Path("/proc/sys/net/core/rmem_max").read_text())
+    default = int(Path("/proc/sys/net/core/rmem_default").read_text())
+    if shutil.which("ss") is None or rmem_max <= default:
+        pytest.skip("needs `ss` and net.core.rmem_max above rmem_default")
+    out = subprocess.run(["timeout", "-k", "5", "60", sys.executable, "-c", _SOCKET_PROBE],
+                         env=ros_env(), capture_output=True, text=True, timeout=90)
+    sizes = [int(line.split()[1]) for line in out.stdout.splitlines() if line.startswith("RB ")]
+    assert sizes, f"no UDP socket of the node found; stdout {out.stdout!r} stderr {out.stderr[-2000:]!r}"
+    expected = 2 * min(4194304, rmem_max)
+    assert max(sizes) == expected, sizes
+    # and without the option the same node keeps the default (the check can fail)
+    out0 = subprocess.run(["timeout", "-k", "5", "60", sys.executable, "-c", _SOCKET_PROBE],
+                          env=ros_env(FASTDDS_BUILTIN_TRANSPORTS="UDPv4"), capture_output=True,
+                          text=True, timeout=90)
+    sizes0 = [int(line.split()[1]) for line in out0.stdout.splitlines() if line.startswith("RB ")]
+    assert sizes0 and max(sizes0) < expected, sizes0

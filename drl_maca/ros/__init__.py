@@ -18,6 +18,14 @@ import signal
 import sys
 from typing import Callable, Optional, Sequence
 
+#: ``FASTDDS_BUILTIN_TRANSPORTS`` of every node the project starts (fleet, tests, make): UDP only
+#: (no shared-memory segments, fragile in containers) with 4 MiB socket buffers. With the
+#: system default (212,992 bytes) the receive buffer of a trainer_node reading two 20-robot
+#: simulators overflowed on this machine (/proc/net/udp counted 1,278 drops in one benchmark)
+#: and every lost scan stalled lockstep for a 0.25 s resend. The kernel caps the request at
+#: ``net.core.rmem_max`` / ``wmem_max`` (4 MiB here; raise them with sysctl where smaller).
+FASTDDS_TRANSPORTS = "UDPv4?sockets_size=4194304"
+
 #: Executors a node can be spun with (ROS parameter ``executor``).
 EXECUTORS = ("events", "single")
 #: How long one spin_once waits at most, i.e. the latency of reacting to a signal [s].

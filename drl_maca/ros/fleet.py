@@ -72,7 +72,9 @@ def build_parser() -> argparse.ArgumentParser:
 def child_env() -> dict:
     """Environment of the node processes (the ROS middleware settings of the project)."""
     env = dict(os.environ)
-    env["FASTDDS_BUILTIN_TRANSPORTS"] = "UDPv4"
+    from . import FASTDDS_TRANSPORTS
+
+    env["FASTDDS_BUILTIN_TRANSPORTS"] = FASTDDS_TRANSPORTS
     env["RMW_IMPLEMENTATION"] = "rmw_fastrtps_cpp"
     env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
     env["PYTHONUNBUFFERED"] = "1"
