@@ -76,18 +76,27 @@ demo: $(STAMP)
 bench: $(STAMP)
 	"$(VENV)/bin/drl-maca" bench sim --robots 58 --json
 
-# The shipped models' recipe: stage 1 from scratch, stage 2 from stage 1's model (README,
-# "Training"). Resumable: re-running continues both runs from their checkpoints. The
+# The shipped models' recipe: stage 1 from scratch, stage 2 from stage 1's model, then two
+# continuations of stage 2 (the pre-activation margin, then half the step) (README, "The
+# shipped models"). Resumable: re-running continues every run from its checkpoint. The
 # deployable copies land in runs/shipped/ (copy them to models/ to ship them).
 STAGE1_ITERATIONS ?= 450
 STAGE2_ITERATIONS ?= 500
+STAGE2B_ITERATIONS ?= 801
+STAGE2C_ITERATIONS ?= 600
 reproduce: $(STAMP)
 	"$(VENV)/bin/drl-maca" train --stage 1 --out runs/stage1 --config fast --seed 0 \
 	  --iterations $(STAGE1_ITERATIONS) --resume
 	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/stage1/model --out runs/stage2 \
 	  --config fast_stage2 --seed 0 --iterations $(STAGE2_ITERATIONS) --resume
+	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/stage2/model --out runs/stage2b \
+	  --config fast_stage2b --seed 1 --iterations $(STAGE2B_ITERATIONS) --resume
+	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/stage2b/model --out runs/stage2c \
+	  --config fast_stage2c --seed 2 --iterations $(STAGE2C_ITERATIONS) --resume
 	"$(VENV)/bin/drl-maca" ship-model runs/stage1 runs/shipped/stage1
-	"$(VENV)/bin/drl-maca" ship-model runs/stage2 runs/shipped/stage2
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2c runs/shipped/stage2
+	cp config/ppo_fast.yaml runs/shipped/stage1/config.yaml
+	cp config/ppo_fast_stage2c.yaml runs/shipped/stage2/config.yaml
 	@echo "trained; to ship: cp -r runs/shipped/stage1 runs/shipped/stage2 models/"
 
 clean:

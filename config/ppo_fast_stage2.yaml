@@ -1,4 +1,4 @@
-# Fast mode for stage 2 (58 robots, the 7 training scenarios), as used for models/stage2:
+# Fast mode for stage 2 (58 robots, the 7 training scenarios), the second of the four runs of models/stage2:
 #   drl-maca train --stage 2 --init runs/stage1/model --out runs/stage2 --config fast_stage2
 # Same as ppo_fast.yaml (see its header for every difference from Table I) except:
 #  * t_max 8000 (Table I's value): 58 robots give ~140 simulator steps per batch;

@@ -1,4 +1,4 @@
-# Fast mode, stage 2 continued ("stage 2b"), as used for models/stage2 (second release):
+# Fast mode, stage 2 continued ("stage 2b"), the third of the four runs of models/stage2:
 #   drl-maca train --stage 2 --init runs/stage2/model --out runs/stage2b --config fast_stage2b
 # Starts from the first stage-2 run (ppo_fast_stage2.yaml, 500 iterations), whose curve was
 # still rising, with one change: preact_margin 3.0. The plain quadratic penalty of

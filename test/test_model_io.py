@@ -372,7 +372,12 @@ def test_ship_model_records_the_init_lineage(tmp_path):
     run("s1", 1, 1000, 10.0)
     run("s2", 2, 4000, 30.5, init="s1")
     run("s2b", 2, 2000, 20.25, init="s2")
+    for name in ("s1", "s2", "s2b"):
+        (tmp_path / name / "progress.csv").write_text(f"iteration\n{name}\n")
     assert ship.main([str(tmp_path / "s2b"), str(tmp_path / "out")]) == 0
+    out = tmp_path / "out"
+    assert [(out / f).read_text().split()[1] for f in
+            ("progress.csv", "progress_s2.csv", "progress_s1.csv")] == ["s2b", "s2", "s1"]
     meta = load_model(tmp_path / "out").meta
     assert [x["robot_steps"] for x in meta["lineage"]] == [2000, 4000, 1000]
     assert [x["stage"] for x in meta["lineage"]] == [2, 2, 1]

@@ -80,6 +80,14 @@ def test_shipped_configs_load_and_stage_files_are_table_one():
     assert c.policy_lr(1) == 5e-5 and c.policy_lr(2) == 2e-5
     fast = PPOConfig().with_yaml(str(ROOT / "config/ppo_fast.yaml"))
     assert fast.mode == "fast" and fast.minibatch_size > 0
+    # the recipe of the shipped models (Makefile `reproduce`): each stage-2 run halves or keeps
+    # the step of the one before and only 2b / 2c add the pre-activation margin
+    runs = [PPOConfig().with_yaml(str(train_cli.resolve_config_path(n)))
+            for n in ("fast_stage2", "fast_stage2b", "fast_stage2c")]
+    assert [r.preact_margin for r in runs] == [0.0, 3.0, 3.0]
+    assert [r.lr_policy_stage2 for r in runs] == [1e-4, 1e-4, 5e-5]
+    assert [r.fast_kl_stop for r in runs] == [0.03, 0.03, 0.015]
+    assert all(r.preact_penalty == 3e-3 and r.mode == "fast" for r in runs)
 
 
 def test_config_errors_name_the_key(tmp_path):

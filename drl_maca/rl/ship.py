@@ -7,7 +7,8 @@ next to them. The training metadata of model.json (configuration, robot-steps, w
 machine, git commit) is kept verbatim, plus ``shipped_from`` (the run directory) and
 ``lineage``: the chain of ``--init`` models this one was trained from (read from their
 model.json files), newest first, each with stage, iterations, robot-steps and wall time, and
-``lineage_total`` (the sums from scratch) when the chain reaches a run trained from scratch. Use
+``lineage_total`` (the sums from scratch) when the chain reaches a run trained from scratch;
+the ancestors' curves are copied as ``progress_<run directory name>.csv``. Use
 ``RUN_DIR/model`` itself to continue training (``--init``), it keeps the value network::
 
     drl-maca ship-model runs/stage2 models/stage2
@@ -75,6 +76,13 @@ def ship(run_dir, dest) -> Path:
     curve = run_dir / "progress.csv"
     if curve.is_file():
         shutil.copy2(curve, dest / "progress.csv")
+    # the curves of the --init ancestors: progress_<their run directory>.csv
+    for link in meta["lineage"][1:]:
+        if link.get("missing"):
+            break
+        anc = Path(link["model"]).parent
+        if (anc / "progress.csv").is_file():
+            shutil.copy2(anc / "progress.csv", dest / f"progress_{anc.name}.csv")
     return dest
 
 
