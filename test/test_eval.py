@@ -204,3 +204,16 @@ def test_results_page_runs_each_method_once_and_reuses_finished_evaluations(tmp_
     save_model(model, PolicyNet(512, 3, 1.0, 1.0, seed=1), None, ObsNormalizer(512, 3), {"note": "b"})
     assert results_mod.main(argv) == 0
     assert (out / "circle" / "tiny" / "results.json").stat().st_mtime_ns != mtime  # re-run
+
+
+def test_results_page_states_the_from_scratch_training_of_a_continued_model():
+    from drl_maca.eval.results import _lineage_text
+
+    meta = {"lineage": [{"stage": 2, "iterations": 600}, {"stage": 2, "iterations": 801},
+                        {"stage": 1, "iterations": 450}],
+            "lineage_total": {"robot_steps": 17058010, "wall_time_s": 10581.233, "runs": 3}}
+    assert _lineage_text(meta) == (
+        "; from scratch, with the runs it was initialised from: 17058010 robot-steps, 10581 s of "
+        "training in 3 runs (stage 1 450 it., stage 2 801 it., stage 2 600 it.)")
+    assert _lineage_text({"lineage_total": None, "lineage": meta["lineage"]}) == ""
+    assert _lineage_text({}) == ""

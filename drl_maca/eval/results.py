@@ -169,12 +169,23 @@ def run(args) -> Path:
         "",
         f"Model: `{model}`: stage {meta.get('stage')}, {meta.get('iterations')} iterations, "
         f"{meta.get('robot_steps')} robot-steps, {meta.get('wall_time_s')} s of training "
-        f"(from its model.json).",
+        f"(from its model.json)" + _lineage_text(meta) + ".",
         "",
     ]
     page = "\n".join(head) + "\n" + "\n".join(sections)
     (out / "README.md").write_text(page, encoding="utf-8")
     return out / "README.md"
+
+
+def _lineage_text(meta: dict) -> str:
+    """'; from scratch: R robot-steps, W s in K runs (stage s: i it., ...)' or ''."""
+    total, links = meta.get("lineage_total"), meta.get("lineage") or []
+    if not total or len(links) < 2:
+        return ""
+    runs = ", ".join(f"stage {x.get('stage')} {x.get('iterations')} it." for x in reversed(links))
+    return (f"; from scratch, with the runs it was initialised from: {total['robot_steps']} "
+            f"robot-steps, {total['wall_time_s']:.0f} s of training in {total['runs']} runs "
+            f"({runs})")
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
