@@ -104,8 +104,7 @@ def gaussian_entropy(log_std: torch.Tensor) -> torch.Tensor:
 def preactivation_penalty(pre: torch.Tensor, margin: float = 0.0) -> torch.Tensor:
     """``mean over rows of sum over heads of relu(|pre| - margin)^2`` (PPOConfig.preact_penalty
     and preact_margin): zero inside ``[-margin, margin]``, quadratic beyond it."""
-    excess = torch.relu(pre.abs() - margin) if margin > 0 else pre
-    return excess.pow(2).sum(-1).mean()
+    return torch.relu(pre.abs() - margin).pow(2).sum(-1).mean()
 
 
 def update_beta(beta: float, kl: float, cfg: PPOConfig) -> float:

@@ -22,12 +22,12 @@ from pathlib import Path
 from typing import Optional, Sequence
 
 
-def lineage(meta: dict, max_depth: int = 16) -> tuple:
+def lineage(meta: dict) -> tuple:
     """``(links, total)``: this model's own training entry then one per ``init_model``
     ancestor (``{"model", "stage", "iterations", "robot_steps", "wall_time_s"}``; an ancestor
-    whose model.json cannot be read is listed with ``"missing": true`` and ends the chain);
-    ``total`` sums robot-steps and wall time when the chain ends in a from-scratch run, else
-    None."""
+    whose model.json cannot be read is listed with ``"missing": true`` and ends the chain, as
+    does a cycle); ``total`` sums robot-steps and wall time when the chain ends in a
+    from-scratch run, else None."""
     import json
 
     def entry(model, m):
@@ -35,30 +35,24 @@ def lineage(meta: dict, max_depth: int = 16) -> tuple:
                 "robot_steps": m.get("robot_steps"), "wall_time_s": m.get("wall_time_s")}
 
     links = [entry(meta.get("shipped_from"), meta)]
-    cur = meta
-    complete = True
-    seen = set()
-    while cur.get("init_model") and len(links) <= max_depth:
+    cur, seen = meta, set()
+    while cur.get("init_model"):
         path = Path(cur["init_model"])
-        if str(path.resolve()) in seen:
-            complete = False
-            break
-        seen.add(str(path.resolve()))
+        if path.resolve() in seen:
+            return links, None
+        seen.add(path.resolve())
         try:
             cur = json.loads((path / "model.json").read_text())["training"]
         except (OSError, ValueError, KeyError, TypeError):
             links.append({"model": str(path), "missing": True})
-            complete = False
-            break
+            return links, None
         links.append(entry(str(path), cur))
-    total = None
-    if complete and not cur.get("init_model"):
-        try:
-            total = {"robot_steps": int(sum(x["robot_steps"] for x in links)),
-                     "wall_time_s": float(sum(x["wall_time_s"] for x in links)),
-                     "runs": len(links)}
-        except (TypeError, KeyError):
-            total = None
+    try:
+        total = {"robot_steps": int(sum(x["robot_steps"] for x in links)),
+                 "wall_time_s": float(sum(x["wall_time_s"] for x in links)),
+                 "runs": len(links)}
+    except TypeError:  # a run without robot_steps / wall_time_s
+        total = None
     return links, total
 
 
