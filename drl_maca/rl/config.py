@@ -129,6 +129,12 @@ class PPOConfig:
     deterministic cruise speed of models/stage2 (first release) at ~0.74 m/s; a margin of 3
     leaves ``v`` free up to sigmoid(3) = 0.95 v_max and ``w`` up to tanh(3) = 0.995 w_max while
     still stopping saturation (slope of sigmoid at 3: 0.045, at 8: 3e-4). Not in the paper."""
+    value_warmup: int = 0
+    """Iterations at the start of a run (not of a ``--resume``, which continues the count)
+    that update the value network only, leaving the policy untouched. For ``--init`` from a
+    shipped model, which carries no value network (``ship-model`` drops it): the fresh critic's
+    advantages are noise until it has fitted the returns, and PPO steps on them would undo the
+    policy. 0 = off. Not in the paper."""
     respawn: bool = True
     """Re-draw each robot of the stage-1 ``random_open`` scenario on its own as soon as it ends
     (new start and goal; :class:`~drl_maca.sim.MultiRobotSim` ``respawn``), instead of waiting
@@ -210,6 +216,7 @@ class PPOConfig:
         need(self.preact_penalty >= 0, "preact_penalty", "must be >= 0 (0 = off)")
         need(self.preact_margin >= 0, "preact_margin",
              "must be >= 0 (0 = penalise the whole pre-activation)")
+        need(self.value_warmup >= 0, "value_warmup", "must be >= 0 iterations (0 = off)")
         need(self.seed >= 0, "seed", "must be >= 0")
         need(self.threads >= 1, "threads", "must be >= 1")
         need(self.checkpoint_every >= 1, "checkpoint_every", "must be >= 1 iteration")

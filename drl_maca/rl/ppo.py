@@ -189,8 +189,11 @@ class PPOLearner:
             torch.nn.utils.clip_grad_norm_(params, self.cfg.max_grad_norm)
 
     # ------------------------------------------------------------------ update
-    def update(self, batch: Batch, rng: np.random.Generator) -> Dict[str, float]:
+    def update(self, batch: Batch, rng: np.random.Generator,
+               update_policy: bool = True) -> Dict[str, float]:
         """One policy + value update on ``batch``; returns the logged statistics.
+        ``update_policy=False`` fits the value network only (``PPOConfig.value_warmup``): the
+        policy, its optimiser and beta are left as they are (policy_epochs 0, kl 0).
 
         Keys: policy_loss, value_loss, kl, beta (after the rule), entropy, std_v, std_w,
         explained_variance, policy_epochs, value_epochs, clip_fraction, early_stop (0/1),
@@ -208,7 +211,12 @@ class PPOLearner:
         old_log_std = self.policy.log_std.detach().clone()
         old_logp = gaussian_log_prob(batch.actions, old_mean, old_log_std)
         ev = explained_variance(batch.values.numpy(), batch.returns.numpy())
-        if cfg.mode == "paper":
+        if not update_policy:
+            stats = {"policy_loss": float("nan"), "surrogate": float("nan"),
+                     "policy_epochs": 0.0, "early_stop": 0.0}
+            stats.update(self._value_epochs(batch, rng, full_batch=cfg.mode == "paper"
+                                            or cfg.minibatch_size == 0))
+        elif cfg.mode == "paper":
             stats = self._policy_paper(batch, adv, old_mean, old_log_std, old_logp)
             stats.update(self._value_epochs(batch, rng, full_batch=True))
         else:
@@ -222,7 +230,7 @@ class PPOLearner:
             logp = gaussian_log_prob(batch.actions, new_mean, log_std)
             ratio = torch.exp(logp - old_logp)
             clip_frac = float(((ratio - 1.0).abs() > cfg.clip_range).float().mean())
-        if cfg.mode == "paper":
+        if cfg.mode == "paper" and update_policy:
             self.beta = update_beta(self.beta, kl, cfg)
         std = torch.exp(self.policy.log_std.detach())
         stats.update({

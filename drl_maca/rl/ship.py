@@ -26,7 +26,8 @@ def lineage(meta: dict) -> tuple:
     """``(links, total)``: this model's own training entry then one per ``init_model``
     ancestor (``{"model", "stage", "iterations", "robot_steps", "wall_time_s"}``; an ancestor
     whose model.json cannot be read is listed with ``"missing": true`` and ends the chain, as
-    does a cycle); ``total`` sums robot-steps and wall time when the chain ends in a
+    does a cycle; an ancestor that is itself a shipped model contributes the chain recorded
+    in its model.json); ``total`` sums robot-steps and wall time when the chain ends in a
     from-scratch run, else None."""
     import json
 
@@ -47,6 +48,14 @@ def lineage(meta: dict) -> tuple:
             links.append({"model": str(path), "missing": True})
             return links, None
         links.append(entry(str(path), cur))
+        if isinstance(cur.get("lineage"), list) and cur["lineage"]:
+            # a shipped model (e.g. models/stage2 as --init) carries its own chain, whose run
+            # directories may not exist on this machine: take it as recorded
+            links[-1]["shipped_from"] = cur.get("shipped_from")
+            links.extend(cur["lineage"][1:])
+            if cur.get("lineage_total") is None:
+                return links, None
+            break
     try:
         total = {"robot_steps": int(sum(x["robot_steps"] for x in links)),
                  "wall_time_s": float(sum(x["wall_time_s"] for x in links)),
@@ -74,7 +83,14 @@ def ship(run_dir, dest) -> Path:
     for link in meta["lineage"][1:]:
         if link.get("missing"):
             break
-        anc = Path(link["model"]).parent
+        model = Path(link["model"])
+        if (model / "progress.csv").is_file():  # a shipped copy: its curve and its ancestors'
+            run = Path(link.get("shipped_from") or model).name
+            shutil.copy2(model / "progress.csv", dest / f"progress_{run}.csv")
+            for curve in sorted(model.glob("progress_*.csv")):
+                shutil.copy2(curve, dest / curve.name)
+            break
+        anc = model.parent
         if (anc / "progress.csv").is_file():
             shutil.copy2(anc / "progress.csv", dest / f"progress_{anc.name}.csv")
     return dest

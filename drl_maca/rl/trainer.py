@@ -386,7 +386,8 @@ class Trainer:
         ro = self.collector.collect(self.cfg.t_max)
         batch = self.collector.make_batch(ro, self.value, self.cfg)
         t1 = time.perf_counter()
-        stats = self.learner.update(batch, self.minibatch_rng)
+        stats = self.learner.update(batch, self.minibatch_rng,
+                                    update_policy=self.iteration >= self.cfg.value_warmup)
         t2 = time.perf_counter()
         self.iteration += 1
         self.robot_steps += ro.num_samples
