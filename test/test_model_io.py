@@ -391,3 +391,44 @@ def test_ship_model_records_the_init_lineage(tmp_path):
     meta = load_model(tmp_path / "out2").meta
     assert meta["lineage"][-1] == {"model": str(tmp_path / "s1" / "model"), "missing": True}
     assert meta["lineage_total"] is None
+
+
+def test_ship_model_from_a_shipped_init_takes_its_recorded_lineage(tmp_path):
+    """A run started with --init from a shipped model (models/stage2, whose own ancestors' run
+    directories are on another machine) gets that model's recorded chain and total, plus its
+    curves, after its own entry (hand-computed sums)."""
+    from drl_maca.rl import ship
+    from drl_maca.rl.model_io import load_model, save_model
+    from drl_maca.rl.network import PolicyNet
+    from drl_maca.rl.normalizer import ObsNormalizer
+
+    def run(name, steps, wall, init=None):
+        meta = {"stage": 2 if init else 1, "iterations": steps // 10, "robot_steps": steps,
+                "wall_time_s": wall}
+        if init:
+            meta["init_model"] = str(tmp_path / init / "model")
+        save_model(tmp_path / name / "model", PolicyNet(512, 3, seed=0), None,
+                   ObsNormalizer(512, 3), meta)
+        (tmp_path / name / "progress.csv").write_text(f"iteration\n{name}\n")
+
+    run("s1", 1000, 10.0)
+    run("s2", 4000, 30.5, init="s1")
+    assert ship.main([str(tmp_path / "s2"), str(tmp_path / "shipped")]) == 0
+    import shutil
+
+    shutil.rmtree(tmp_path / "s1")   # the shipped model's ancestors are not on this machine
+    shutil.rmtree(tmp_path / "s2")
+    meta = {"stage": 2, "iterations": 50, "robot_steps": 500, "wall_time_s": 5.0,
+            "init_model": str(tmp_path / "shipped")}
+    save_model(tmp_path / "s3" / "model", PolicyNet(512, 3, seed=0), None,
+               ObsNormalizer(512, 3), meta)
+    (tmp_path / "s3" / "progress.csv").write_text("iteration\ns3\n")
+    assert ship.main([str(tmp_path / "s3"), str(tmp_path / "out")]) == 0
+    meta = load_model(tmp_path / "out").meta
+    assert [x["robot_steps"] for x in meta["lineage"]] == [500, 4000, 1000]
+    assert meta["lineage"][1]["model"] == str(tmp_path / "shipped")
+    assert meta["lineage"][1]["shipped_from"] == str(tmp_path / "s2")
+    assert meta["lineage_total"] == {"robot_steps": 5500, "wall_time_s": 45.5, "runs": 3}
+    out = tmp_path / "out"
+    assert [(out / f).read_text().split()[1] for f in
+            ("progress.csv", "progress_s2.csv", "progress_s1.csv")] == ["s3", "s2", "s1"]

@@ -162,6 +162,32 @@ def test_value_epochs_reduce_the_squared_error():
     assert after < 0.7 * before
 
 
+@pytest.mark.parametrize("mode", ["paper", "fast"])
+def test_value_only_update_leaves_policy_optimiser_and_beta_alone(mode):
+    """update_policy=False (PPOConfig.value_warmup): the policy's weights, its Adam state and
+    beta are untouched, KL is exactly 0, and the value network still fits the returns."""
+    b = make_batch(80)
+    pol, val = nets()
+    cfg = PPOConfig(mode=mode, minibatch_size=16 if mode == "fast" else 0, epochs_policy=4,
+                    epochs_value=10, lr_policy=1e-3, lr_value=1e-3)
+    learner = PPOLearner(pol, val, cfg)
+    before = copy.deepcopy(pol.state_dict())
+    with torch.no_grad():
+        err0 = float(((val(b.scans, b.goal, b.vel) - b.returns) ** 2).mean())
+    st = learner.update(b, np.random.default_rng(0), update_policy=False)
+    for k, t in pol.state_dict().items():
+        assert torch.equal(t, before[k]), k
+    assert learner.opt_policy.state_dict()["state"] == {}   # no Adam step taken
+    assert learner.beta == 1.0 and st["kl"] == 0.0 and st["policy_epochs"] == 0
+    assert math.isnan(st["policy_loss"]) and st["value_epochs"] == 10
+    with torch.no_grad():
+        err1 = float(((val(b.scans, b.goal, b.vel) - b.returns) ** 2).mean())
+    assert err1 < 0.7 * err0
+    # and the next full update moves the policy again
+    learner.update(b, np.random.default_rng(1))
+    assert any(not torch.equal(t, before[k]) for k, t in pol.state_dict().items())
+
+
 # ---------------------------------------------------------------------------- fast mode
 def test_fast_mode_clip_objective_learns_and_stops_on_kl():
     b = make_batch(128)

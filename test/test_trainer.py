@@ -1,5 +1,6 @@
 """The trainer end to end: config files and overrides, outputs, determinism, the paper-mode
 iteration, and a real small learning run whose success rate rises from ~0 to >= 0.9."""
+import copy
 import csv
 import math
 import time
@@ -255,6 +256,32 @@ def test_stage2_init_from_stage1_model(tmp_path):
     assert row["samples"] > 300
     assert s2.normalizer.count > m.normalizer.count  # statistics keep aggregating
     assert s2.model_meta()["init_model"] == str(tmp_path / "s1" / "model")
+
+
+def test_value_warmup_holds_the_policy_for_its_iterations_across_resume(tmp_path):
+    """value_warmup 2: iterations 1 and 2 fit the critic only (policy weights bit-identical,
+    KL 0, 0 policy epochs) even when the run is resumed in between; iteration 3 moves the
+    policy."""
+    cfg = PPOConfig(**{**SMALL_FAST, "t_max": 200, "epochs_policy": 2, "epochs_value": 1,
+                       "value_warmup": 2, "checkpoint_every": 1})
+    gens = [open_area(2)] * 2
+    tr = Trainer(cfg, 1, tmp_path / "run", generators=gens, tensorboard=False, stream=None)
+    start = copy.deepcopy(tr.policy.state_dict())
+    row = tr.iterate()
+    assert row["policy_epochs"] == 0 and row["kl"] == 0.0
+    del tr
+    back = Trainer(cfg, 1, tmp_path / "run", generators=gens, resume=True, tensorboard=False,
+                   stream=None)
+    assert back.iteration == 1
+    row = back.iterate()
+    assert row["policy_epochs"] == 0 and row["kl"] == 0.0
+    for k, t in back.policy.state_dict().items():
+        assert torch.equal(t, start[k]), k
+    row = back.iterate()
+    assert row["policy_epochs"] > 0 and row["kl"] > 0
+    assert any(not torch.equal(t, start[k]) for k, t in back.policy.state_dict().items())
+    with pytest.raises(ConfigError, match="value_warmup"):
+        PPOConfig(value_warmup=-1).validate()
 
 
 def test_stage1_density_curriculum_shrinks_on_success_and_resumes(tmp_path):
