@@ -77,7 +77,7 @@ bench: $(STAMP)
 	"$(VENV)/bin/drl-maca" bench sim --robots 58 --json
 
 # The shipped models' recipe: stage 1 from scratch, stage 2 from stage 1's model, then three
-# continuations of stage 2 (the pre-activation margin; half the step; the same again from the
+# continuations of stage 2 (the pre-activation margin; half the step; half again, from the
 # shipped copy of 2c, which has no value network, so 2d first fits a fresh critic) (README,
 # "The shipped models"). Resumable: re-running continues every run from its checkpoint. The
 # deployable copies land in runs/shipped/ (copy them to models/ to ship them).
@@ -85,7 +85,7 @@ STAGE1_ITERATIONS ?= 450
 STAGE2_ITERATIONS ?= 500
 STAGE2B_ITERATIONS ?= 801
 STAGE2C_ITERATIONS ?= 600
-STAGE2D_ITERATIONS ?= 1400
+STAGE2D_ITERATIONS ?= 500
 reproduce: $(STAMP)
 	"$(VENV)/bin/drl-maca" train --stage 1 --out runs/stage1 --config fast --seed 0 \
 	  --iterations $(STAGE1_ITERATIONS) --resume

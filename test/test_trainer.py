@@ -87,9 +87,9 @@ def test_shipped_configs_load_and_stage_files_are_table_one():
     runs = [PPOConfig().with_yaml(str(train_cli.resolve_config_path(n)))
             for n in ("fast_stage2", "fast_stage2b", "fast_stage2c", "fast_stage2d")]
     assert [r.preact_margin for r in runs] == [0.0, 3.0, 3.0, 3.0]
-    assert [r.lr_policy_stage2 for r in runs] == [1e-4, 1e-4, 5e-5, 5e-5]
-    assert [r.fast_kl_stop for r in runs] == [0.03, 0.03, 0.015, 0.015]
-    assert [r.value_warmup for r in runs] == [0, 0, 0, 20]
+    assert [r.lr_policy_stage2 for r in runs] == [1e-4, 1e-4, 5e-5, 2.5e-5]
+    assert [r.fast_kl_stop for r in runs] == [0.03, 0.03, 0.015, 0.0075]
+    assert [r.value_warmup for r in runs] == [0, 0, 0, 60]
     assert all(r.preact_penalty == 3e-3 and r.mode == "fast" for r in runs)
 
 
