@@ -76,16 +76,14 @@ demo: $(STAMP)
 bench: $(STAMP)
 	"$(VENV)/bin/drl-maca" bench sim --robots 58 --json
 
-# The shipped models' recipe: stage 1 from scratch, stage 2 from stage 1's model, then three
-# continuations of stage 2 (the pre-activation margin; half the step; half again, from the
-# shipped copy of 2c, which has no value network, so 2d first fits a fresh critic) (README,
-# "The shipped models"). Resumable: re-running continues every run from its checkpoint. The
+# The shipped models' recipe: stage 1 from scratch, stage 2 from stage 1's model, then two
+# continuations of stage 2 (the pre-activation margin, then half the step) (README, "The
+# shipped models"). Resumable: re-running continues every run from its checkpoint. The
 # deployable copies land in runs/shipped/ (copy them to models/ to ship them).
 STAGE1_ITERATIONS ?= 450
 STAGE2_ITERATIONS ?= 500
 STAGE2B_ITERATIONS ?= 801
 STAGE2C_ITERATIONS ?= 600
-STAGE2D_ITERATIONS ?= 500
 reproduce: $(STAMP)
 	"$(VENV)/bin/drl-maca" train --stage 1 --out runs/stage1 --config fast --seed 0 \
 	  --iterations $(STAGE1_ITERATIONS) --resume
@@ -95,13 +93,10 @@ reproduce: $(STAMP)
 	  --config fast_stage2b --seed 1 --iterations $(STAGE2B_ITERATIONS) --resume
 	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/stage2b/model --out runs/stage2c \
 	  --config fast_stage2c --seed 2 --iterations $(STAGE2C_ITERATIONS) --resume
-	"$(VENV)/bin/drl-maca" ship-model runs/stage2c runs/stage2c_shipped
-	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/stage2c_shipped --out runs/stage2d \
-	  --config fast_stage2d --seed 3 --iterations $(STAGE2D_ITERATIONS) --resume
 	"$(VENV)/bin/drl-maca" ship-model runs/stage1 runs/shipped/stage1
-	"$(VENV)/bin/drl-maca" ship-model runs/stage2d runs/shipped/stage2
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2c runs/shipped/stage2
 	cp config/ppo_fast.yaml runs/shipped/stage1/config.yaml
-	cp config/ppo_fast_stage2d.yaml runs/shipped/stage2/config.yaml
+	cp config/ppo_fast_stage2c.yaml runs/shipped/stage2/config.yaml
 	@echo "trained; to ship: cp -r runs/shipped/stage1 runs/shipped/stage2 models/"
 
 clean:

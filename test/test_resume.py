@@ -196,3 +196,43 @@ def test_kill_minus_nine_then_resume_matches_uninterrupted(tmp_path):
     from drl_maca.rl.model_io import load_model
 
     assert load_model(run / "model").meta["iterations"] == total
+
+
+def test_sigterm_stops_at_an_iteration_boundary_with_everything_saved(tmp_path):
+    """SIGTERM (kill, systemd, docker stop) to a real ``drl-maca train``: it finishes the
+    iteration in progress and exits 143 with checkpoint, CSV and model all at that same
+    iteration; --resume continues from the next one. (A background job of a non-interactive
+    shell ignores SIGINT, so SIGTERM is the signal such a run can be stopped with.)"""
+    cfg_file = tmp_path / "small.yaml"
+    cfg_file.write_text("mode: fast\nt_max: 300\nepochs_policy: 2\nepochs_value: 1\n"
+                        "minibatch_size: 128\nbf16: true\nthreads: 2\ncheckpoint_every: 100\n")
+    run = tmp_path / "run"
+    cmd = [sys.executable, "-m", "drl_maca.cli", "train", "--stage", "1", "--out", str(run),
+           "--config", str(cfg_file), "--iterations", "50", "--no-tensorboard"]
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT)
+    deadline = time.time() + 300
+    try:
+        while _ckpt_iteration(run / "checkpoint.pt") < 2:
+            assert proc.poll() is None, proc.stdout.read().decode()
+            assert time.time() < deadline, "no checkpoint within 300 s"
+            time.sleep(0.05)
+        os.kill(proc.pid, signal.SIGTERM)
+        out, _ = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    out = out.decode()
+    assert proc.returncode == 143, out
+    k = _ckpt_iteration(run / "checkpoint.pt")
+    assert 2 <= k < 50 and f"stopped at iteration {k}: model saved" in out
+    assert _csv_iterations(run / "progress.csv") == list(range(1, k + 1))
+    from drl_maca.rl.model_io import load_model
+
+    assert load_model(run / "model").meta["iterations"] == k  # by the stop (not checkpoint_every)
+    res = subprocess.run([*cmd[:-2], str(k + 1), "--no-tensorboard", "--resume"], cwd=ROOT,
+                         env=env, capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert f"resumed at iteration {k}" in res.stdout
+    assert _csv_iterations(run / "progress.csv") == list(range(1, k + 2))

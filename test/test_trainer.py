@@ -82,14 +82,13 @@ def test_shipped_configs_load_and_stage_files_are_table_one():
     fast = PPOConfig().with_yaml(str(ROOT / "config/ppo_fast.yaml"))
     assert fast.mode == "fast" and fast.minibatch_size > 0
     # the recipe of the shipped models (Makefile `reproduce`): each stage-2 run halves or keeps
-    # the step of the one before, only 2b / 2c / 2d add the pre-activation margin, and only 2d
-    # (which starts from a shipped model, without its value network) warms up a fresh critic
+    # the step of the one before and only 2b / 2c add the pre-activation margin
     runs = [PPOConfig().with_yaml(str(train_cli.resolve_config_path(n)))
-            for n in ("fast_stage2", "fast_stage2b", "fast_stage2c", "fast_stage2d")]
-    assert [r.preact_margin for r in runs] == [0.0, 3.0, 3.0, 3.0]
-    assert [r.lr_policy_stage2 for r in runs] == [1e-4, 1e-4, 5e-5, 2.5e-5]
-    assert [r.fast_kl_stop for r in runs] == [0.03, 0.03, 0.015, 0.0075]
-    assert [r.value_warmup for r in runs] == [0, 0, 0, 60]
+            for n in ("fast_stage2", "fast_stage2b", "fast_stage2c")]
+    assert [r.preact_margin for r in runs] == [0.0, 3.0, 3.0]
+    assert [r.lr_policy_stage2 for r in runs] == [1e-4, 1e-4, 5e-5]
+    assert [r.fast_kl_stop for r in runs] == [0.03, 0.03, 0.015]
+    assert all(r.value_warmup == 0 for r in runs)  # each starts from its parent's value network
     assert all(r.preact_penalty == 3e-3 and r.mode == "fast" for r in runs)
 
 

@@ -134,7 +134,8 @@ class PPOConfig:
     that update the value network only, leaving the policy untouched. For ``--init`` from a
     shipped model, which carries no value network (``ship-model`` drops it): the fresh critic's
     advantages are noise until it has fitted the returns, and PPO steps on them would undo the
-    policy. 0 = off. Not in the paper."""
+    policy. 0 = off. Measured from models/stage2: 20 iterations bring the explained variance
+    to ~0.45, 60 to ~0.55 (stage 2c ended at ~0.65). Not in the paper."""
     respawn: bool = True
     """Re-draw each robot of the stage-1 ``random_open`` scenario on its own as soon as it ends
     (new start and goal; :class:`~drl_maca.sim.MultiRobotSim` ``respawn``), instead of waiting

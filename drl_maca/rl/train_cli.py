@@ -91,10 +91,23 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     except ValueError as exc:  # model format / dimension mismatches of --init
         print(f"{prog}: {exc}", file=sys.stderr)
         return 2
+    # SIGTERM (kill, systemd, docker stop) ends the run at the next iteration boundary with the
+    # model saved; SIGINT (Ctrl-C) stops at once and saves the model of the last iteration.
+    import signal
+    import threading
+
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, lambda *_: trainer.request_stop())
     try:
         trainer.train(iterations)
     except KeyboardInterrupt:
         return 130
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+    if trainer.stop_requested:
+        return 143
     if not args.quiet:
         print(f"{prog}: done, {trainer.iteration} iterations, {trainer.robot_steps} robot-steps, "
               f"{trainer.wall_time_s:.0f} s; model in {Path(args.out) / 'model'}")

@@ -198,6 +198,7 @@ class Trainer:
                                           backend=cfg.rollout_backend, threads=cfg.threads)
         self.learner = PPOLearner(self.policy, self.value, cfg, stage=self.stage)
         self.iteration = 0
+        self.stop_requested = False
         self.robot_steps = 0
         self.wall_time_s = 0.0
         self.history: List[dict] = []
@@ -444,6 +445,12 @@ class Trainer:
             row[f"{name}/mean_episode_reward"] = float(np.mean(rets)) if rets else float("nan")
         return row
 
+    def request_stop(self) -> None:
+        """Ask :meth:`train` to stop after the iteration in progress (checkpoint, log row and
+        model all of that iteration); safe to call from a signal handler. ``drl-maca train``
+        calls it on SIGTERM."""
+        self.stop_requested = True
+
     def train(self, iterations: int,
               on_iteration: Optional[Callable[[dict], None]] = None) -> List[dict]:
         """Iterate until ``iterations`` in total (counting resumed ones); save the model."""
@@ -465,6 +472,11 @@ class Trainer:
                     on_iteration(row)
                 if self.iteration % self.cfg.checkpoint_every == 0:
                     self.save_model()
+                if self.stop_requested:  # request_stop(): end at this iteration boundary
+                    self.save_model()
+                    self._say(f"stopped at iteration {self.iteration}: model saved to "
+                              f"{self.out / MODEL_SUBDIR}; continue with --resume")
+                    return self.history
         except KeyboardInterrupt:
             self.save_model()
             self._say(f"interrupted: model of iteration {self.iteration} saved to "
