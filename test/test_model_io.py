@@ -432,3 +432,26 @@ def test_ship_model_from_a_shipped_init_takes_its_recorded_lineage(tmp_path):
     out = tmp_path / "out"
     assert [(out / f).read_text().split()[1] for f in
             ("progress.csv", "progress_s2.csv", "progress_s1.csv")] == ["s3", "s2", "s1"]
+
+
+def test_ship_model_from_a_snapshot_cuts_the_curve_at_its_iteration(tmp_path):
+    """ship-model RUN/snapshots/it000002 ships that snapshot (not RUN/model) with the run's
+    curve up to iteration 2."""
+    from drl_maca.rl import ship
+    from drl_maca.rl.model_io import load_model, save_model
+    from drl_maca.rl.network import PolicyNet, ValueNet
+    from drl_maca.rl.normalizer import ObsNormalizer
+
+    run = tmp_path / "run"
+    for where, it, seed in ((run / "model", 3, 1), (run / "snapshots" / "it000002", 2, 2)):
+        save_model(where, PolicyNet(512, 3, seed=seed), ValueNet(512, 3, seed=0),
+                   ObsNormalizer(512, 3), {"iterations": it, "robot_steps": 10 * it})
+    (run / "progress.csv").write_text("iteration,success\n1,0.1\n2,0.2\n3,0.3\n")
+    assert ship.main([str(run / "snapshots" / "it000002"), str(tmp_path / "out")]) == 0
+    m = load_model(tmp_path / "out")
+    assert m.value is None and m.meta["iterations"] == 2
+    assert m.meta["shipped_from"] == str(run / "snapshots" / "it000002")
+    want = PolicyNet(512, 3, seed=2).state_dict()
+    for k, t in m.policy.state_dict().items():
+        assert torch.equal(t, want[k]), k
+    assert (tmp_path / "out" / "progress.csv").read_text() == "iteration,success\n1,0.1\n2,0.2\n"

@@ -114,6 +114,9 @@ def test_cli_usage_errors(tmp_path, capsys):
     rc = train_cli.main(["--stage", "1", "--out", str(tmp_path / "r"), "--config",
                          str(tmp_path / "missing.yaml")])
     assert rc == 2 and "cannot read" in capsys.readouterr().err
+    rc = train_cli.main(["--stage", "1", "--out", str(tmp_path / "r"), "--snapshot-every", "-1"])
+    assert rc == 2 and "snapshot_every must be >= 0" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
 
 
 # ---------------------------------------------------------------------------- outputs
@@ -260,7 +263,7 @@ def test_stage2_init_from_stage1_model(tmp_path):
 def test_value_warmup_holds_the_policy_for_its_iterations_across_resume(tmp_path):
     """value_warmup 2: iterations 1 and 2 fit the critic only (policy weights bit-identical,
     KL 0, 0 policy epochs) even when the run is resumed in between; iteration 3 moves the
-    policy."""
+    policy. And snapshot_every keeps the model of every N-th iteration."""
     cfg = PPOConfig(**{**SMALL_FAST, "t_max": 200, "epochs_policy": 2, "epochs_value": 1,
                        "value_warmup": 2, "checkpoint_every": 1})
     gens = [open_area(2)] * 2
@@ -270,15 +273,26 @@ def test_value_warmup_holds_the_policy_for_its_iterations_across_resume(tmp_path
     assert row["policy_epochs"] == 0 and row["kl"] == 0.0
     del tr
     back = Trainer(cfg, 1, tmp_path / "run", generators=gens, resume=True, tensorboard=False,
-                   stream=None)
+                   stream=None, snapshot_every=2)
     assert back.iteration == 1
-    row = back.iterate()
-    assert row["policy_epochs"] == 0 and row["kl"] == 0.0
+    row = back.train(2)[-1]
+    assert row["iteration"] == 2 and row["policy_epochs"] == 0 and row["kl"] == 0.0
     for k, t in back.policy.state_dict().items():
         assert torch.equal(t, start[k]), k
-    row = back.iterate()
-    assert row["policy_epochs"] > 0 and row["kl"] > 0
+    row = back.train(3)[-1]
+    assert row["iteration"] == 3 and row["policy_epochs"] > 0 and row["kl"] > 0
     assert any(not torch.equal(t, start[k]) for k, t in back.policy.state_dict().items())
+    # snapshot_every 2: the model of iteration 2 (the warm-up's policy, its fitted critic) is kept
+    from drl_maca.rl.model_io import load_model
+
+    assert sorted(p.name for p in (tmp_path / "run" / "snapshots").iterdir()) == ["it000002"]
+    snap = load_model(tmp_path / "run" / "snapshots" / "it000002")
+    assert snap.meta["iterations"] == 2 and snap.value is not None
+    for k, t in snap.policy.state_dict().items():
+        assert torch.equal(t, start[k]), k
+    with pytest.raises(ValueError, match="snapshot_every"):
+        Trainer(cfg, 1, tmp_path / "neg", generators=gens, tensorboard=False, stream=None,
+                snapshot_every=-1)
     with pytest.raises(ConfigError, match="value_warmup"):
         PPOConfig(value_warmup=-1).validate()
 

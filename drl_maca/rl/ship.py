@@ -12,6 +12,7 @@ the ancestors' curves are copied as ``progress_<run directory name>.csv``. Use
 ``RUN_DIR/model`` itself to continue training (``--init``), it keeps the value network::
 
     drl-maca ship-model runs/stage2 models/stage2
+    drl-maca ship-model runs/stage2/snapshots/it000400 models/stage2   # a --snapshot-every model
 """
 from __future__ import annotations
 
@@ -69,15 +70,22 @@ def ship(run_dir, dest) -> Path:
     from drl_maca.rl.model_io import load_model, save_model
 
     run_dir, dest = Path(run_dir), Path(dest)
-    src = run_dir / "model"
+    # a snapshot (drl-maca train --snapshot-every: RUN/snapshots/itNNNNNN) or a run's model/
+    snapshot = run_dir.parent.name == "snapshots" and (run_dir / "model.json").is_file()
+    src, run = (run_dir, run_dir.parents[1]) if snapshot else (run_dir / "model", run_dir)
     m = load_model(src)
     meta = dict(m.meta)
     meta["shipped_from"] = str(run_dir)
     meta["value_net_dropped"] = True
     meta["lineage"], meta["lineage_total"] = lineage(meta)
     save_model(dest, m.policy, None, m.normalizer, meta, laser=m.laser or None)
-    curve = run_dir / "progress.csv"
-    if curve.is_file():
+    curve = run / "progress.csv"
+    if curve.is_file() and snapshot:  # the curve up to the snapshot's iteration
+        lines = curve.read_text(encoding="utf-8").splitlines(keepends=True)
+        keep = [ln for ln in lines[1:] if ln.split(",", 1)[0].isdigit()
+                and int(ln.split(",", 1)[0]) <= int(meta.get("iterations") or 0)]
+        (dest / "progress.csv").write_text("".join(lines[:1] + keep), encoding="utf-8")
+    elif curve.is_file():
         shutil.copy2(curve, dest / "progress.csv")
     # the curves of the --init ancestors: progress_<their run directory>.csv
     for link in meta["lineage"][1:]:
@@ -98,7 +106,8 @@ def ship(run_dir, dest) -> Path:
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     ap = argparse.ArgumentParser(prog="drl-maca ship-model", description=__doc__.split("\n\n")[0])
-    ap.add_argument("run_dir", help="training run directory (holds model/ and progress.csv)")
+    ap.add_argument("run_dir", help="training run directory (holds model/ and progress.csv), "
+                                    "or one of its snapshots (RUN/snapshots/itNNNNNN)")
     ap.add_argument("dest", help="destination model directory, e.g. models/stage2")
     args = ap.parse_args(list(argv) if argv is not None else None)
     from drl_maca.rl.model_io import ModelFormatError

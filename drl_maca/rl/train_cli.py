@@ -57,6 +57,10 @@ def build_parser() -> argparse.ArgumentParser:
                          "stage2 (Table I, paper mode) | fast (config/ppo_fast.yaml)")
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                     help="override one config field (repeatable), e.g. --set t_max=4000")
+    ap.add_argument("--snapshot-every", type=int, default=0, metavar="N",
+                    help="also keep the model of every N-th iteration in OUT/snapshots/itNNNNNN "
+                         "(candidates for a checkpoint choice on validation seeds; default 0 = "
+                         "off)")
     ap.add_argument("--no-tensorboard", action="store_true", help="do not write DIR/tb")
     ap.add_argument("--quiet", action="store_true", help="no progress lines")
     return ap
@@ -84,7 +88,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             raise ConfigError(f"--iterations must be >= 0, got {iterations}")
         trainer = Trainer(cfg, args.stage, args.out, init_model=args.init, resume=args.resume,
                           tensorboard=not args.no_tensorboard,
-                          stream=None if args.quiet else sys.stdout)
+                          stream=None if args.quiet else sys.stdout,
+                          snapshot_every=args.snapshot_every)
     except (ConfigError, CheckpointError) as exc:
         print(f"{prog}: {exc}", file=sys.stderr)
         return 2

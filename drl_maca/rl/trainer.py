@@ -46,6 +46,7 @@ from drl_maca.rl.rollout import RolloutCollector
 #: Iterations a stage runs when none are given (the paper: ~600 iterations for both stages).
 DEFAULT_ITERATIONS = {1: 200, 2: 400}
 MODEL_SUBDIR = "model"
+SNAPSHOT_SUBDIR = "snapshots"
 PROGRESS_CSV = "progress.csv"
 TB_SUBDIR = "tb"
 
@@ -131,12 +132,21 @@ class Trainer:
         sim_config: ``SimConfig`` of the simulator (default paper constants).
         tensorboard: write TensorBoard scalars to ``out_dir/tb``.
         stream: where progress lines go (None: silent).
+        snapshot_every: also keep the model of every N-th iteration in
+            ``out_dir/snapshots/itNNNNNN`` (weights, value network, normaliser, ~6 MB each), the
+            candidates of a checkpoint choice on validation seeds; 0 = off.
     """
 
     def __init__(self, cfg: PPOConfig, stage: int, out_dir, generators: Optional[Sequence] = None,
                  init_model=None, resume: bool = False, sim_config=None,
-                 tensorboard: bool = True, stream: Optional[TextIO] = sys.stdout):
+                 tensorboard: bool = True, stream: Optional[TextIO] = sys.stdout,
+                 snapshot_every: int = 0):
         from drl_maca.rl.network import PolicyNet, ValueNet
+
+        if int(snapshot_every) < 0:
+            raise ValueError(f"snapshot_every must be >= 0 iterations (0 = off), "
+                             f"got {snapshot_every}")
+        self.snapshot_every = int(snapshot_every)
         from drl_maca.rl.normalizer import ObsNormalizer
         from drl_maca.sim import MultiRobotSim, SimConfig
 
@@ -472,6 +482,8 @@ class Trainer:
                     on_iteration(row)
                 if self.iteration % self.cfg.checkpoint_every == 0:
                     self.save_model()
+                if self.snapshot_every and self.iteration % self.snapshot_every == 0:
+                    self.save_model(self.out / SNAPSHOT_SUBDIR / f"it{self.iteration:06d}")
                 if self.stop_requested:  # request_stop(): end at this iteration boundary
                     self.save_model()
                     self._say(f"stopped at iteration {self.iteration}: model saved to "
