@@ -362,7 +362,7 @@ def test_learning_through_topics_two_simulators(tmp_path):
     sims = [NodeProcess("drl_maca.ros.sim_node", sim_args(f"/l{k}", OPEN, seed=10 + k, groups=8),
                         tmp_path / f"sim{k}.log", limit=1800) for k in range(2)]
     tr = NodeProcess("drl_maca.ros.trainer_node",
-                     trainer_args(out, ["/l0", "/l1"], 40, overrides=LEARN_OVERRIDES),
+                     trainer_args(out, ["/l0", "/l1"], 80, overrides=LEARN_OVERRIDES),
                      tmp_path / "trainer.log", limit=1800)
     t0 = time.monotonic()
     curve = []

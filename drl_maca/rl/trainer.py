@@ -137,6 +137,10 @@ class Trainer:
             candidates of a checkpoint choice on validation seeds; 0 = off.
     """
 
+    #: class defaults, for subclasses with their own ``__init__`` (the ROS TopicTrainer)
+    snapshot_every: int = 0
+    stop_requested: bool = False
+
     def __init__(self, cfg: PPOConfig, stage: int, out_dir, generators: Optional[Sequence] = None,
                  init_model=None, resume: bool = False, sim_config=None,
                  tensorboard: bool = True, stream: Optional[TextIO] = sys.stdout,
