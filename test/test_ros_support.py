@@ -29,12 +29,16 @@ def ros_env(**extra) -> dict:
 
 
 class NodeProcess:
-    """``timeout -k 5 LIMIT python -m MODULE --ros-args ...`` with its output in a log file."""
+    """``timeout -k KILL_AFTER LIMIT python -m MODULE --ros-args ...`` with its output in a log
+    file. GNU timeout also arms the KILL_AFTER timer when it forwards a SIGINT/SIGTERM: a node
+    that needs longer to stop (trainer_node finishes its PPO update first) needs a larger one."""
 
-    def __init__(self, module: str, ros_args: list, log: Path, limit: int = 240, env=None):
+    def __init__(self, module: str, ros_args: list, log: Path, limit: int = 240, env=None,
+                 kill_after: int = 5):
         self.log = log
         self._fh = open(log, "wb")
-        cmd = ["timeout", "-k", "5", str(limit), sys.executable, "-m", module, "--ros-args", *ros_args]
+        cmd = ["timeout", "-k", str(kill_after), str(limit), sys.executable, "-m", module,
+               "--ros-args", *ros_args]
         # timeout makes itself a process-group leader: killpg reaches the node too.
         self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=self._fh,
                                      stderr=subprocess.STDOUT, env=env or ros_env(), cwd=ROOT)

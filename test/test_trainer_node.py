@@ -363,7 +363,7 @@ def test_learning_through_topics_two_simulators(tmp_path):
                         tmp_path / f"sim{k}.log", limit=1800) for k in range(2)]
     tr = NodeProcess("drl_maca.ros.trainer_node",
                      trainer_args(out, ["/l0", "/l1"], 80, overrides=LEARN_OVERRIDES),
-                     tmp_path / "trainer.log", limit=1800)
+                     tmp_path / "trainer.log", limit=1800, kill_after=120)
     t0 = time.monotonic()
     curve = []
     try:
