@@ -214,14 +214,12 @@ class PPOLearner:
         if not update_policy:
             stats = {"policy_loss": float("nan"), "surrogate": float("nan"),
                      "policy_epochs": 0.0, "early_stop": 0.0}
-            stats.update(self._value_epochs(batch, rng, full_batch=cfg.mode == "paper"
-                                            or cfg.minibatch_size == 0))
         elif cfg.mode == "paper":
             stats = self._policy_paper(batch, adv, old_mean, old_log_std, old_logp)
-            stats.update(self._value_epochs(batch, rng, full_batch=True))
         else:
             stats = self._policy_fast(batch, adv, old_mean, old_log_std, old_logp, rng)
-            stats.update(self._value_epochs(batch, rng, full_batch=cfg.minibatch_size == 0))
+        stats.update(self._value_epochs(batch, rng, full_batch=cfg.mode == "paper"
+                                        or cfg.minibatch_size == 0))
         # KL of the final policy, for the beta rule (lines 23-28) and the log.
         with torch.no_grad():
             new_mean = self._all_means(batch)

@@ -93,8 +93,8 @@ def ship(run_dir, dest) -> Path:
             break
         model = Path(link["model"])
         if (model / "progress.csv").is_file():  # a shipped copy: its curve and its ancestors'
-            run = Path(link.get("shipped_from") or model).name
-            shutil.copy2(model / "progress.csv", dest / f"progress_{run}.csv")
+            name = Path(link.get("shipped_from") or model).name
+            shutil.copy2(model / "progress.csv", dest / f"progress_{name}.csv")
             for curve in sorted(model.glob("progress_*.csv")):
                 shutil.copy2(curve, dest / curve.name)
             break

@@ -146,13 +146,13 @@ class Trainer:
                  tensorboard: bool = True, stream: Optional[TextIO] = sys.stdout,
                  snapshot_every: int = 0):
         from drl_maca.rl.network import PolicyNet, ValueNet
+        from drl_maca.rl.normalizer import ObsNormalizer
+        from drl_maca.sim import MultiRobotSim, SimConfig
 
         if int(snapshot_every) < 0:
             raise ValueError(f"snapshot_every must be >= 0 iterations (0 = off), "
                              f"got {snapshot_every}")
         self.snapshot_every = int(snapshot_every)
-        from drl_maca.rl.normalizer import ObsNormalizer
-        from drl_maca.sim import MultiRobotSim, SimConfig
 
         self.out, self.ckpt_path, saved = open_run_dir(out_dir, stage, resume)
         self.stream = stream
@@ -212,7 +212,6 @@ class Trainer:
                                           backend=cfg.rollout_backend, threads=cfg.threads)
         self.learner = PPOLearner(self.policy, self.value, cfg, stage=self.stage)
         self.iteration = 0
-        self.stop_requested = False
         self.robot_steps = 0
         self.wall_time_s = 0.0
         self.history: List[dict] = []
