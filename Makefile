@@ -76,14 +76,18 @@ demo: $(STAMP)
 bench: $(STAMP)
 	"$(VENV)/bin/drl-maca" bench sim --robots 58 --json
 
-# The shipped models' recipe: stage 1 from scratch, stage 2 from stage 1's model, then two
-# continuations of stage 2 (the pre-activation margin, then half the step) (README, "The
-# shipped models"). Resumable: re-running continues every run from its checkpoint. The
-# deployable copies land in runs/shipped/ (copy them to models/ to ship them).
+# The shipped models' recipe: stage 1 from scratch, stage 2 from stage 1's model, then four
+# continuations of stage 2 (the pre-activation margin; half the step; the "circles" mix, from
+# the shipped copy of 2c as the third release was made; half the step again) (README, "The
+# shipped models").
+# Resumable: re-running continues every run from its checkpoint. The deployable copies land
+# in runs/shipped/ (copy them to models/ to ship them).
 STAGE1_ITERATIONS ?= 450
 STAGE2_ITERATIONS ?= 500
 STAGE2B_ITERATIONS ?= 801
 STAGE2C_ITERATIONS ?= 600
+STAGE2D_ITERATIONS ?= 450
+STAGE2E_ITERATIONS ?= 350
 reproduce: $(STAMP)
 	"$(VENV)/bin/drl-maca" train --stage 1 --out runs/stage1 --config fast --seed 0 \
 	  --iterations $(STAGE1_ITERATIONS) --resume
@@ -93,10 +97,15 @@ reproduce: $(STAMP)
 	  --config fast_stage2b --seed 1 --iterations $(STAGE2B_ITERATIONS) --resume
 	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/stage2b/model --out runs/stage2c \
 	  --config fast_stage2c --seed 2 --iterations $(STAGE2C_ITERATIONS) --resume
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2c runs/shipped/stage2c
+	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/shipped/stage2c --out runs/stage2d \
+	  --config fast_stage2d --seed 4 --iterations $(STAGE2D_ITERATIONS) --resume
+	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/stage2d/model --out runs/stage2e \
+	  --config fast_stage2e --seed 5 --iterations $(STAGE2E_ITERATIONS) --resume
 	"$(VENV)/bin/drl-maca" ship-model runs/stage1 runs/shipped/stage1
-	"$(VENV)/bin/drl-maca" ship-model runs/stage2c runs/shipped/stage2
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2e runs/shipped/stage2
 	cp config/ppo_fast.yaml runs/shipped/stage1/config.yaml
-	cp config/ppo_fast_stage2c.yaml runs/shipped/stage2/config.yaml
+	cp config/ppo_fast_stage2e.yaml runs/shipped/stage2/config.yaml
 	@echo "trained; to ship: cp -r runs/shipped/stage1 runs/shipped/stage2 models/"
 
 clean:

@@ -455,3 +455,14 @@ def test_ship_model_from_a_snapshot_cuts_the_curve_at_its_iteration(tmp_path):
     for k, t in m.policy.state_dict().items():
         assert torch.equal(t, want[k]), k
     assert (tmp_path / "out" / "progress.csv").read_text() == "iteration,success\n1,0.1\n2,0.2\n"
+    # a run continued (--init) from that snapshot: the lineage counts the snapshot's part of
+    # its run (2 iterations, 20 robot-steps) and its curve is cut there too
+    save_model(tmp_path / "next" / "model", PolicyNet(512, 3, seed=3), None, ObsNormalizer(512, 3),
+               {"iterations": 5, "robot_steps": 50, "wall_time_s": 1.0,
+                "init_model": str(run / "snapshots" / "it000002")})
+    (tmp_path / "next" / "progress.csv").write_text("iteration,success\n1,0.5\n")
+    assert ship.main([str(tmp_path / "next"), str(tmp_path / "out2")]) == 0
+    meta = load_model(tmp_path / "out2").meta
+    assert [x["robot_steps"] for x in meta["lineage"]] == [50, 20]
+    assert (tmp_path / "out2" / "progress.csv").read_text() == "iteration,success\n1,0.5\n"
+    assert (tmp_path / "out2" / "progress_run.csv").read_text() == "iteration,success\n1,0.1\n2,0.2\n"

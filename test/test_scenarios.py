@@ -122,6 +122,17 @@ def test_stage_lists():
     assert g1(rng(0)).num_robots == 20 and g1(rng(0)).name == "random_open"
 
 
+
+def test_stage2_mixes():
+    assert S.STAGE2_MIXES["paper"] == S.STAGE2
+    assert [g.name for g in S.stage2_generators("paper")] == [n for n, _ in S.STAGE2]
+    circles = S.stage2_generators("circles")
+    assert [(g.name, g.num_robots) for g in circles] == S.STAGE2 + [("train_circle_even", 10),
+                                                                    ("train_circle_even", 20)]
+    assert sum(g(rng(0)).num_robots for g in circles) == 88
+    with pytest.raises(ValueError, match="unknown stage-2 mix 'dense'; valid: paper, circles"):
+        S.stage2_generators("dense")
+
 # --------------------------------------------------------------------------- every generator
 @pytest.mark.parametrize("label,gen", all_generators(), ids=[l for l, _ in all_generators()])
 def test_generator_outputs_valid_layouts(label, gen):
@@ -379,6 +390,32 @@ def test_train_circle_varies_radius_and_is_antipodal():
     assert min(radii) >= 3.0 - 0.3 and max(radii) <= 6.0 + 0.3
     assert max(radii) - min(radii) > 1.5  # the radius really varies between episodes
 
+
+def test_train_circle_even_is_evenly_spaced_facing_the_centre_and_antipodal():
+    radii = []
+    for seed in range(20):
+        sc = S.get_generator("train_circle_even", 20)(rng(seed))
+        assert sc.num_robots == 20 and sc.name == "train_circle_even"
+        pos = np.array([r.start[:2] for r in sc.robots])
+        rs = np.hypot(pos[:, 0], pos[:, 1])
+        assert np.ptp(rs) < 1e-9  # one radius per episode
+        for r in sc.robots:
+            assert r.goal == (-r.start[0], -r.start[1])
+            to_centre = math.atan2(-r.start[1], -r.start[0])
+            assert abs(math.remainder(r.start[2] - to_centre, 2 * math.pi)) < 1.0  # 5 std of 0.2 rad
+        ang = np.sort(np.arctan2(pos[:, 1], pos[:, 0]))
+        gaps = np.diff(np.r_[ang, ang[0] + 2 * math.pi])
+        assert np.all(np.abs(gaps - 2 * math.pi / 20) < 0.15)  # 2 pi / 20 = 0.314, noise 0.02 rad
+        assert sc.time_limit == S.time_limit_for([2 * rs[0]], train=True)
+        radii.append(rs[0])
+    # the evaluation radius (4 m for 20 robots) up to 2 m more
+    assert min(radii) >= 4.0 and max(radii) <= 6.0 and max(radii) - min(radii) > 1.0
+    with pytest.raises(ValueError, match="0.31 m apart"):
+        S.get_generator("train_circle_even", 80, r_min=4.0)
+    with pytest.raises(ValueError, match="r_min <= r_max"):
+        S.get_generator("train_circle_even", 10, r_min=5.0, r_max=4.0)
+    with pytest.raises(ValueError, match="must be >= 0 rad"):
+        S.get_generator("train_circle_even", 10, heading_noise=-0.1)
 
 def test_train_random_obstacles_redrawn_and_spread():
     gen = S.get_generator("train_random")

@@ -1,6 +1,7 @@
 """The trainer end to end: config files and overrides, outputs, determinism, the paper-mode
 iteration, and a real small learning run whose success rate rises from ~0 to >= 0.9."""
 import copy
+import dataclasses
 import csv
 import math
 import time
@@ -91,6 +92,17 @@ def test_shipped_configs_load_and_stage_files_are_table_one():
     assert all(r.value_warmup == 0 for r in runs)  # each starts from its parent's value network
     assert all(r.preact_penalty == 3e-3 and r.mode == "fast" for r in runs)
 
+    # stage 2d: 2c's step on the "circles" mix, with a critic warm-up for the new scenarios
+    d = PPOConfig().with_yaml(str(train_cli.resolve_config_path("fast_stage2d")))
+    assert (d.stage2_mix, d.value_warmup) == ("circles", 20)
+    assert dataclasses.replace(d, stage2_mix="paper", value_warmup=0) == runs[2]
+    assert all(r.stage2_mix == "paper" for r in runs)
+    # stage 2e: half 2d's step, from 2d's model with its value network (no warm-up)
+    e = PPOConfig().with_yaml(str(train_cli.resolve_config_path("fast_stage2e")))
+    assert dataclasses.replace(e, lr_policy_stage2=5e-5, fast_kl_stop=0.015, value_warmup=20) == d
+    assert (e.lr_policy_stage2, e.fast_kl_stop, e.value_warmup) == (2.5e-5, 0.0075, 0)
+    with pytest.raises(ConfigError, match="stage2_mix: must be one of \\('paper', 'circles'\\)"):
+        PPOConfig(stage2_mix="dense")
 
 def test_config_errors_name_the_key(tmp_path):
     bad = tmp_path / "bad.yaml"
@@ -258,6 +270,11 @@ def test_stage2_init_from_stage1_model(tmp_path):
     assert row["samples"] > 300
     assert s2.normalizer.count > m.normalizer.count  # statistics keep aggregating
     assert s2.model_meta()["init_model"] == str(tmp_path / "s1" / "model")
+    # the "circles" mix (PPOConfig.stage2_mix) adds the two evenly spaced circles
+    s3 = Trainer(dataclasses.replace(cfg, stage2_mix="circles"), 2, tmp_path / "s3",
+                 init_model=tmp_path / "s1" / "model", tensorboard=False, stream=None)
+    assert s3.sim.num_robots == 88 and len(s3.sim.group_names) == 9
+    assert s3.sim.group_names[7:] == ["train_circle_even"] * 2
 
 
 def test_value_warmup_holds_the_policy_for_its_iterations_across_resume(tmp_path):

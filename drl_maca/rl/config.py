@@ -136,6 +136,11 @@ class PPOConfig:
     advantages are noise until it has fitted the returns, and PPO steps on them would undo the
     policy. 0 = off. Measured from models/stage2: 20 iterations bring the explained variance
     to ~0.45, 60 to ~0.55 (stage 2c ended at ~0.65). Not in the paper."""
+    stage2_mix: str = "paper"
+    """Scenario mix of stage 2 (``drl_maca.sim.scenarios.STAGE2_MIXES``): ``paper`` = the 7
+    training scenarios of Fig. 6, 58 robots; ``circles`` = those plus two evenly spaced
+    circles of 10 and 20 robots (``train_circle_even``, the symmetric head-on encounter of the
+    evaluation circles), 88 robots. ``circles`` is not in the paper."""
     respawn: bool = True
     """Re-draw each robot of the stage-1 ``random_open`` scenario on its own as soon as it ends
     (new start and goal; :class:`~drl_maca.sim.MultiRobotSim` ``respawn``), instead of waiting
@@ -217,6 +222,9 @@ class PPOConfig:
         need(self.preact_penalty >= 0, "preact_penalty", "must be >= 0 (0 = off)")
         need(self.preact_margin >= 0, "preact_margin",
              "must be >= 0 (0 = penalise the whole pre-activation)")
+        from drl_maca.sim.scenarios import STAGE2_MIXES
+
+        need(self.stage2_mix in STAGE2_MIXES, "stage2_mix", f"must be one of {tuple(STAGE2_MIXES)}")
         need(self.value_warmup >= 0, "value_warmup", "must be >= 0 iterations (0 = off)")
         need(self.seed >= 0, "seed", "must be >= 0")
         need(self.threads >= 1, "threads", "must be >= 1")

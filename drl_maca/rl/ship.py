@@ -79,14 +79,8 @@ def ship(run_dir, dest) -> Path:
     meta["value_net_dropped"] = True
     meta["lineage"], meta["lineage_total"] = lineage(meta)
     save_model(dest, m.policy, None, m.normalizer, meta, laser=m.laser or None)
-    curve = run / "progress.csv"
-    if curve.is_file() and snapshot:  # the curve up to the snapshot's iteration
-        lines = curve.read_text(encoding="utf-8").splitlines(keepends=True)
-        keep = [ln for ln in lines[1:] if ln.split(",", 1)[0].isdigit()
-                and int(ln.split(",", 1)[0]) <= int(meta.get("iterations") or 0)]
-        (dest / "progress.csv").write_text("".join(lines[:1] + keep), encoding="utf-8")
-    elif curve.is_file():
-        shutil.copy2(curve, dest / "progress.csv")
+    _copy_curve(run / "progress.csv", dest / "progress.csv",
+                meta.get("iterations") if snapshot else None)
     # the curves of the --init ancestors: progress_<their run directory>.csv
     for link in meta["lineage"][1:]:
         if link.get("missing"):
@@ -98,10 +92,27 @@ def ship(run_dir, dest) -> Path:
             for curve in sorted(model.glob("progress_*.csv")):
                 shutil.copy2(curve, dest / curve.name)
             break
-        anc = model.parent
-        if (anc / "progress.csv").is_file():
-            shutil.copy2(anc / "progress.csv", dest / f"progress_{anc.name}.csv")
+        if model.parent.name == "snapshots":  # RUN/snapshots/itNNNNNN: RUN's curve up to it
+            anc = model.parents[1]
+            _copy_curve(anc / "progress.csv", dest / f"progress_{anc.name}.csv", link.get("iterations"))
+        else:
+            anc = model.parent
+            _copy_curve(anc / "progress.csv", dest / f"progress_{anc.name}.csv")
     return dest
+
+
+def _copy_curve(src: Path, dst: Path, upto=None) -> None:
+    """Copy the training curve ``src`` to ``dst`` if it exists, with ``upto`` only the rows of
+    iterations <= upto (a snapshot's part of its run)."""
+    if not src.is_file():
+        return
+    if upto is None:
+        shutil.copy2(src, dst)
+        return
+    lines = src.read_text(encoding="utf-8").splitlines(keepends=True)
+    keep = [ln for ln in lines[1:] if ln.split(",", 1)[0].isdigit()
+            and int(ln.split(",", 1)[0]) <= int(upto or 0)]
+    dst.write_text("".join(lines[:1] + keep), encoding="utf-8")
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:

@@ -51,14 +51,15 @@ PROGRESS_CSV = "progress.csv"
 TB_SUBDIR = "tb"
 
 
-def stage_generators(stage: int) -> list:
-    """The scenario generators of a curriculum stage (paper Sec. IV-C)."""
+def stage_generators(stage: int, mix: str = "paper") -> list:
+    """The scenario generators of a curriculum stage (paper Sec. IV-C); ``mix``: the stage-2
+    mix (``PPOConfig.stage2_mix``)."""
     from drl_maca.sim import scenarios
 
     if stage == 1:
         return scenarios.stage1_generators()
     if stage == 2:
-        return scenarios.stage2_generators()
+        return scenarios.stage2_generators(mix)
     raise ValueError(f"stage must be 1 or 2, got {stage!r}")
 
 
@@ -163,7 +164,8 @@ class Trainer:
         seeds = _seeds(cfg.seed)
         self.sim_config = sim_config or SimConfig()
         sc = self.sim_config
-        self.generators = list(generators) if generators is not None else stage_generators(stage)
+        self.generators = (list(generators) if generators is not None
+                           else stage_generators(stage, cfg.stage2_mix))
         self.sim = MultiRobotSim(self.generators, seed=seeds["sim"], mode="train", config=sc,
                                  respawn=cfg.respawn)
         # Stage-1 density curriculum (PPOConfig.curriculum_side): the square of random_open

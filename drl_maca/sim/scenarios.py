@@ -49,6 +49,7 @@ __all__ = [
     "DEFAULT_NUM_ROBOTS",
     "STAGE1",
     "STAGE2",
+    "STAGE2_MIXES",
     "BUILTIN_FILES",
     "NamedGenerator",
     "get_generator",
@@ -457,6 +458,43 @@ def make_train_circle(num_robots=None, *, radius=DEFAULT_RADIUS, r_min=None, r_m
                           r_min=r_min, r_max=r_max, offset=float(offset))
 
 
+
+def _build_train_circle_even(rng, *, n, radius, r_min, r_max, angle_noise, heading_noise):
+    r = float(rng.uniform(r_min, r_max))
+    phase = float(rng.uniform(-math.pi, math.pi))
+    a = phase + _TWO_PI * np.arange(n) / n + rng.normal(0.0, angle_noise, n)
+    starts = np.stack([r * np.cos(a), r * np.sin(a)], axis=1)
+    theta = np.array([_wrap(float(t)) for t in (a + math.pi + rng.normal(0.0, heading_noise, n))])
+    robots = [_disc((*starts[i], theta[i]), -starts[i], radius) for i in range(n)]
+    lengths = [2.0 * r] * n
+    return Scenario("train_circle_even", robots, time_limit=time_limit_for(lengths, train=True))
+
+
+def make_train_circle_even(num_robots=None, *, radius=DEFAULT_RADIUS, r_min=None, r_max=None,
+                           angle_noise=0.02, heading_noise=0.2):
+    """Training circle with the evaluation circle's symmetry: N robots (default 20) evenly
+    spaced on a circle (random phase, angle noise ``angle_noise`` [rad] std), each facing the
+    centre (heading noise ``heading_noise`` [rad] std) and going to its exact antipode; every
+    episode draws a radius uniform in [r_min, r_max] (default [the evaluation radius
+    ``max(4, 0.6 N / 2 pi)``, that + 2] m). Not one of the paper's Fig. 6 scenarios: its
+    scenario 4 (``train_circle``) draws random angles, so the simultaneous, symmetric
+    encounter at the centre of the evaluation circles is rare in training; used by the
+    ``circles`` stage-2 mix (:data:`STAGE2_MIXES`)."""
+    n = 20 if num_robots is None else num_robots
+    r_min = circle_radius(n) if r_min is None else float(r_min)
+    r_max = r_min + 2.0 if r_max is None else float(r_max)
+    if not (0 < r_min <= r_max):
+        raise ValueError(f"need 0 < r_min <= r_max, got {r_min}, {r_max}")
+    if angle_noise < 0 or heading_noise < 0:
+        raise ValueError(f"angle_noise and heading_noise must be >= 0 rad, got {angle_noise}, {heading_noise}")
+    gap = 2.0 * r_min * math.sin(math.pi / n) if n > 1 else math.inf
+    if gap < MIN_SEPARATION + 6.0 * r_min * angle_noise:
+        raise ValueError(f"train_circle_even: {n} robots on a {r_min:g} m circle are {gap:.2f} m apart; "
+                         f"need >= {MIN_SEPARATION} m plus the angle noise: raise r_min or lower the count")
+    return NamedGenerator("train_circle_even", _build_train_circle_even, n, n=n, radius=radius,
+                          r_min=r_min, r_max=r_max, angle_noise=float(angle_noise),
+                          heading_noise=float(heading_noise))
+
 SWAP_CORRIDOR_LENGTH = 12.0
 SWAP_CORRIDOR_WIDTH = 3.0
 
@@ -747,6 +785,7 @@ SCENARIOS: dict = {
     "train_narrow_room": make_train_narrow_room,
     "train_wall_gap": make_train_wall_gap,
     "train_circle": make_train_circle,
+    "train_circle_even": make_train_circle_even,
     "train_swap_corridor": make_train_swap_corridor,
     "train_cluttered": make_train_cluttered,
     "train_random": make_train_random,
@@ -771,7 +810,7 @@ SCENARIO_KIND: dict = {
 #: name -> number of robots of the default layout (non-cooperative robots included).
 DEFAULT_NUM_ROBOTS: dict = {
     "random_open": 20, "train_crossing": 8, "train_narrow_room": 6, "train_wall_gap": 8,
-    "train_circle": 12, "train_swap_corridor": 6, "train_cluttered": 8, "train_random": 10,
+    "train_circle": 12, "train_circle_even": 20, "train_swap_corridor": 6, "train_cluttered": 8, "train_random": 10,
     "circle": 20, "random_eval": 15, "group_swap": 12, "group_crossing": 12, "corridor": 6,
     "heterogeneous": 8, "noncooperative": 8, "circle100": 100,
 }
@@ -788,6 +827,13 @@ STAGE2 = [
     ("train_cluttered", 8),
     ("train_random", 10),
 ]
+#: Stage-2 scenario mixes (``PPOConfig.stage2_mix``): ``paper`` is :data:`STAGE2`; ``circles``
+#: adds two evenly spaced circles (10 and 20 robots, :func:`make_train_circle_even`) to it,
+#: 88 robots in all.
+STAGE2_MIXES: dict = {
+    "paper": STAGE2,
+    "circles": STAGE2 + [("train_circle_even", 10), ("train_circle_even", 20)],
+}
 
 #: The fixed layouts shipped as ``config/scenarios/<file>.yaml``: (file stem, name, kwargs).
 BUILTIN_FILES = [
@@ -836,6 +882,9 @@ def stage1_generators() -> list:
     return [get_generator(name, n) for name, n in STAGE1]
 
 
-def stage2_generators() -> list:
-    """The 7 stage-2 training generators in :data:`STAGE2` order (58 robots)."""
-    return [get_generator(name, n) for name, n in STAGE2]
+def stage2_generators(mix: str = "paper") -> list:
+    """The stage-2 training generators of ``mix`` (:data:`STAGE2_MIXES`; ``paper``: the 7 of
+    :data:`STAGE2` in order, 58 robots)."""
+    if mix not in STAGE2_MIXES:
+        raise ValueError(f"unknown stage-2 mix {mix!r}; valid: {', '.join(STAGE2_MIXES)}")
+    return [get_generator(name, n) for name, n in STAGE2_MIXES[mix]]

@@ -1,19 +1,19 @@
-# Fast mode, stage 2 annealed ("stage 2c"), the last run of models/stage2 (second release):
-#   drl-maca train --stage 2 --init runs/stage2b/model --out runs/stage2c --config fast_stage2c
-# Starts from stage 2b (ppo_fast_stage2b.yaml, 801 iterations), whose training success had
-# stayed at ~0.70 for its last 400 iterations while the deterministic policy's results moved
-# from one checkpoint to the next; the same settings with half the step: lr_theta 5e-5 and a
-# per-minibatch KL stop of 0.015 (stage 2b: 1e-4, 0.03).
+# Fast mode, stage 2 with the "circles" mix and half stage 2d's step ("stage 2e"), continued
+# from stage 2d at iteration 450:
+#   drl-maca train --stage 2 --init runs/stage2d/model --out runs/stage2e --config fast_stage2e
+# Stage 2d's training success rose from ~0.78 to ~0.85 in 450 iterations and then fell
+# (0.73 at 600, the value loss doubling); halving lr_theta and the KL stop again (2.5e-5,
+# 0.0075), as stage 2c did for 2b. Stage 2d's model carries its value network: no warm-up.
 mode: fast
 t_max: 8000
 epochs_policy: 4
 epochs_value: 4
 minibatch_size: 256
 lr_policy: 5.0e-4
-lr_policy_stage2: 5.0e-5
+lr_policy_stage2: 2.5e-5
 lr_value: 1.0e-3
 clip_range: 0.2
-fast_kl_stop: 0.015
+fast_kl_stop: 0.0075
 max_grad_norm: 0.5
 value_target: gae
 normalize_advantages: true
@@ -24,3 +24,5 @@ threads: 2
 checkpoint_every: 10
 preact_penalty: 3.0e-3
 preact_margin: 3.0
+stage2_mix: circles
+value_warmup: 0
