@@ -130,7 +130,7 @@ def test_stage2_mixes():
     assert [(g.name, g.num_robots) for g in circles] == S.STAGE2 + [("train_circle_even", 10),
                                                                     ("train_circle_even", 20)]
     assert sum(g(rng(0)).num_robots for g in circles) == 88
-    with pytest.raises(ValueError, match="unknown stage-2 mix 'dense'; valid: paper, circles"):
+    with pytest.raises(ValueError, match="unknown stage-2 mix 'dense'; valid: paper, circles, circles_corridor"):
         S.stage2_generators("dense")
 
 # --------------------------------------------------------------------------- every generator
@@ -416,6 +416,31 @@ def test_train_circle_even_is_evenly_spaced_facing_the_centre_and_antipodal():
         S.get_generator("train_circle_even", 10, r_min=5.0, r_max=4.0)
     with pytest.raises(ValueError, match="must be >= 0 rad"):
         S.get_generator("train_circle_even", 10, heading_noise=-0.1)
+
+def test_train_blocked_corridor_leaves_a_passage_and_swaps_ends():
+    widths = []
+    for seed in range(20):
+        sc = S.get_generator("train_blocked_corridor")(rng(seed))
+        assert sc.num_robots == 6 and len(sc.polygons) == 2
+        seg = np.asarray(sc.segments, float)
+        hl, hw = seg[:, [0, 2]].max(), seg[:, [1, 3]].max()
+        assert 5.0 <= hl <= 6.0 and 1.0 <= hw <= 1.3
+        blocks = [np.asarray(p, float) for p in sc.polygons]
+        # one block on each wall, each leaving a 1.4-1.8 m passage
+        on_top = [bool(np.isclose(b[:, 1].max(), hw)) for b in blocks]
+        on_bottom = [bool(np.isclose(b[:, 1].min(), -hw)) for b in blocks]
+        assert sorted(on_top) == [False, True] and sorted(on_bottom) == [False, True]
+        for b in blocks:
+            passage = 2 * hw - np.ptp(b[:, 1])
+            assert 1.4 - 1e-9 <= passage <= 1.8 + 1e-9
+            assert np.isclose(np.ptp(b[:, 0]), 0.8) and 0.8 - 1e-9 <= abs(b[:, 0].mean()) <= 2.5 + 1e-9
+        assert (blocks[0][:, 0].mean() < 0) != (blocks[1][:, 0].mean() < 0)  # left and right of the middle
+        for r in sc.robots:
+            assert (r.start[0] < 0) != (r.goal[0] < 0) and abs(r.start[0]) >= hl - 2.0 - 1e-9
+        widths.append(2 * hw)
+    assert max(widths) - min(widths) > 0.3  # redrawn every episode
+    with pytest.raises(ValueError, match="passage < width"):
+        S.get_generator("train_blocked_corridor", passage=(1.4, 2.2))
 
 def test_train_random_obstacles_redrawn_and_spread():
     gen = S.get_generator("train_random")

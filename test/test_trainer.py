@@ -101,7 +101,7 @@ def test_shipped_configs_load_and_stage_files_are_table_one():
     e = PPOConfig().with_yaml(str(train_cli.resolve_config_path("fast_stage2e")))
     assert dataclasses.replace(e, lr_policy_stage2=5e-5, fast_kl_stop=0.015, value_warmup=20) == d
     assert (e.lr_policy_stage2, e.fast_kl_stop, e.value_warmup) == (2.5e-5, 0.0075, 0)
-    with pytest.raises(ConfigError, match="stage2_mix: must be one of \\('paper', 'circles'\\)"):
+    with pytest.raises(ConfigError, match="stage2_mix: must be one of \\('paper', 'circles', 'circles_corridor'\\)"):
         PPOConfig(stage2_mix="dense")
 
 def test_config_errors_name_the_key(tmp_path):

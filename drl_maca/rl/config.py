@@ -140,7 +140,9 @@ class PPOConfig:
     """Scenario mix of stage 2 (``drl_maca.sim.scenarios.STAGE2_MIXES``): ``paper`` = the 7
     training scenarios of Fig. 6, 58 robots; ``circles`` = those plus two evenly spaced
     circles of 10 and 20 robots (``train_circle_even``, the symmetric head-on encounter of the
-    evaluation circles), 88 robots. ``circles`` is not in the paper."""
+    evaluation circles), 88 robots; ``circles_corridor`` = ``circles`` plus two narrow
+    corridors with blocks (``train_blocked_corridor``, 6 robots each), 100 robots. Only
+    ``paper`` is in the paper."""
     respawn: bool = True
     """Re-draw each robot of the stage-1 ``random_open`` scenario on its own as soon as it ends
     (new start and goal; :class:`~drl_maca.sim.MultiRobotSim` ``respawn``), instead of waiting

@@ -510,6 +510,43 @@ def make_train_swap_corridor(num_robots=None, *, radius=DEFAULT_RADIUS):
                           segments=_box(-hl, hl, -hw, hw), polygons=[], routes=[(left, right), (right, left)])
 
 
+
+def _build_train_blocked_corridor(rng, *, n, radius, length, width, passage):
+    lo_len, hi_len = length
+    hl = 0.5 * float(rng.uniform(lo_len, hi_len))
+    hw = 0.5 * float(rng.uniform(*width))
+    depth = 2.0 * hw - float(rng.uniform(*passage))
+    xa, xb = (float(rng.uniform(0.8, 2.5)) for _ in range(2))
+    if rng.random() < 0.5:  # which wall holds the block on the left half
+        polygons = [_rect_poly(-xa - 0.4, -xa + 0.4, hw - depth, hw), _rect_poly(xb - 0.4, xb + 0.4, -hw, -hw + depth)]
+    else:
+        polygons = [_rect_poly(-xa - 0.4, -xa + 0.4, -hw, -hw + depth), _rect_poly(xb - 0.4, xb + 0.4, hw - depth, hw)]
+    left = (-hl + 0.3, -hl + 2.0, -hw + 0.3, hw - 0.3)
+    right = (hl - 2.0, hl - 0.3, -hw + 0.3, hw - 0.3)
+    return _build_areas(rng, name="train_blocked_corridor", n=n, radius=radius,
+                        segments=_box(-hl, hl, -hw, hw), polygons=polygons,
+                        routes=[(left, right), (right, left)])
+
+
+def make_train_blocked_corridor(num_robots=None, *, radius=DEFAULT_RADIUS, length=(10.0, 12.0),
+                                width=(2.0, 2.6), passage=(1.4, 1.8)):
+    """A narrow closed corridor redrawn every episode: length and width uniform in ``length``
+    and ``width`` [m], two 0.8 m long blocks on opposite walls (centres 0.8-2.5 m left and
+    right of the middle), each leaving a passage uniform in ``passage`` [m]; two groups (default
+    6 robots) start in 1.7 m deep areas at the ends and swap ends. Not one of the paper's
+    Fig. 6 scenarios (its corridor, ``train_swap_corridor``, is 3 m wide and empty); used by the
+    ``circles_corridor`` stage-2 mix (:data:`STAGE2_MIXES`)."""
+    n = 6 if num_robots is None else num_robots
+    length, width, passage = (tuple(float(v) for v in x) for x in (length, width, passage))
+    for name, (lo, hi) in (("length", length), ("width", width), ("passage", passage)):
+        if not 0 < lo <= hi:
+            raise ValueError(f"train_blocked_corridor: {name} must be (low, high) with 0 < low <= high, got {(lo, hi)}")
+    if length[0] < 7.0 or passage[1] >= width[0] or passage[0] < 2.0 * radius + 0.2:
+        raise ValueError("train_blocked_corridor: need length >= 7 m, passage < width and a passage of at least "
+                         f"the robot diameter + 0.2 m, got length {length}, width {width}, passage {passage}")
+    return NamedGenerator("train_blocked_corridor", _build_train_blocked_corridor, n, n=n, radius=radius,
+                          length=length, width=width, passage=passage)
+
 #: The 12 short walls of ``train_cluttered`` (room 10 x 14 m); every gap between two of them or
 #: between one and the room walls is >= 1.0 m.
 CLUTTER_WALLS = [
@@ -787,6 +824,7 @@ SCENARIOS: dict = {
     "train_circle": make_train_circle,
     "train_circle_even": make_train_circle_even,
     "train_swap_corridor": make_train_swap_corridor,
+    "train_blocked_corridor": make_train_blocked_corridor,
     "train_cluttered": make_train_cluttered,
     "train_random": make_train_random,
     "circle": make_circle,
@@ -810,7 +848,8 @@ SCENARIO_KIND: dict = {
 #: name -> number of robots of the default layout (non-cooperative robots included).
 DEFAULT_NUM_ROBOTS: dict = {
     "random_open": 20, "train_crossing": 8, "train_narrow_room": 6, "train_wall_gap": 8,
-    "train_circle": 12, "train_circle_even": 20, "train_swap_corridor": 6, "train_cluttered": 8, "train_random": 10,
+    "train_circle": 12, "train_circle_even": 20, "train_swap_corridor": 6, "train_blocked_corridor": 6,
+    "train_cluttered": 8, "train_random": 10,
     "circle": 20, "random_eval": 15, "group_swap": 12, "group_crossing": 12, "corridor": 6,
     "heterogeneous": 8, "noncooperative": 8, "circle100": 100,
 }
@@ -829,10 +868,13 @@ STAGE2 = [
 ]
 #: Stage-2 scenario mixes (``PPOConfig.stage2_mix``): ``paper`` is :data:`STAGE2`; ``circles``
 #: adds two evenly spaced circles (10 and 20 robots, :func:`make_train_circle_even`) to it,
-#: 88 robots in all.
+#: 88 robots in all; ``circles_corridor`` adds two narrow blocked corridors of 6 robots
+#: (:func:`make_train_blocked_corridor`) to ``circles``, 100 robots.
 STAGE2_MIXES: dict = {
     "paper": STAGE2,
     "circles": STAGE2 + [("train_circle_even", 10), ("train_circle_even", 20)],
+    "circles_corridor": STAGE2 + [("train_circle_even", 10), ("train_circle_even", 20),
+                                  ("train_blocked_corridor", 6), ("train_blocked_corridor", 6)],
 }
 
 #: The fixed layouts shipped as ``config/scenarios/<file>.yaml``: (file stem, name, kwargs).
