@@ -80,7 +80,7 @@ def ship(run_dir, dest) -> Path:
     meta["lineage"], meta["lineage_total"] = lineage(meta)
     save_model(dest, m.policy, None, m.normalizer, meta, laser=m.laser or None)
     _copy_curve(run / "progress.csv", dest / "progress.csv",
-                meta.get("iterations") if snapshot else None)
+                (meta.get("iterations") or 0) if snapshot else None)
     # the curves of the --init ancestors: progress_<their run directory>.csv
     for link in meta["lineage"][1:]:
         if link.get("missing"):
@@ -92,12 +92,10 @@ def ship(run_dir, dest) -> Path:
             for curve in sorted(model.glob("progress_*.csv")):
                 shutil.copy2(curve, dest / curve.name)
             break
-        if model.parent.name == "snapshots":  # RUN/snapshots/itNNNNNN: RUN's curve up to it
-            anc = model.parents[1]
-            _copy_curve(anc / "progress.csv", dest / f"progress_{anc.name}.csv", link.get("iterations"))
-        else:
-            anc = model.parent
-            _copy_curve(anc / "progress.csv", dest / f"progress_{anc.name}.csv")
+        in_snapshots = model.parent.name == "snapshots"  # RUN/snapshots/itN: RUN's curve up to N
+        anc = model.parents[1] if in_snapshots else model.parent
+        _copy_curve(anc / "progress.csv", dest / f"progress_{anc.name}.csv",
+                    (link.get("iterations") or 0) if in_snapshots else None)
     return dest
 
 
@@ -111,7 +109,7 @@ def _copy_curve(src: Path, dst: Path, upto=None) -> None:
         return
     lines = src.read_text(encoding="utf-8").splitlines(keepends=True)
     keep = [ln for ln in lines[1:] if ln.split(",", 1)[0].isdigit()
-            and int(ln.split(",", 1)[0]) <= int(upto or 0)]
+            and int(ln.split(",", 1)[0]) <= int(upto)]
     dst.write_text("".join(lines[:1] + keep), encoding="utf-8")
 
 

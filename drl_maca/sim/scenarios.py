@@ -458,7 +458,6 @@ def make_train_circle(num_robots=None, *, radius=DEFAULT_RADIUS, r_min=None, r_m
                           r_min=r_min, r_max=r_max, offset=float(offset))
 
 
-
 def _build_train_circle_even(rng, *, n, radius, r_min, r_max, angle_noise, heading_noise):
     r = float(rng.uniform(r_min, r_max))
     phase = float(rng.uniform(-math.pi, math.pi))
@@ -495,6 +494,7 @@ def make_train_circle_even(num_robots=None, *, radius=DEFAULT_RADIUS, r_min=None
                           r_min=r_min, r_max=r_max, angle_noise=float(angle_noise),
                           heading_noise=float(heading_noise))
 
+
 SWAP_CORRIDOR_LENGTH = 12.0
 SWAP_CORRIDOR_WIDTH = 3.0
 
@@ -510,17 +510,17 @@ def make_train_swap_corridor(num_robots=None, *, radius=DEFAULT_RADIUS):
                           segments=_box(-hl, hl, -hw, hw), polygons=[], routes=[(left, right), (right, left)])
 
 
-
 def _build_train_blocked_corridor(rng, *, n, radius, length, width, passage):
-    lo_len, hi_len = length
-    hl = 0.5 * float(rng.uniform(lo_len, hi_len))
+    hl = 0.5 * float(rng.uniform(*length))
     hw = 0.5 * float(rng.uniform(*width))
     depth = 2.0 * hw - float(rng.uniform(*passage))
     xa, xb = (float(rng.uniform(0.8, 2.5)) for _ in range(2))
-    if rng.random() < 0.5:  # which wall holds the block on the left half
-        polygons = [_rect_poly(-xa - 0.4, -xa + 0.4, hw - depth, hw), _rect_poly(xb - 0.4, xb + 0.4, -hw, -hw + depth)]
-    else:
-        polygons = [_rect_poly(-xa - 0.4, -xa + 0.4, -hw, -hw + depth), _rect_poly(xb - 0.4, xb + 0.4, hw - depth, hw)]
+
+    def block(xc, top):  # 0.8 m long, ``depth`` deep, on the upper or the lower wall
+        return _rect_poly(xc - 0.4, xc + 0.4, *((hw - depth, hw) if top else (-hw, -hw + depth)))
+
+    left_on_top = rng.random() < 0.5  # which wall holds the block on the left half
+    polygons = [block(-xa, left_on_top), block(xb, not left_on_top)]
     left = (-hl + 0.3, -hl + 2.0, -hw + 0.3, hw - 0.3)
     right = (hl - 2.0, hl - 0.3, -hw + 0.3, hw - 0.3)
     return _build_areas(rng, name="train_blocked_corridor", n=n, radius=radius,
@@ -546,6 +546,7 @@ def make_train_blocked_corridor(num_robots=None, *, radius=DEFAULT_RADIUS, lengt
                          f"the robot diameter + 0.2 m, got length {length}, width {width}, passage {passage}")
     return NamedGenerator("train_blocked_corridor", _build_train_blocked_corridor, n, n=n, radius=radius,
                           length=length, width=width, passage=passage)
+
 
 #: The 12 short walls of ``train_cluttered`` (room 10 x 14 m); every gap between two of them or
 #: between one and the room walls is >= 1.0 m.
@@ -870,11 +871,11 @@ STAGE2 = [
 #: adds two evenly spaced circles (10 and 20 robots, :func:`make_train_circle_even`) to it,
 #: 88 robots in all; ``circles_corridor`` adds two narrow blocked corridors of 6 robots
 #: (:func:`make_train_blocked_corridor`) to ``circles``, 100 robots.
+_EVEN_CIRCLES = [("train_circle_even", 10), ("train_circle_even", 20)]
 STAGE2_MIXES: dict = {
     "paper": STAGE2,
-    "circles": STAGE2 + [("train_circle_even", 10), ("train_circle_even", 20)],
-    "circles_corridor": STAGE2 + [("train_circle_even", 10), ("train_circle_even", 20),
-                                  ("train_blocked_corridor", 6), ("train_blocked_corridor", 6)],
+    "circles": STAGE2 + _EVEN_CIRCLES,
+    "circles_corridor": STAGE2 + _EVEN_CIRCLES + [("train_blocked_corridor", 6)] * 2,
 }
 
 #: The fixed layouts shipped as ``config/scenarios/<file>.yaml``: (file stem, name, kwargs).
