@@ -13,7 +13,6 @@ import csv
 import json
 import math
 import signal
-import threading
 import time
 from pathlib import Path
 
@@ -186,12 +185,23 @@ def test_two_simulators_one_killed_mid_rollout(tmp_path):
         ro = col.collect(150)
         assert ro.valid[:, :3].any() and ro.valid[:, 3:].any()  # both simulators feed the batch
         assert col.dropped == 0
-        # SIGKILL simulator 1 while the next batch is being collected
-        killer = threading.Timer(1.5, sims[1].kill)
-        killer.start()
+        # SIGKILL simulator 1 while the next batch is being collected: right after the 20th
+        # command of this batch to it (~100 steps are needed), not after a wall-clock delay,
+        # which a fast machine can finish the batch within
+        (link1,) = [lk for lk in col.links if lk.name == "/s1"]
+        publish, sent = link1.publish, []
+
+        def publish_then_kill(rows, actions):
+            publish(rows, actions)
+            sent.append(1)
+            if len(sent) == 20:
+                sims[1].kill()
+
+        link1.publish = publish_then_kill
         t0 = time.monotonic()
         ro = col.collect(600)
-        killer.join()
+        link1.publish = publish
+        assert len(sent) >= 20, "the batch ended before simulator 1 was killed"
         assert col.dropped == 1, "the dead simulator was not dropped"
         assert time.monotonic() - t0 < 120
         v1 = ro.valid[:, 3:]
