@@ -466,3 +466,42 @@ def test_ship_model_from_a_snapshot_cuts_the_curve_at_its_iteration(tmp_path):
     assert [x["robot_steps"] for x in meta["lineage"]] == [50, 20]
     assert (tmp_path / "out2" / "progress.csv").read_text() == "iteration,success\n1,0.5\n"
     assert (tmp_path / "out2" / "progress_run.csv").read_text() == "iteration,success\n1,0.1\n2,0.2\n"
+
+
+def test_ship_model_average_is_the_mean_of_the_policies(tmp_path):
+    """--average: the shipped policy is the elementwise mean of the given models' policies
+    (hand-checked on every tensor), with RUN_DIR's normaliser, iterations and curve; a later
+    model than RUN_DIR or another architecture is a clear error (exit 2)."""
+    from drl_maca.rl import ship
+    from drl_maca.rl.model_io import load_model, save_model
+    from drl_maca.rl.network import PolicyNet, ValueNet
+    from drl_maca.rl.normalizer import ObsNormalizer
+
+    run = tmp_path / "run"
+    pols = {it: PolicyNet(512, 3, seed=it) for it in (1, 2, 4)}
+    norms = {}
+    for it, pol in pols.items():
+        norms[it] = ObsNormalizer(512, 3)
+        norms[it].update(np.full((3, 3, 512), float(it), np.float32), np.ones((3, 2), np.float32),
+                         np.zeros((3, 2), np.float32))
+        save_model(run / "snapshots" / f"it{it:06d}", pol, ValueNet(512, 3, seed=0), norms[it],
+                   {"iterations": it, "robot_steps": 10 * it})
+    (run / "progress.csv").write_text("iteration\n1\n2\n3\n4\n5\n")
+    snap = lambda it: str(run / "snapshots" / f"it{it:06d}")  # noqa: E731
+    assert ship.main([snap(4), str(tmp_path / "out"), "--average", snap(1), snap(2)]) == 0
+    m = load_model(tmp_path / "out")
+    sds = [pols[it].state_dict() for it in (1, 2, 4)]
+    for k, t in m.policy.state_dict().items():
+        torch.testing.assert_close(t, (sds[0][k] + sds[1][k] + sds[2][k]) / 3, rtol=0, atol=1e-6)
+    assert not torch.equal(m.policy.state_dict()["fc1.weight"], sds[2]["fc1.weight"])
+    np.testing.assert_array_equal(m.normalizer.mean("scan"), norms[4].mean("scan"))
+    assert m.value is None and m.meta["iterations"] == 4 and m.meta["robot_steps"] == 40
+    assert m.meta["averaged_with"] == [snap(1), snap(2)]
+    assert (tmp_path / "out" / "progress.csv").read_text() == "iteration\n1\n2\n3\n4\n"
+    # the latest model must be RUN_DIR
+    assert ship.main([snap(2), str(tmp_path / "o2"), "--average", snap(4)]) == 2
+    assert not (tmp_path / "o2").exists()
+    with pytest.raises(ValueError, match="after RUN_DIR's 2; give the latest model as RUN_DIR"):
+        ship.ship(snap(2), tmp_path / "o2", average=[snap(4)])
+    with pytest.raises(ValueError, match="another architecture"):
+        ship.average_policies(PolicyNet(512, 3, seed=0), [PolicyNet(256, 3, seed=0)])

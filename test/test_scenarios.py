@@ -130,7 +130,16 @@ def test_stage2_mixes():
     assert [(g.name, g.num_robots) for g in circles] == S.STAGE2 + [("train_circle_even", 10),
                                                                     ("train_circle_even", 20)]
     assert sum(g(rng(0)).num_robots for g in circles) == 88
-    with pytest.raises(ValueError, match="unknown stage-2 mix 'dense'; valid: paper, circles, circles_corridor"):
+    dense = S.stage2_generators("circles_dense")
+    assert [(g.name, g.num_robots) for g in dense] == S.STAGE2 + [("train_circle_even", 20),
+                                                                  ("train_circle_even", 30)]
+    assert sum(g(rng(0)).num_robots for g in dense) == 108
+    # 30 robots do not fit the 4 m evaluation radius with the angle noise: r_min is raised to
+    # where 6 sigma of noise still leaves MIN_SEPARATION, 0.6 / (2 sin(pi/30) - 6 * 0.02) m
+    assert dense[-1].params["r_min"] == pytest.approx(0.6 / (2 * np.sin(np.pi / 30) - 0.12), rel=1e-6)
+    assert dense[-1].params["r_min"] == pytest.approx(6.737, abs=1e-3)
+    assert dense[-2].params["r_min"] == 4.0  # 20 robots: the evaluation radius, unchanged
+    with pytest.raises(ValueError, match="unknown stage-2 mix 'dense'; valid: paper, circles, circles_corridor, circles_dense"):
         S.stage2_generators("dense")
 
 # --------------------------------------------------------------------------- every generator

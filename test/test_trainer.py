@@ -101,7 +101,7 @@ def test_shipped_configs_load_and_stage_files_are_table_one():
     e = PPOConfig().with_yaml(str(train_cli.resolve_config_path("fast_stage2e")))
     assert dataclasses.replace(e, lr_policy_stage2=5e-5, fast_kl_stop=0.015, value_warmup=20) == d
     assert (e.lr_policy_stage2, e.fast_kl_stop, e.value_warmup) == (2.5e-5, 0.0075, 0)
-    with pytest.raises(ConfigError, match="stage2_mix: must be one of \\('paper', 'circles', 'circles_corridor'\\)"):
+    with pytest.raises(ConfigError, match="stage2_mix: must be one of \\('paper', 'circles', 'circles_corridor', 'circles_dense'\\)"):
         PPOConfig(stage2_mix="dense")
 
 def test_config_errors_name_the_key(tmp_path):
@@ -275,6 +275,21 @@ def test_stage2_init_from_stage1_model(tmp_path):
                  init_model=tmp_path / "s1" / "model", tensorboard=False, stream=None)
     assert s3.sim.num_robots == 88 and len(s3.sim.group_names) == 9
     assert s3.sim.group_names[7:] == ["train_circle_even"] * 2
+    # init_std_scale: the --init model's std times the factor at the start, not on --resume
+    s4 = Trainer(dataclasses.replace(cfg, init_std_scale=0.5), 2, tmp_path / "s4",
+                 init_model=tmp_path / "s1" / "model", tensorboard=False, stream=None)
+    want = m.policy.log_std.detach() + np.log(0.5)
+    torch.testing.assert_close(s4.policy.log_std.detach(), want, rtol=0, atol=1e-6)
+    torch.testing.assert_close(torch.exp(s4.policy.log_std.detach()),
+                               0.5 * torch.exp(m.policy.log_std.detach()), rtol=1e-6, atol=0)
+    s4.iterate()
+    after = s4.policy.log_std.detach().clone()
+    back = Trainer(dataclasses.replace(cfg, init_std_scale=0.5), 2, tmp_path / "s4",
+                   init_model=tmp_path / "s1" / "model", resume=True, tensorboard=False,
+                   stream=None)
+    assert torch.equal(back.policy.log_std.detach(), after)  # the run's own std, not halved again
+    with pytest.raises(ConfigError, match="init_std_scale"):
+        PPOConfig(init_std_scale=0.0)
 
 
 def test_value_warmup_holds_the_policy_for_its_iterations_across_resume(tmp_path):

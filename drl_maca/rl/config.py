@@ -136,12 +136,20 @@ class PPOConfig:
     advantages are noise until it has fitted the returns, and PPO steps on them would undo the
     policy. 0 = off. Measured from models/stage2: 20 iterations bring the explained variance
     to ~0.45, 60 to ~0.55 (stage 2c ended at ~0.65). Not in the paper."""
+    init_std_scale: float = 1.0
+    """Multiply the policy's standard deviation of an ``--init`` model by this factor when the
+    run starts (not on ``--resume``, which restores the run's own std; 1 = keep the model's).
+    The std stays a learnt parameter afterwards. For continuing a model whose exploration
+    noise hides the encounters its deterministic policy (the evaluation's) gets wrong, e.g.
+    symmetric head-on encounters that action noise breaks up. The KL of a given change of the
+    mean grows with 1/scale^2, so ``fast_kl_stop`` may need scaling too. Not in the paper."""
     stage2_mix: str = "paper"
     """Scenario mix of stage 2 (``drl_maca.sim.scenarios.STAGE2_MIXES``): ``paper`` = the 7
     training scenarios of Fig. 6, 58 robots; ``circles`` = those plus two evenly spaced
     circles of 10 and 20 robots (``train_circle_even``, the symmetric head-on encounter of the
     evaluation circles), 88 robots; ``circles_corridor`` = ``circles`` plus two narrow
-    corridors with blocks (``train_blocked_corridor``, 6 robots each), 100 robots. Only
+    corridors with blocks (``train_blocked_corridor``, 6 robots each), 100 robots;
+    ``circles_dense`` = the 7 plus evenly spaced circles of 20 and 30 robots, 108 robots. Only
     ``paper`` is in the paper."""
     respawn: bool = True
     """Re-draw each robot of the stage-1 ``random_open`` scenario on its own as soon as it ends
@@ -227,6 +235,7 @@ class PPOConfig:
         from drl_maca.sim.scenarios import STAGE2_MIXES
 
         need(self.stage2_mix in STAGE2_MIXES, "stage2_mix", f"must be one of {tuple(STAGE2_MIXES)}")
+        need(0 < self.init_std_scale <= 10, "init_std_scale", "must be in (0, 10] (1 = keep)")
         need(self.value_warmup >= 0, "value_warmup", "must be >= 0 iterations (0 = off)")
         need(self.seed >= 0, "seed", "must be >= 0")
         need(self.threads >= 1, "threads", "must be >= 1")

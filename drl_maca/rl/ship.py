@@ -13,6 +13,14 @@ the ancestors' curves are copied as ``progress_<run directory name>.csv``. Use
 
     drl-maca ship-model runs/stage2 models/stage2
     drl-maca ship-model runs/stage2/snapshots/it000400 models/stage2   # a --snapshot-every model
+    drl-maca ship-model runs/stage2/snapshots/it000400 models/stage2 \
+        --average runs/stage2/snapshots/it000{100,200,300}              # a weight average
+
+``--average MODEL ...`` ships the uniform mean of the policy weights of RUN_DIR's model and
+these models (stochastic weight averaging, Izmailov et al. 2018; snapshots of one run at a
+small step lie in one basin): the same architecture, no later iteration than RUN_DIR's (which
+gives the normaliser, the metadata, the lineage and the curve), listed in ``averaged_with``.
+No training is added: robot-steps and wall time stay RUN_DIR's.
 """
 from __future__ import annotations
 
@@ -66,7 +74,24 @@ def lineage(meta: dict) -> tuple:
     return links, total
 
 
-def ship(run_dir, dest) -> Path:
+def average_policies(policy, others: Sequence) -> None:
+    """Set ``policy``'s parameters to the uniform mean of its own and those of ``others``
+    (PolicyNets of the same architecture; a ValueError names the first mismatch)."""
+    import torch
+
+    own = policy.state_dict()
+    dicts = [o.state_dict() for o in others]
+    for i, d in enumerate(dicts):
+        if d.keys() != own.keys() or any(d[k].shape != t.shape for k, t in own.items()):
+            raise ValueError(f"--average: model {i + 1} has another architecture than RUN_DIR's "
+                             "(average snapshots of one run only)")
+    mean = {k: (t.double() + sum(d[k].double() for d in dicts)) / (1 + len(dicts))
+            for k, t in own.items()}
+    with torch.no_grad():
+        policy.load_state_dict({k: v.to(own[k].dtype) for k, v in mean.items()})
+
+
+def ship(run_dir, dest, average: Sequence = ()) -> Path:
     from drl_maca.rl.model_io import load_model, save_model
 
     run_dir, dest = Path(run_dir), Path(dest)
@@ -76,6 +101,15 @@ def ship(run_dir, dest) -> Path:
     m = load_model(src)
     meta = dict(m.meta)
     meta["shipped_from"] = str(run_dir)
+    if average:
+        others = [load_model(a) for a in average]
+        for a, o in zip(average, others):
+            if (o.meta.get("iterations") or 0) > (meta.get("iterations") or 0):
+                raise ValueError(f"--average: {a} is at iteration {o.meta.get('iterations')}, "
+                                 f"after RUN_DIR's {meta.get('iterations')}; give the latest "
+                                 "model as RUN_DIR")
+        average_policies(m.policy, [o.policy for o in others])
+        meta["averaged_with"] = [str(a) for a in average]
     meta["value_net_dropped"] = True
     meta["lineage"], meta["lineage_total"] = lineage(meta)
     save_model(dest, m.policy, None, m.normalizer, meta, laser=m.laser or None)
@@ -108,8 +142,8 @@ def _copy_curve(src: Path, dst: Path, upto=None) -> None:
         shutil.copy2(src, dst)
         return
     lines = src.read_text(encoding="utf-8").splitlines(keepends=True)
-    keep = [ln for ln in lines[1:] if ln.split(",", 1)[0].isdigit()
-            and int(ln.split(",", 1)[0]) <= int(upto)]
+    first = [ln.split(",", 1)[0].strip() for ln in lines[1:]]
+    keep = [ln for ln, it in zip(lines[1:], first) if it.isdigit() and int(it) <= int(upto)]
     dst.write_text("".join(lines[:1] + keep), encoding="utf-8")
 
 
@@ -118,15 +152,19 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("run_dir", help="training run directory (holds model/ and progress.csv), "
                                     "or one of its snapshots (RUN/snapshots/itNNNNNN)")
     ap.add_argument("dest", help="destination model directory, e.g. models/stage2")
+    ap.add_argument("--average", nargs="+", default=(), metavar="MODEL",
+                    help="ship the mean of the policy weights of RUN_DIR's model and these "
+                         "models (earlier snapshots of the same run)")
     args = ap.parse_args(list(argv) if argv is not None else None)
     from drl_maca.rl.model_io import ModelFormatError
 
     try:
-        dest = ship(args.run_dir, args.dest)
+        dest = ship(args.run_dir, args.dest, average=args.average)
     except (ModelFormatError, ValueError, FileNotFoundError) as exc:
         print(f"drl-maca ship-model: error: {exc}", file=sys.stderr)
         return 2
-    print(f"wrote {dest} (policy + normaliser, {sum(p.stat().st_size for p in dest.iterdir())} bytes)")
+    what = f"mean policy of {1 + len(args.average)} models" if args.average else "policy"
+    print(f"wrote {dest} ({what} + normaliser, {sum(p.stat().st_size for p in dest.iterdir())} bytes)")
     return 0
 
 

@@ -193,6 +193,9 @@ class Trainer:
             self.policy = pol.train()
             for p in self.policy.parameters():
                 p.requires_grad_(True)
+            if cfg.init_std_scale != 1.0:
+                with torch.no_grad():
+                    self.policy.log_std.add_(math.log(cfg.init_std_scale))
             if loaded.value is not None:
                 self.value = loaded.value.train()
                 for p in self.value.parameters():

@@ -475,12 +475,18 @@ def make_train_circle_even(num_robots=None, *, radius=DEFAULT_RADIUS, r_min=None
     spaced on a circle (random phase, angle noise ``angle_noise`` [rad] std), each facing the
     centre (heading noise ``heading_noise`` [rad] std) and going to its exact antipode; every
     episode draws a radius uniform in [r_min, r_max] (default [the evaluation radius
-    ``max(4, 0.6 N / 2 pi)``, that + 2] m). Not one of the paper's Fig. 6 scenarios: its
+    ``max(4, 0.6 N / 2 pi)``, that + 2] m; r_min at least the radius at which the robots stay
+    ``MIN_SEPARATION`` plus 6 sigma of angle noise apart, e.g. 6.74 m for 30 robots). Not one of the paper's Fig. 6 scenarios: its
     scenario 4 (``train_circle``) draws random angles, so the simultaneous, symmetric
     encounter at the centre of the evaluation circles is rare in training; used by the
     ``circles`` stage-2 mix (:data:`STAGE2_MIXES`)."""
     n = 20 if num_robots is None else num_robots
-    r_min = circle_radius(n) if r_min is None else float(r_min)
+    if r_min is None:
+        r_min = circle_radius(n)
+        chord = 2.0 * math.sin(math.pi / n) - 6.0 * angle_noise  # gap per metre of radius
+        if n > 1 and chord > 0 and 2.0 * r_min * math.sin(math.pi / n) < MIN_SEPARATION + 6.0 * r_min * angle_noise:
+            r_min = MIN_SEPARATION / chord * (1 + 1e-9)
+    r_min = float(r_min)
     r_max = r_min + 2.0 if r_max is None else float(r_max)
     if not (0 < r_min <= r_max):
         raise ValueError(f"need 0 < r_min <= r_max, got {r_min}, {r_max}")
@@ -870,12 +876,15 @@ STAGE2 = [
 #: Stage-2 scenario mixes (``PPOConfig.stage2_mix``): ``paper`` is :data:`STAGE2`; ``circles``
 #: adds two evenly spaced circles (10 and 20 robots, :func:`make_train_circle_even`) to it,
 #: 88 robots in all; ``circles_corridor`` adds two narrow blocked corridors of 6 robots
-#: (:func:`make_train_blocked_corridor`) to ``circles``, 100 robots.
+#: (:func:`make_train_blocked_corridor`) to ``circles``, 100 robots; ``circles_dense`` has the
+#: 7 with evenly spaced circles of 20 and 30 robots (30 on a 6.7-8.7 m circle: a larger crowd
+#: at the centre than in any evaluation circle up to 20), 108 robots.
 _EVEN_CIRCLES = [("train_circle_even", 10), ("train_circle_even", 20)]
 STAGE2_MIXES: dict = {
     "paper": STAGE2,
     "circles": STAGE2 + _EVEN_CIRCLES,
     "circles_corridor": STAGE2 + _EVEN_CIRCLES + [("train_blocked_corridor", 6)] * 2,
+    "circles_dense": STAGE2 + [("train_circle_even", 20), ("train_circle_even", 30)],
 }
 
 #: The fixed layouts shipped as ``config/scenarios/<file>.yaml``: (file stem, name, kwargs).
