@@ -77,8 +77,6 @@ def lineage(meta: dict) -> tuple:
 def average_policies(policy, others: Sequence) -> None:
     """Set ``policy``'s parameters to the uniform mean of its own and those of ``others``
     (PolicyNets of the same architecture; a ValueError names the first mismatch)."""
-    import torch
-
     own = policy.state_dict()
     dicts = [o.state_dict() for o in others]
     for i, d in enumerate(dicts):
@@ -87,8 +85,7 @@ def average_policies(policy, others: Sequence) -> None:
                              "(average snapshots of one run only)")
     mean = {k: (t.double() + sum(d[k].double() for d in dicts)) / (1 + len(dicts))
             for k, t in own.items()}
-    with torch.no_grad():
-        policy.load_state_dict({k: v.to(own[k].dtype) for k, v in mean.items()})
+    policy.load_state_dict({k: v.to(own[k].dtype) for k, v in mean.items()})
 
 
 def ship(run_dir, dest, average: Sequence = ()) -> Path:

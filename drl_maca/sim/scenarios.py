@@ -475,17 +475,18 @@ def make_train_circle_even(num_robots=None, *, radius=DEFAULT_RADIUS, r_min=None
     spaced on a circle (random phase, angle noise ``angle_noise`` [rad] std), each facing the
     centre (heading noise ``heading_noise`` [rad] std) and going to its exact antipode; every
     episode draws a radius uniform in [r_min, r_max] (default [the evaluation radius
-    ``max(4, 0.6 N / 2 pi)``, that + 2] m; r_min at least the radius at which the robots stay
-    ``MIN_SEPARATION`` plus 6 sigma of angle noise apart, e.g. 6.74 m for 30 robots). Not one of the paper's Fig. 6 scenarios: its
-    scenario 4 (``train_circle``) draws random angles, so the simultaneous, symmetric
-    encounter at the centre of the evaluation circles is rare in training; used by the
-    ``circles`` stage-2 mix (:data:`STAGE2_MIXES`)."""
+    ``max(4, 0.6 N / 2 pi)``, or the smallest radius at which the robots stay
+    ``MIN_SEPARATION`` plus 6 sigma of angle noise apart if larger, e.g. 6.74 m for 30 robots,
+    that + 2] m). Not one of the paper's Fig. 6 scenarios: its scenario 4 (``train_circle``)
+    draws random angles, so the simultaneous, symmetric encounter at the centre of the
+    evaluation circles is rare in training; used by the ``circles`` and ``circles_dense``
+    stage-2 mixes (:data:`STAGE2_MIXES`)."""
     n = 20 if num_robots is None else num_robots
     if r_min is None:
         r_min = circle_radius(n)
-        chord = 2.0 * math.sin(math.pi / n) - 6.0 * angle_noise  # gap per metre of radius
-        if n > 1 and chord > 0 and 2.0 * r_min * math.sin(math.pi / n) < MIN_SEPARATION + 6.0 * r_min * angle_noise:
-            r_min = MIN_SEPARATION / chord * (1 + 1e-9)
+        per_m = 2.0 * math.sin(math.pi / n) - 6.0 * angle_noise  # margin per metre of radius
+        if n > 1 and per_m > 0:
+            r_min = max(r_min, MIN_SEPARATION / per_m * (1 + 1e-9))
     r_min = float(r_min)
     r_max = r_min + 2.0 if r_max is None else float(r_max)
     if not (0 < r_min <= r_max):
