@@ -482,10 +482,11 @@ def make_train_circle_even(num_robots=None, *, radius=DEFAULT_RADIUS, r_min=None
     evaluation circles is rare in training; used by the ``circles`` and ``circles_dense``
     stage-2 mixes (:data:`STAGE2_MIXES`)."""
     n = 20 if num_robots is None else num_robots
+    # neighbours' gap minus 6 sigma of angle noise, per metre of radius (>= MIN_SEPARATION needed)
+    per_m = 2.0 * math.sin(math.pi / n) - 6.0 * angle_noise if n > 1 else math.inf
     if r_min is None:
         r_min = circle_radius(n)
-        per_m = 2.0 * math.sin(math.pi / n) - 6.0 * angle_noise  # margin per metre of radius
-        if n > 1 and per_m > 0:
+        if per_m > 0:
             r_min = max(r_min, MIN_SEPARATION / per_m * (1 + 1e-9))
     r_min = float(r_min)
     r_max = r_min + 2.0 if r_max is None else float(r_max)
@@ -493,8 +494,8 @@ def make_train_circle_even(num_robots=None, *, radius=DEFAULT_RADIUS, r_min=None
         raise ValueError(f"need 0 < r_min <= r_max, got {r_min}, {r_max}")
     if angle_noise < 0 or heading_noise < 0:
         raise ValueError(f"angle_noise and heading_noise must be >= 0 rad, got {angle_noise}, {heading_noise}")
-    gap = 2.0 * r_min * math.sin(math.pi / n) if n > 1 else math.inf
-    if gap < MIN_SEPARATION + 6.0 * r_min * angle_noise:
+    if r_min * per_m < MIN_SEPARATION:
+        gap = 2.0 * r_min * math.sin(math.pi / n)
         raise ValueError(f"train_circle_even: {n} robots on a {r_min:g} m circle are {gap:.2f} m apart; "
                          f"need >= {MIN_SEPARATION} m plus the angle noise: raise r_min or lower the count")
     return NamedGenerator("train_circle_even", _build_train_circle_even, n, n=n, radius=radius,
