@@ -256,3 +256,24 @@ def test_scan_stack_shifts_oldest_first():
 def test_goal_in_polar_robot_frame():
     sim, obs = make_sim([RobotSpec(start=(1, 1, math.pi / 2), goal=(0, 1))])
     assert obs.goal[0] == pytest.approx([1.0, math.pi / 2], abs=1e-6)  # goal to the left
+
+
+def test_proximity_penalty_by_hand_and_off_by_default():
+    """Robot 0 faces robot 1 (centres 0.4 m apart, radii 0.12 m): its scan sees a 0.16 m gap
+    (the beam nearest the heading is pi/1022 off the centre line); robot 1 faces away and sees
+    nothing. margin 0.2 m, weight -2 per m: robot 0 gets -2 * (0.2 - 0.16) = -0.08 per step."""
+    robots = [RobotSpec(start=(0, 0, 0), goal=(0, 5)), RobotSpec(start=(0.4, 0, 0), goal=(5, 0))]
+    sim, _ = make_sim(robots, w_proximity=-2.0, proximity_margin=0.2)
+    _, r, *_, info = sim.step(np.zeros((2, 2)))
+    prox = info["reward_terms"]["proximity"]
+    assert prox[0] == pytest.approx(-0.08, abs=2e-4) and prox[1] == 0.0
+    terms = info["reward_terms"]
+    np.testing.assert_allclose(r, sum(terms[k] for k in terms), atol=1e-6)
+    sim, _ = make_sim(robots)  # the paper's reward: no proximity term
+    _, r, *_, info = sim.step(np.zeros((2, 2)))
+    assert info["reward_terms"]["proximity"].tolist() == [0.0, 0.0]
+    assert r.tolist() == [0.0, 0.0]
+    with pytest.raises(ValueError, match="w_proximity"):
+        SimConfig(w_proximity=0.5)
+    with pytest.raises(ValueError, match="proximity_margin"):
+        SimConfig(proximity_margin=-0.1)

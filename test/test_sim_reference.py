@@ -144,3 +144,34 @@ def test_same_seed_same_trajectory_bit_for_bit():
         assert x.tobytes() == y.tobytes()
     c = run(6)
     assert not np.array_equal(a[0], c[0])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_proximity_penalty_matches_reference_clearance(seed):
+    """proximity_phase against reference.clearance_reference on scrambled scenes (scans with
+    hits at every distance, lasers at random offsets, some inside the own disc's edge)."""
+    rng = np.random.default_rng(100 + seed)
+    offset = float(rng.uniform(0, 0.15))
+    sim = MultiRobotSim(random_scene(rng), seed=seed, mode="eval", config=SimConfig(laser_offset=offset))
+    sim.reset()
+    st, cfg = sim.state, sim.config
+    st.pos[:] = rng.uniform(-2, 2, st.pos.shape)
+    st.theta[:] = rng.uniform(-math.pi, math.pi, st.theta.shape)
+    sim._update_footprints()
+    n = sim.num_robots
+    scan = np.zeros((n, cfg.num_beams))
+    rows = np.ones(n, dtype=bool)
+    kernels.raycast(cfg.laser_offset, st.theta, rows, st.pos, st.shape, st.radius, st.polyw, st.nverts,
+                    sim.group, sim.grp_start, st.segments, st.seg_start, st.circles, st.circ_start,
+                    sim.beam_angles[0], cfg.angle_increment, cfg.range_max, scan)
+    rows[0] = False
+    margin, weight = 1.5, -2.0
+    r_prox = np.full(n, np.nan, dtype=np.float32)
+    reward = np.ones(n, dtype=np.float32)
+    kernels.proximity_phase(rows, scan, st.radius, offset, np.cos(sim.beam_angles), np.sin(sim.beam_angles),
+                            margin, weight, r_prox, reward)
+    want = np.array([0.0] + [weight * max(0.0, margin - reference.clearance_reference(
+        scan[i], st.radius[i], offset, sim.beam_angles)) for i in range(1, n)])
+    np.testing.assert_allclose(r_prox, want, atol=1e-5)
+    np.testing.assert_allclose(reward, 1.0 + want, atol=1e-5)
+    assert np.sum(want < 0) >= 2  # the scenes really have robots inside the margin

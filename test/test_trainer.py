@@ -14,7 +14,7 @@ import torch
 from drl_maca.rl import train_cli
 from drl_maca.rl.config import ConfigError, PPOConfig
 from drl_maca.rl.trainer import Trainer
-from drl_maca.sim import MultiRobotSim, RobotSpec, Scenario
+from drl_maca.sim import MultiRobotSim, RobotSpec, Scenario, SimConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -290,6 +290,16 @@ def test_stage2_init_from_stage1_model(tmp_path):
     assert torch.equal(back.policy.log_std.detach(), after)  # the run's own std, not halved again
     with pytest.raises(ConfigError, match="init_std_scale"):
         PPOConfig(init_std_scale=0.0)
+    # proximity_weight / proximity_margin reach the training simulator's SimConfig
+    s5 = Trainer(dataclasses.replace(cfg, t_max=100, proximity_weight=-1.5, proximity_margin=0.3), 2,
+                 tmp_path / "s5", generators=[open_area(2)], tensorboard=False, stream=None)
+    assert (s5.sim.config.w_proximity, s5.sim.config.proximity_margin) == (-1.5, 0.3)
+    assert s5.model_meta()["sim_config"]["w_proximity"] == -1.5
+    with pytest.raises(ValueError, match="proximity"):
+        Trainer(dataclasses.replace(cfg, proximity_weight=-1.0), 2, tmp_path / "s6",
+                generators=[open_area(2)], sim_config=SimConfig(), tensorboard=False, stream=None)
+    with pytest.raises(ConfigError, match="proximity_weight"):
+        PPOConfig(proximity_weight=1.0)
 
 
 def test_value_warmup_holds_the_policy_for_its_iterations_across_resume(tmp_path):

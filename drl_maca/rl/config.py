@@ -143,6 +143,11 @@ class PPOConfig:
     noise hides the encounters its deterministic policy (the evaluation's) gets wrong, e.g.
     symmetric head-on encounters that action noise breaks up. The KL of a given change of the
     mean grows with 1/scale^2, so ``fast_kl_stop`` may need scaling too. Not in the paper."""
+    proximity_weight: float = 0.0
+    """``SimConfig.w_proximity`` of the training simulator: reward per metre of scan clearance
+    below ``proximity_margin``, per step (<= 0; 0 = off, the paper's reward). Not in the paper."""
+    proximity_margin: float = 0.2
+    """``SimConfig.proximity_margin`` of the training simulator [m]."""
     stage2_mix: str = "paper"
     """Scenario mix of stage 2 (``drl_maca.sim.scenarios.STAGE2_MIXES``): ``paper`` = the 7
     training scenarios of Fig. 6, 58 robots; ``circles`` = those plus two evenly spaced
@@ -235,6 +240,9 @@ class PPOConfig:
         from drl_maca.sim.scenarios import STAGE2_MIXES
 
         need(self.stage2_mix in STAGE2_MIXES, "stage2_mix", f"must be one of {tuple(STAGE2_MIXES)}")
+        need(self.proximity_weight <= 0 and math.isfinite(self.proximity_weight), "proximity_weight",
+             "must be a finite number <= 0 per metre (0 = off)")
+        need(0 <= self.proximity_margin < 4, "proximity_margin", "must be in [0, 4) m")
         need(0 < self.init_std_scale <= 10, "init_std_scale", "must be in (0, 10] (1 = keep)")
         need(self.value_warmup >= 0, "value_warmup", "must be >= 0 iterations (0 = off)")
         need(self.seed >= 0, "seed", "must be >= 0")

@@ -162,7 +162,11 @@ class Trainer:
         torch.set_num_threads(cfg.threads)
         torch.manual_seed(cfg.seed)
         seeds = _seeds(cfg.seed)
-        self.sim_config = sim_config or SimConfig()
+        if sim_config is not None and cfg.proximity_weight != 0:
+            raise ValueError("PPOConfig.proximity_weight is set and a sim_config is given: set the "
+                             "proximity penalty in one of them (SimConfig.w_proximity)")
+        self.sim_config = sim_config or SimConfig(w_proximity=cfg.proximity_weight,
+                                                  proximity_margin=cfg.proximity_margin)
         sc = self.sim_config
         self.generators = (list(generators) if generators is not None
                            else stage_generators(stage, cfg.stage2_mix))

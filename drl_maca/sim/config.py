@@ -41,6 +41,13 @@ class SimConfig:
     """Weight of the rotation penalty per rad/s (paper: omega_w = -0.1)."""
     w_threshold: float = 0.7
     """The rotation penalty applies when |w| > w_threshold [rad/s] (paper: 0.7)."""
+    w_proximity: float = 0.0
+    """Weight of the proximity penalty per metre of clearance below ``proximity_margin``, per
+    step (<= 0; 0 = off, the paper's reward). The clearance is what the robot's own newest scan
+    sees: the smallest beam range minus the beam's path from the laser to the robot's own disc
+    edge. Not in the paper: a dense signal before the sparse collision penalty."""
+    proximity_margin: float = 0.2
+    """Clearance [m] below which the proximity penalty applies (used when w_proximity < 0)."""
 
     def __post_init__(self):
         def need(cond, field, msg):
@@ -56,6 +63,9 @@ class SimConfig:
         need(isinstance(self.frames, int) and self.frames >= 1, "frames", "must be an integer >= 1")
         need(self.arrival_radius > 0, "arrival_radius", "must be > 0 m")
         need(self.w_threshold >= 0, "w_threshold", "must be >= 0 rad/s")
+        need(self.w_proximity <= 0 and math.isfinite(self.w_proximity), "w_proximity",
+             "must be a finite number <= 0 per metre (0 = off)")
+        need(0 <= self.proximity_margin < self.range_max, "proximity_margin", "must be in [0, range_max) m")
 
     @property
     def angle_increment(self) -> float:

@@ -488,6 +488,30 @@ def reward_phase(acting, controlled, pos, goal, prev_dist, cmd, hit_robot_raw, h
 
 
 @nb.njit(cache=True)
+def proximity_phase(rows, scan, radius, offset, beam_cos, beam_sin, margin, weight, r_prox, reward):
+    """Phase 6b: proximity penalty ``weight * max(0, margin - clearance)`` of each ``rows`` robot
+    from its newest scan, added to ``reward``. Clearance = min over beams of the range minus the
+    beam's path from the laser (``offset`` ahead of the centre) to the edge of the robot's own
+    disc of ``radius`` (the bounding disc of a polygon robot)."""
+    n, nbeams = scan.shape
+    for i in range(n):
+        r_prox[i] = 0.0
+        if not rows[i]:
+            continue
+        r = radius[i]
+        clear = np.inf
+        for b in range(nbeams):
+            s = offset * beam_sin[b]
+            own = math.sqrt(max(r * r - s * s, 0.0)) - offset * beam_cos[b]
+            c = scan[i, b] - max(own, 0.0)
+            if c < clear:
+                clear = c
+        if clear < margin:
+            r_prox[i] = weight * (margin - clear)
+            reward[i] += r_prox[i]
+
+
+@nb.njit(cache=True)
 def observe_phase(rows, fresh, new_scan, old_scans, scans, pos, theta, goal, vel_cmd, goal_obs, vel_obs):
     """Phase 6: push the new scan into each updated row's stack (``fresh`` rows restart it with
     the scan repeated), goal in polar coordinates, velocity. ``scans`` is a new output array."""

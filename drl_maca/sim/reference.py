@@ -5,6 +5,8 @@ Plain numpy and Python loops, written in the world frame with no culling and no 
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -174,3 +176,24 @@ def contacts_reference(robots, segments, circles):
             if g == gi and shape_distance(ki, di, "disc", cir) <= 0.0:
                 hit_o[i] = True
     return hit_r, hit_o
+
+
+def clearance_reference(scan, radius, offset, beam_angles):
+    """Clearance a robot's scan sees [m]: for each beam, its range minus the distance from the
+    laser (``offset`` ahead of the centre) to the edge of the robot's own disc of ``radius`` along
+    the beam, found by bisection on the beam; the smallest over beams."""
+    best = math.inf
+    for rng, a in zip(scan, beam_angles):
+        lo, hi = 0.0, 2.0 * radius + abs(offset)
+        if math.hypot(offset, 0.0) >= radius:  # laser outside its own disc: no own path
+            own = 0.0
+        else:
+            for _ in range(80):
+                mid = 0.5 * (lo + hi)
+                if math.hypot(offset + mid * math.cos(a), mid * math.sin(a)) < radius:
+                    lo = mid
+                else:
+                    hi = mid
+            own = 0.5 * (lo + hi)
+        best = min(best, float(rng) - own)
+    return best

@@ -33,7 +33,7 @@ from .scenario import MAX_POLY_VERTICES, Scenario, ScenarioError
 
 OUTCOME_NONE, OUTCOME_ARRIVED, OUTCOME_ROBOT_COLLISION, OUTCOME_OBSTACLE_COLLISION, OUTCOME_TIMEOUT = range(5)
 OUTCOME_NAMES = ("none", "arrived", "robot_collision", "obstacle_collision", "timeout")
-REWARD_TERMS = ("arrival", "progress", "collision", "rotation")
+REWARD_TERMS = ("arrival", "progress", "collision", "rotation", "proximity")
 
 
 class Observation(NamedTuple):
@@ -120,6 +120,7 @@ class MultiRobotSim:
         self._sources = scenarios
         self.rng = np.random.default_rng(seed)
         self.beam_angles = self.config.beam_angles()
+        self._beam_cos, self._beam_sin = np.cos(self.beam_angles), np.sin(self.beam_angles)
         # Draw once to learn the sizes.
         first = [self._draw(g) for g in range(len(scenarios))]
         counts = [sc.num_robots for sc in first]
@@ -303,6 +304,14 @@ class MultiRobotSim:
         # 6. observations (robots that acted this step; frozen rows keep their last observation)
         self._observe(acting, fresh=None)
         obs = self._obs
+
+        # 6b. proximity penalty from the new scans (SimConfig.w_proximity; 0 = off, the paper)
+        if cfg.w_proximity < 0:
+            kernels.proximity_phase(driven, self._scan_new, st.radius, cfg.laser_offset,
+                                    self._beam_cos, self._beam_sin, cfg.proximity_margin,
+                                    cfg.w_proximity, terms["proximity"], reward)
+        else:
+            terms["proximity"][:] = 0.0
         info = {
             "valid": driven,
             "outcome": np.where(self.controlled, outcome, OUTCOME_NONE).astype(np.int8),
