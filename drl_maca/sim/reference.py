@@ -184,10 +184,9 @@ def clearance_reference(scan, radius, offset, beam_angles):
     the beam, found by bisection on the beam; the smallest over beams."""
     best = math.inf
     for rng, a in zip(scan, beam_angles):
-        lo, hi = 0.0, 2.0 * radius + abs(offset)
-        if math.hypot(offset, 0.0) >= radius:  # laser outside its own disc: no own path
-            own = 0.0
-        else:
+        own = 0.0  # a laser outside its own disc has no path inside it
+        if abs(offset) < radius:
+            lo, hi = 0.0, 2.0 * radius
             for _ in range(80):
                 mid = 0.5 * (lo + hi)
                 if math.hypot(offset + mid * math.cos(a), mid * math.sin(a)) < radius:
