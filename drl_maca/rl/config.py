@@ -240,9 +240,12 @@ class PPOConfig:
         from drl_maca.sim.scenarios import STAGE2_MIXES
 
         need(self.stage2_mix in STAGE2_MIXES, "stage2_mix", f"must be one of {tuple(STAGE2_MIXES)}")
-        need(self.proximity_weight <= 0 and math.isfinite(self.proximity_weight), "proximity_weight",
-             "must be a finite number <= 0 per metre (0 = off)")
-        need(0 <= self.proximity_margin < 4, "proximity_margin", "must be in [0, 4) m")
+        from drl_maca.sim import SimConfig
+
+        try:  # the simulator's own rules (SimConfig.w_proximity / proximity_margin)
+            SimConfig(w_proximity=self.proximity_weight, proximity_margin=self.proximity_margin)
+        except ValueError as exc:
+            raise ConfigError(f"proximity_weight / proximity_margin: {exc}") from None
         need(0 < self.init_std_scale <= 10, "init_std_scale", "must be in (0, 10] (1 = keep)")
         need(self.value_warmup >= 0, "value_warmup", "must be >= 0 iterations (0 = off)")
         need(self.seed >= 0, "seed", "must be >= 0")

@@ -499,8 +499,11 @@ def proximity_phase(rows, scan, radius, offset, beam_cos, beam_sin, margin, weig
         if not rows[i]:
             continue
         r = radius[i]
-        clear = np.inf
+        reach = r + abs(offset)  # the longest own path: from the laser through the centre
+        clear = margin  # only a clearance below the margin matters
         for b in range(nbeams):
+            if scan[i, b] - reach >= clear:  # this beam cannot lower it
+                continue
             s = offset * beam_sin[b]
             own = math.sqrt(max(r * r - s * s, 0.0)) - offset * beam_cos[b]
             c = scan[i, b] - max(own, 0.0)
