@@ -14,6 +14,7 @@ Optional parts that are missing are reported in one line each instead of failing
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import sys
 import time
@@ -171,6 +172,12 @@ def main(argv: Optional[list] = None) -> int:
         args.policy = "nh-orca"
 
     cfg = SimConfig()
+    if args.policy == "learned" and (model_dir / "model.json").is_file():
+        try:  # stack as many scans as the model takes (3 in the paper; PPOConfig.frames)
+            arch = json.loads((model_dir / "model.json").read_text(encoding="utf-8"))["architecture"]
+            cfg = SimConfig(frames=int(arch["frames"]))
+        except (OSError, ValueError, KeyError, TypeError):
+            pass  # load_learned_policy below says what is wrong with the model
     scenario = get_generator("circle", num_robots=args.robots)(np.random.default_rng(args.seed))
     n = scenario.num_robots
     _say(f"scenario {scenario.name!r}: {n} robots, time limit {scenario.time_limit:g} s")

@@ -466,6 +466,16 @@ def test_ship_model_from_a_snapshot_cuts_the_curve_at_its_iteration(tmp_path):
     assert [x["robot_steps"] for x in meta["lineage"]] == [50, 20]
     assert (tmp_path / "out2" / "progress.csv").read_text() == "iteration,success\n1,0.5\n"
     assert (tmp_path / "out2" / "progress_run.csv").read_text() == "iteration,success\n1,0.1\n2,0.2\n"
+    # --keep-value: the critic travels with the shipped copy; not with --average, nor without one
+    assert ship.main([str(run / "snapshots" / "it000002"), str(tmp_path / "out3"), "--keep-value"]) == 0
+    m3 = load_model(tmp_path / "out3")
+    assert m3.value is not None and m3.meta["value_net_dropped"] is False
+    for k, t in ValueNet(512, 3, seed=0).state_dict().items():
+        assert torch.equal(m3.value.state_dict()[k], t), k
+    assert ship.main([str(tmp_path / "next"), str(tmp_path / "out4"), "--keep-value"]) == 2
+    assert ship.main([str(run), str(tmp_path / "out5"), "--keep-value", "--average",
+                      str(run / "snapshots" / "it000002")]) == 2
+    assert not (tmp_path / "out4").exists() and not (tmp_path / "out5").exists()
 
 
 def test_ship_model_average_is_the_mean_of_the_policies(tmp_path):

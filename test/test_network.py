@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 import torch
 
-from drl_maca.rl.network import PolicyNet, ValueNet, entropy, flatten_size, log_prob
+from drl_maca.rl.network import (PolicyNet, ValueNet, entropy, flatten_size, log_prob,
+                                 widen_frames)
 from drl_maca.rl.normalizer import ObsNormalizer
 
 
@@ -170,6 +171,39 @@ def test_gradients_reach_every_policy_parameter_and_nets_share_nothing():
         assert p.grad is not None and p.grad.abs().sum() > 0, name
 
 
+def test_widen_frames_keeps_the_outputs_whatever_the_older_frames_hold():
+    """widen_frames(net, 7): older frames in front with zero conv1 weights -> the same mean,
+    std and value as the 3-frame net on the newest 3 frames; training can still move them."""
+    policy, value = PolicyNet(seed=1), ValueNet(seed=2)
+    with torch.no_grad():  # a trained-looking policy: mean away from the initial (0.5, 0)
+        policy.head.weight.mul_(100.0)
+        policy.log_std.fill_(-1.3)
+    wide_p, wide_v = widen_frames(policy, 7), widen_frames(value, 7)
+    assert (wide_p.frames, wide_v.frames) == (7, 7)
+    assert wide_p.conv1.weight.shape == (32, 7, 5)
+    assert torch.equal(wide_p.conv1.weight[:, :4], torch.zeros(32, 4, 5))
+    assert torch.equal(wide_p.conv1.weight[:, 4:], policy.conv1.weight)
+    assert wide_p.architecture()["frames"] == 7 and wide_p.init_log_std == policy.init_log_std
+    scans, goal, vel = _inputs(6, seed=3)
+    older = 5.0 * torch.randn(6, 4, 512, generator=torch.Generator().manual_seed(4))
+    wide_scans = torch.cat((older, scans), dim=1)  # oldest first, newest last
+    torch.testing.assert_close(wide_p(wide_scans, goal, vel), policy(scans, goal, vel), rtol=0, atol=1e-6)
+    assert torch.equal(wide_p.log_std, policy.log_std)
+    torch.testing.assert_close(wide_v(wide_scans, goal, vel), value(scans, goal, vel), rtol=0, atol=1e-5)
+    assert wide_p.training == policy.training
+    # the copy shares no parameter, and the zero weights get a gradient
+    assert not {id(p) for p in wide_p.parameters()} & {id(p) for p in policy.parameters()}
+    wide_p(wide_scans, goal, vel).sum().backward()
+    assert wide_p.conv1.weight.grad[:, :4].abs().sum() > 0
+    assert widen_frames(policy, 3).frames == 3
+    with pytest.raises(ValueError, match="fewer"):
+        widen_frames(wide_p, 3)
+    with pytest.raises(ValueError, match="frames"):
+        widen_frames(policy, 0)
+    with pytest.raises(TypeError, match="PolicyNet or a ValueNet"):
+        widen_frames(torch.nn.Linear(2, 2), 4)
+
+
 # ---------------------------------------------------------------------------- normaliser
 def _obs(rng, b, offset=0.0):
     scans = offset + rng.uniform(0.0, 4.0, (b, 3, 512)) * rng.uniform(0.5, 1.5, 512)
@@ -257,6 +291,30 @@ def test_update_skips_non_finite_rows():
     assert norm.count == 4 and norm.rows_skipped == 2
     np.testing.assert_array_equal(norm.mean("scan"), ref.mean("scan"))
     assert np.isfinite(norm.var("goal")).all()
+
+
+def test_normalizer_with_frames_keeps_the_statistics_per_frame():
+    """with_frames(5): the same per-beam statistics applied to every one of 5 frames; the
+    original is untouched."""
+    rng = np.random.default_rng(7)
+    norm = ObsNormalizer()
+    norm.update(*_obs(rng, 40))
+    wide = norm.with_frames(5)
+    assert (wide.frames, norm.frames) == (5, 3) and wide.count == norm.count == 40
+    s, g, v = _obs(rng, 4)
+    s5 = np.concatenate((s[:, :2], s), axis=1)  # 5 frames: two older ones, then the 3
+    ws, wg, wv = wide.normalize(s5, g, v)
+    ns, ng, nv = norm.normalize(s, g, v)
+    np.testing.assert_array_equal(ws[:, 2:], ns)
+    np.testing.assert_array_equal(ws[:, :2], ns[:, :2])
+    np.testing.assert_array_equal(wg, ng)
+    np.testing.assert_array_equal(wv, nv)
+    wide.update(s5, g, v)
+    assert wide.count == 44 and norm.count == 40
+    with pytest.raises(ValueError, match=r"scans must have shape \(B, 3, 512\)"):
+        norm.normalize(s5, g, v)
+    with pytest.raises(ValueError, match="frames"):
+        norm.with_frames(0)
 
 
 def test_normalizer_state_round_trip_and_validation():

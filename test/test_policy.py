@@ -198,3 +198,20 @@ def test_bench_policy_reports_every_backend(capsys):
         assert r["max_abs_diff_vs_torch"] <= 1e-5
     assert rep["median_ms"] == rep["results"]["onnx"]["median_ms"]
     assert "cpu_model" in rep["machine"]
+
+
+def test_bench_train_reports_rates_for_the_asked_frames(capsys):
+    """drl-maca bench train --quick --frames 4: a rate for every update mode on 4-frame
+    networks (the batch really has 4 frames), the machine, and a clear error for 0 frames."""
+    from drl_maca.bench import train as bench_train
+
+    batch, policy, value = bench_train._batch(8, frames=4)
+    assert tuple(batch.scans.shape) == (8, 4, 512) and policy.frames == value.frames == 4
+    assert bench_train.main(["--quick", "--json", "--frames", "4"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["frames"] == 4
+    assert set(rep["sample_updates_per_s"]) == {"paper_fp32", "paper_bf16", "fast_fp32", "fast_bf16"}
+    assert all(v > 0 for v in rep["sample_updates_per_s"].values())
+    assert "cpu_model" in rep["machine"]
+    with pytest.raises(SystemExit):
+        bench_train.main(["--quick", "--frames", "0"])

@@ -302,6 +302,79 @@ def test_stage2_init_from_stage1_model(tmp_path):
         PPOConfig(proximity_weight=1.0)
 
 
+def test_init_model_widened_to_more_frames_trains_saves_and_evaluates(tmp_path):
+    """PPOConfig.frames 5 from a 3-frame --init model: the simulator stacks 5 scans, the
+    policy, critic and normaliser are widened (same actions on the same newest 3 scans), the
+    run trains, saves a 5-frame model, resumes, and the evaluation stacks 5 scans for it."""
+    from drl_maca.eval.policies import LearnedController
+    from drl_maca.eval.runner import run_episode
+    from drl_maca.rl.model_io import load_model
+
+    small = {**SMALL_FAST, "t_max": 200, "epochs_policy": 1, "epochs_value": 1}
+    s1 = Trainer(PPOConfig(**small), 1, tmp_path / "s1", generators=[open_area(2)],
+                 tensorboard=False, stream=None)
+    s1.train(1)
+    m = load_model(tmp_path / "s1" / "model")
+    cfg = PPOConfig(**{**small, "frames": 5})
+    t = Trainer(cfg, 2, tmp_path / "w", generators=[open_area(2)], init_model=tmp_path / "s1" / "model",
+                tensorboard=False, stream=None)
+    assert t.sim.config.frames == 5
+    assert (t.policy.frames, t.value.frames, t.normalizer.frames) == (5, 5, 5)
+    np.testing.assert_array_equal(t.normalizer.mean("scan"), m.normalizer.mean("scan"))
+    rng = np.random.default_rng(3)
+    scans = rng.uniform(0.2, 4.0, (4, 5, 512)).astype(np.float32)
+    goal = rng.uniform(-2, 2, (4, 2)).astype(np.float32)
+    vel = rng.uniform(0, 1, (4, 2)).astype(np.float32)
+    with torch.no_grad():
+        wide = t.policy(*map(torch.from_numpy, t.normalizer.normalize(scans, goal, vel)))
+        m.normalizer.frozen = True
+        narrow = m.policy(*map(torch.from_numpy, m.normalizer.normalize(scans[:, 2:], goal, vel)))
+    torch.testing.assert_close(wide, narrow, rtol=0, atol=1e-6)
+    row = t.iterate()
+    assert row["samples"] > 200
+    t.save_model()
+    w = load_model(tmp_path / "w" / "model")
+    assert w.policy.frames == 5 and w.info["architecture"]["frames"] == 5
+    assert w.meta["sim_config"]["frames"] == 5 and w.meta["config"]["frames"] == 5
+    back = Trainer(cfg, 2, tmp_path / "w", generators=[open_area(2)], resume=True,
+                   init_model=tmp_path / "s1" / "model", tensorboard=False, stream=None)
+    assert back.iteration == 1 and back.policy.frames == 5
+    for name, p in t.policy.state_dict().items():
+        assert torch.equal(back.policy.state_dict()[name], p), name
+    # --init-value: the critic of another model (here the widened run's) replaces the init one's
+    iv = Trainer(cfg, 2, tmp_path / "iv", generators=[open_area(2)], init_model=tmp_path / "s1" / "model",
+                 init_value=tmp_path / "w" / "model", tensorboard=False, stream=None)
+    for name, p in w.value.state_dict().items():
+        assert torch.equal(iv.value.state_dict()[name], p), name
+    wide_init = load_model(tmp_path / "s1" / "model").policy
+    assert torch.equal(iv.policy.conv1.weight[:, 2:], wide_init.conv1.weight)  # the --init policy
+    assert iv.model_meta()["init_value"] == str(tmp_path / "w" / "model")
+    with pytest.raises(ValueError, match="needs --init"):
+        Trainer(cfg, 2, tmp_path / "iv2", generators=[open_area(2)], init_value=tmp_path / "w" / "model",
+                tensorboard=False, stream=None)
+    from drl_maca.rl import ship
+
+    assert ship.main([str(tmp_path / "s1"), str(tmp_path / "s1_shipped")]) == 0  # no critic
+    with pytest.raises(ValueError, match="has no value network"):
+        Trainer(cfg, 2, tmp_path / "iv3", generators=[open_area(2)], init_model=tmp_path / "s1" / "model",
+                init_value=tmp_path / "s1_shipped", tensorboard=False, stream=None)
+    ctrl = LearnedController(tmp_path / "w" / "model")
+    assert ctrl.frames == 5 and ctrl.settings()["frames"] == 5
+    ep = run_episode(ctrl, open_area(2, time_limit=3.0), seed=1, record=False)
+    assert ep.steps > 0 and ep.outcome.shape == (2,)
+    with pytest.raises(ValueError, match="5 scan frames"):
+        run_episode(ctrl, open_area(2), seed=1, config=SimConfig())
+    # fewer frames than the init model, a bad count, a conflicting sim_config: clear errors
+    with pytest.raises(ValueError, match="widened to more frames"):
+        Trainer(PPOConfig(**small), 2, tmp_path / "x", generators=[open_area(2)],
+                init_model=tmp_path / "w" / "model", tensorboard=False, stream=None)
+    with pytest.raises(ValueError, match="frames"):
+        Trainer(cfg, 2, tmp_path / "y", generators=[open_area(2)], sim_config=SimConfig(),
+                tensorboard=False, stream=None)
+    with pytest.raises(ConfigError, match="frames"):
+        PPOConfig(frames=0)
+
+
 def test_value_warmup_holds_the_policy_for_its_iterations_across_resume(tmp_path):
     """value_warmup 2: iterations 1 and 2 fit the critic only (policy weights bit-identical,
     KL 0, 0 policy epochs) even when the run is resumed in between; iteration 3 moves the

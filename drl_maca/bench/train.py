@@ -39,17 +39,18 @@ def _median_time(fn, repeats: int) -> float:
     return statistics.median(times)
 
 
-def bench_rollout(steps: int, repeats: int, seed: int = 0, threads: int = 2) -> dict:
+def bench_rollout(steps: int, repeats: int, seed: int = 0, threads: int = 2, frames: int = 3) -> dict:
     import numpy as np
     import torch
 
     from drl_maca.rl.network import PolicyNet
     from drl_maca.rl.normalizer import ObsNormalizer
     from drl_maca.rl.rollout import RolloutCollector
-    from drl_maca.sim import MultiRobotSim
+    from drl_maca.sim import MultiRobotSim, SimConfig
     from drl_maca.sim.scenarios import stage2_generators
 
-    sim = MultiRobotSim(stage2_generators(), seed=seed, mode="train")
+    sim = MultiRobotSim(stage2_generators(), seed=seed, mode="train",
+                        config=SimConfig(frames=int(frames)))
     policy = PolicyNet(sim.config.num_beams, sim.config.frames, sim.config.v_max,
                        sim.config.w_max, seed=seed)
     norm = ObsNormalizer(sim.config.num_beams, sim.config.frames)
@@ -100,8 +101,9 @@ def bench_rollout(steps: int, repeats: int, seed: int = 0, threads: int = 2) -> 
     }
 
 
-def _batch(m: int, seed: int = 0):
-    """A PPO batch of m real stage-2 observations with synthetic advantages / targets."""
+def _batch(m: int, seed: int = 0, frames: int = 3):
+    """A PPO batch of m real stage-2 observations (``frames`` stacked scans) with synthetic
+    advantages / targets."""
     import numpy as np
     import torch
 
@@ -109,10 +111,11 @@ def _batch(m: int, seed: int = 0):
     from drl_maca.rl.normalizer import ObsNormalizer
     from drl_maca.rl.ppo import Batch
     from drl_maca.rl.rollout import RolloutCollector
-    from drl_maca.sim import MultiRobotSim
+    from drl_maca.sim import MultiRobotSim, SimConfig
     from drl_maca.sim.scenarios import stage2_generators
 
-    sim = MultiRobotSim(stage2_generators(), seed=seed, mode="train")
+    sim = MultiRobotSim(stage2_generators(), seed=seed, mode="train",
+                        config=SimConfig(frames=int(frames)))
     c = sim.config
     policy = PolicyNet(c.num_beams, c.frames, c.v_max, c.w_max, seed=seed)
     value = ValueNet(c.num_beams, c.frames, seed=seed + 1)
@@ -130,7 +133,7 @@ def _batch(m: int, seed: int = 0):
     return batch, policy, value
 
 
-def bench_update(samples: int, epochs: int, repeats: int, minibatch: int) -> dict:
+def bench_update(samples: int, epochs: int, repeats: int, minibatch: int, frames: int = 3) -> dict:
     import copy
 
     import numpy as np
@@ -138,7 +141,7 @@ def bench_update(samples: int, epochs: int, repeats: int, minibatch: int) -> dic
     from drl_maca.rl.config import PPOConfig
     from drl_maca.rl.ppo import PPOLearner
 
-    batch, policy0, value0 = _batch(samples)
+    batch, policy0, value0 = _batch(samples, frames=frames)
     out = {}
     for mode in ("paper", "fast"):
         for bf16 in (False, True):
@@ -192,6 +195,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--epochs", type=int, default=2, help="policy and value epochs timed")
     ap.add_argument("--minibatch", type=int, default=256, help="fast-mode minibatch size")
     ap.add_argument("--repeats", type=int, default=3, help="timed repeats (median)")
+    ap.add_argument("--frames", type=int, default=3,
+                    help="scan frames of the observations and networks (default 3, the paper; "
+                         "PPOConfig.frames)")
     ap.add_argument("--quick", action="store_true", help="small sizes (smoke test)")
     args = ap.parse_args(list(argv) if argv is not None else None)
     import torch
@@ -200,9 +206,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if args.quick:
         args.steps, args.samples, args.epochs, args.repeats = 20, 512, 1, 1
     t0 = time.perf_counter()
-    result = {"benchmark": "train", "threads": args.threads}
-    result.update(bench_rollout(args.steps, args.repeats, threads=args.threads))
-    upd = bench_update(args.samples, args.epochs, args.repeats, args.minibatch)
+    result = {"benchmark": "train", "threads": args.threads, "frames": args.frames}
+    if args.frames < 1:
+        ap.error(f"--frames must be >= 1, got {args.frames}")
+    result.update(bench_rollout(args.steps, args.repeats, threads=args.threads, frames=args.frames))
+    upd = bench_update(args.samples, args.epochs, args.repeats, args.minibatch, args.frames)
     result["sample_updates_per_s"] = upd
     result["update_batch_samples"] = args.samples
     result["fast_minibatch_size"] = args.minibatch

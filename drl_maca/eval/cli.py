@@ -268,6 +268,8 @@ def run(args) -> dict:
             "workers": args.workers,
             "stochastic": bool(args.stochastic),
             "sim_config": asdict(SimConfig()),
+            "sim_config_frames": "a learned method's simulator stacks its model's own frames "
+                                 "(methods[m].frames); the baselines use sim_config.frames",
             "symmetry_breaking": {"start_jitter": jitter, "methods": sym_methods},
             "metrics": "paper Sec. V-B; time/distance/speed over successful robots; lower bound to the arrival disc",
         },

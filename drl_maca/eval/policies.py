@@ -122,6 +122,8 @@ class LearnedController(Controller):
         self.deterministic = bool(deterministic)
         self.policy = LearnedPolicy(model_dir, deterministic=deterministic, seed=seed, threads=threads)
         self.name = Path(self.model_dir).name or "learned"
+        #: scan frames the policy takes (the simulator of an evaluation stacks as many)
+        self.frames = int(self.policy.frames)
 
     def reset(self, sim, seed: int = 0) -> None:
         if not self.deterministic:
@@ -134,7 +136,7 @@ class LearnedController(Controller):
 
     def settings(self) -> dict:
         return {"name": self.name, "model_dir": self.model_dir, "deterministic": self.deterministic,
-                "backend": getattr(self.policy, "backend", None)}
+                "backend": getattr(self.policy, "backend", None), "frames": self.frames}
 
 
 class NHORCAController(Controller):

@@ -90,11 +90,20 @@ class EpisodeResult:
 
 def run_episode(controller, generator, seed: int, config=None, record: bool = True) -> EpisodeResult:
     """Run one episode of ``generator`` (a Scenario or ``rng -> Scenario``) in ``mode="eval"``
-    until every policy-driven robot has arrived, collided or timed out."""
-    from drl_maca.sim import MultiRobotSim
+    until every policy-driven robot has arrived, collided or timed out.
+
+    ``config`` defaults to the paper's ``SimConfig()`` with the scan frames the controller
+    asks for (``controller.frames``, a learned policy's input; 3 otherwise)."""
+    from drl_maca.sim import MultiRobotSim, SimConfig
 
     from .policies import GroundTruth
 
+    frames = getattr(controller, "frames", None)
+    if config is None:
+        config = SimConfig() if frames is None else SimConfig(frames=int(frames))
+    elif frames is not None and int(frames) != config.frames:
+        raise ValueError(f"the controller takes {frames} scan frames, the SimConfig gives "
+                         f"{config.frames}: pass config=None or SimConfig(frames={frames})")
     sim = MultiRobotSim([generator], seed=int(seed), mode="eval", config=config)
     obs = sim.reset()
     controller.reset(sim, int(seed))

@@ -148,6 +148,12 @@ class PPOConfig:
     below ``proximity_margin``, per step (<= 0; 0 = off, the paper's reward). Not in the paper."""
     proximity_margin: float = 0.2
     """``SimConfig.proximity_margin`` of the training simulator [m]."""
+    frames: int = 3
+    """``SimConfig.frames`` of the training simulator: consecutive scans stacked per observation
+    (the paper: 3, i.e. 0.2 s of history at 10 Hz). An ``--init`` model with fewer frames is
+    widened (:func:`drl_maca.rl.network.widen_frames`: the added, older frames enter with zero
+    weights, so the run starts from exactly the init model's behaviour). Only 3 is in the
+    paper."""
     stage2_mix: str = "paper"
     """Scenario mix of stage 2 (``drl_maca.sim.scenarios.STAGE2_MIXES``): ``paper`` = the 7
     training scenarios of Fig. 6, 58 robots; ``circles`` = those plus two evenly spaced
@@ -242,16 +248,23 @@ class PPOConfig:
         need(self.stage2_mix in STAGE2_MIXES, "stage2_mix", f"must be one of {tuple(STAGE2_MIXES)}")
         from drl_maca.sim import SimConfig
 
-        try:  # the simulator's own rules (SimConfig.w_proximity / proximity_margin)
-            SimConfig(w_proximity=self.proximity_weight, proximity_margin=self.proximity_margin)
+        try:  # the simulator's own rules (SimConfig.w_proximity / proximity_margin / frames)
+            self.sim_config()
         except ValueError as exc:
-            raise ConfigError(f"proximity_weight / proximity_margin: {exc}") from None
+            raise ConfigError(f"proximity_weight / proximity_margin / frames: {exc}") from None
         need(0 < self.init_std_scale <= 10, "init_std_scale", "must be in (0, 10] (1 = keep)")
         need(self.value_warmup >= 0, "value_warmup", "must be >= 0 iterations (0 = off)")
         need(self.seed >= 0, "seed", "must be >= 0")
         need(self.threads >= 1, "threads", "must be >= 1")
         need(self.checkpoint_every >= 1, "checkpoint_every", "must be >= 1 iteration")
         return self
+
+    def sim_config(self):
+        """The training simulator's ``SimConfig`` (paper constants plus this run's fields)."""
+        from drl_maca.sim import SimConfig
+
+        return SimConfig(w_proximity=self.proximity_weight,
+                         proximity_margin=self.proximity_margin, frames=self.frames)
 
     @classmethod
     def for_stage(cls, stage: int) -> "PPOConfig":

@@ -221,6 +221,35 @@ class ValueNet(_Trunk):
         return arch
 
 
+def widen_frames(net: _Trunk, frames: int) -> _Trunk:
+    """A copy of ``net`` (a :class:`PolicyNet` or :class:`ValueNet`) that takes ``frames``
+    stacked scans instead of ``net.frames``: the added frames are the *older* ones (inputs are
+    oldest first) and enter ``conv1`` with zero weights, so the copy computes exactly what
+    ``net`` computes on the newest ``net.frames`` frames, whatever the older frames hold.
+    Training then learns how to use them (the gradient of those weights is not zero).
+
+    Not in the paper (3 frames); used to continue a 3-frame model with a longer memory
+    (``PPOConfig.frames``). Raises ValueError if ``frames`` < ``net.frames``.
+    """
+    if not isinstance(net, (PolicyNet, ValueNet)):
+        raise TypeError(f"widen_frames takes a PolicyNet or a ValueNet, got {type(net).__name__}")
+    _check_dims(net.num_beams, frames)
+    old = net.frames
+    if frames < old:
+        raise ValueError(f"cannot widen a {old}-frame network to {frames} frames (fewer); "
+                         f"train a new one instead")
+    if isinstance(net, PolicyNet):
+        wide = PolicyNet(net.num_beams, frames, net.v_max, net.w_max, net.init_log_std,
+                         _skip_init=True)
+    else:
+        wide = ValueNet(net.num_beams, frames, _skip_init=True)
+    state = {k: v.detach().clone() for k, v in net.state_dict().items()}
+    w = state["conv1.weight"]  # (channels, old frames, kernel)
+    state["conv1.weight"] = torch.cat((w.new_zeros(w.shape[0], frames - old, w.shape[2]), w), dim=1)
+    wide.load_state_dict(state)
+    return wide.train(net.training)
+
+
 def log_prob(dist: torch.distributions.Normal, actions: torch.Tensor) -> torch.Tensor:
     """Log density (B,) of actions (B, 2) under a diagonal Gaussian, summed over dimensions."""
     return dist.log_prob(actions).sum(dim=-1)

@@ -110,6 +110,18 @@ class ObsNormalizer:
                 "eps": self.eps, "min_std": self.min_std,
                 "scan_granularity": self.scan_granularity, "granularity": self.granularity}
 
+    def with_frames(self, frames: int) -> "ObsNormalizer":
+        """A copy for observations of ``frames`` stacked scans, with the same statistics (both
+        granularities share the scan statistics between frames, so they carry over)."""
+        if int(frames) != frames or frames < 1:
+            raise ValueError(f"frames must be a positive integer, got {frames!r}")
+        import copy
+
+        other = copy.deepcopy(self)
+        other.frames = int(frames)
+        other._cache = None
+        return other
+
     @property
     def count(self) -> float:
         """Number of observations (rows) aggregated so far."""

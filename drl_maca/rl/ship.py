@@ -21,6 +21,10 @@ these models (stochastic weight averaging, Izmailov et al. 2018; snapshots of on
 small step lie in one basin): the same architecture, no later iteration than RUN_DIR's (which
 gives the normaliser, the metadata, the lineage and the curve), listed in ``averaged_with``.
 No training is added: robot-steps and wall time stay RUN_DIR's.
+
+``--keep-value`` keeps RUN_DIR's value network in the copy (twice the size, ~8.6 MB), so that
+a later run continued from the shipped model (``--init``) starts with the critic it was trained
+with instead of a fresh one (not with ``--average``: the mean policy has no critic of its own).
 """
 from __future__ import annotations
 
@@ -88,14 +92,19 @@ def average_policies(policy, others: Sequence) -> None:
     policy.load_state_dict({k: v.to(own[k].dtype) for k, v in mean.items()})
 
 
-def ship(run_dir, dest, average: Sequence = ()) -> Path:
+def ship(run_dir, dest, average: Sequence = (), keep_value: bool = False) -> Path:
     from drl_maca.rl.model_io import load_model, save_model
 
     run_dir, dest = Path(run_dir), Path(dest)
     # a snapshot (drl-maca train --snapshot-every: RUN/snapshots/itNNNNNN) or a run's model/
     snapshot = run_dir.parent.name == "snapshots" and (run_dir / "model.json").is_file()
     src, run = (run_dir, run_dir.parents[1]) if snapshot else (run_dir / "model", run_dir)
+    if keep_value and average:
+        raise ValueError("--keep-value and --average: an averaged policy has no value network "
+                         "of its own; ship it without --keep-value")
     m = load_model(src)
+    if keep_value and m.value is None:
+        raise ValueError(f"--keep-value: {src} has no value network")
     meta = dict(m.meta)
     meta["shipped_from"] = str(run_dir)
     if average:
@@ -107,9 +116,10 @@ def ship(run_dir, dest, average: Sequence = ()) -> Path:
                                  "model as RUN_DIR")
         average_policies(m.policy, [o.policy for o in others])
         meta["averaged_with"] = [str(a) for a in average]
-    meta["value_net_dropped"] = True
+    meta["value_net_dropped"] = not keep_value
     meta["lineage"], meta["lineage_total"] = lineage(meta)
-    save_model(dest, m.policy, None, m.normalizer, meta, laser=m.laser or None)
+    save_model(dest, m.policy, m.value if keep_value else None, m.normalizer, meta,
+               laser=m.laser or None)
     _copy_curve(run / "progress.csv", dest / "progress.csv",
                 (meta.get("iterations") or 0) if snapshot else None)
     # the curves of the --init ancestors: progress_<their run directory>.csv
@@ -152,15 +162,18 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--average", nargs="+", default=(), metavar="MODEL",
                     help="ship the mean of the policy weights of RUN_DIR's model and these "
                          "models (earlier snapshots of the same run)")
+    ap.add_argument("--keep-value", action="store_true",
+                    help="keep the value network (to continue training from the shipped copy)")
     args = ap.parse_args(list(argv) if argv is not None else None)
     from drl_maca.rl.model_io import ModelFormatError
 
     try:
-        dest = ship(args.run_dir, args.dest, average=args.average)
+        dest = ship(args.run_dir, args.dest, average=args.average, keep_value=args.keep_value)
     except (ModelFormatError, ValueError, FileNotFoundError) as exc:
         print(f"drl-maca ship-model: error: {exc}", file=sys.stderr)
         return 2
-    what = f"mean policy of {1 + len(args.average)} models" if args.average else "policy"
+    what = (f"mean policy of {1 + len(args.average)} models" if args.average
+            else "policy + value network" if args.keep_value else "policy")
     print(f"wrote {dest} ({what} + normaliser, {sum(p.stat().st_size for p in dest.iterdir())} bytes)")
     return 0
 

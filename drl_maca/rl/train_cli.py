@@ -46,6 +46,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--init", metavar="MODEL_DIR",
                     help="start from this model's weights and normaliser (stage 2: the "
                          "stage-1 model, e.g. runs/stage1/model)")
+    ap.add_argument("--init-value", metavar="MODEL_DIR",
+                    help="with --init: take the value network from this model instead (e.g. a "
+                         "run's critic for a shipped model, which has none)")
     ap.add_argument("--iterations", type=int, default=None,
                     help="total iterations of the run, resumed ones included "
                          "(default: 200 for stage 1, 400 for stage 2)")
@@ -87,6 +90,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         if iterations < 0:
             raise ConfigError(f"--iterations must be >= 0, got {iterations}")
         trainer = Trainer(cfg, args.stage, args.out, init_model=args.init, resume=args.resume,
+                          init_value=args.init_value,
                           tensorboard=not args.no_tensorboard,
                           stream=None if args.quiet else sys.stdout,
                           snapshot_every=args.snapshot_every)

@@ -141,12 +141,13 @@ class Trainer:
     #: class defaults, for subclasses with their own ``__init__`` (the ROS TopicTrainer)
     snapshot_every: int = 0
     stop_requested: bool = False
+    init_value: Optional[str] = None
 
     def __init__(self, cfg: PPOConfig, stage: int, out_dir, generators: Optional[Sequence] = None,
                  init_model=None, resume: bool = False, sim_config=None,
                  tensorboard: bool = True, stream: Optional[TextIO] = sys.stdout,
-                 snapshot_every: int = 0):
-        from drl_maca.rl.network import PolicyNet, ValueNet
+                 snapshot_every: int = 0, init_value=None):
+        from drl_maca.rl.network import PolicyNet, ValueNet, widen_frames
         from drl_maca.rl.normalizer import ObsNormalizer
         from drl_maca.sim import MultiRobotSim, SimConfig
 
@@ -165,8 +166,10 @@ class Trainer:
         if sim_config is not None and cfg.proximity_weight != 0:
             raise ValueError("PPOConfig.proximity_weight is set and a sim_config is given: set the "
                              "proximity penalty in one of them (SimConfig.w_proximity)")
-        self.sim_config = sim_config or SimConfig(w_proximity=cfg.proximity_weight,
-                                                  proximity_margin=cfg.proximity_margin)
+        if sim_config is not None and cfg.frames != sim_config.frames:
+            raise ValueError(f"PPOConfig.frames is {cfg.frames} and the given sim_config has "
+                             f"frames={sim_config.frames}: set the same number in both")
+        self.sim_config = sim_config or cfg.sim_config()
         sc = self.sim_config
         self.generators = (list(generators) if generators is not None
                            else stage_generators(stage, cfg.stage2_mix))
@@ -182,14 +185,25 @@ class Trainer:
             self._set_curriculum_side(max(cfg.curriculum_side,
                                           max(self._curriculum_final.values())))
         self.init_model = str(init_model) if init_model else None
+        self.init_value = str(init_value) if init_value else None
+        if init_value and not init_model:
+            raise ValueError("--init-value needs --init (it replaces the --init model's critic)")
         if init_model and saved is None:
             from drl_maca.rl.model_io import load_model
 
             loaded = load_model(init_model)
             pol = loaded.policy
-            if (pol.num_beams, pol.frames) != (sc.num_beams, sc.frames):
+            if pol.num_beams != sc.num_beams or pol.frames > sc.frames:
                 raise ValueError(f"--init model {init_model} takes {pol.frames} x {pol.num_beams} "
-                                 f"scans, the simulator gives {sc.frames} x {sc.num_beams}")
+                                 f"scans, the simulator gives {sc.frames} x {sc.num_beams} (a "
+                                 f"model can only be widened to more frames: PPOConfig.frames)")
+            if pol.frames < sc.frames:  # PPOConfig.frames: older frames enter with zero weights
+                self._say(f"widening --init model {init_model} from {pol.frames} to {sc.frames} "
+                          f"scan frames (added frames start with zero weights)")
+                pol = widen_frames(pol, sc.frames)
+                if loaded.value is not None:
+                    loaded.value = widen_frames(loaded.value, sc.frames)
+                loaded.normalizer = loaded.normalizer.with_frames(sc.frames)
             if (pol.v_max, pol.w_max) != (sc.v_max, sc.w_max):
                 raise ValueError(f"--init model {init_model} has action bounds "
                                  f"({pol.v_max}, {pol.w_max}), the simulator ({sc.v_max}, "
@@ -206,6 +220,15 @@ class Trainer:
                     p.requires_grad_(True)
             else:
                 self.value = ValueNet(sc.num_beams, sc.frames, seed=seeds["value"])
+            if init_value:  # the critic of another run (e.g. one of a shipped, critic-less model)
+                critic = load_model(init_value).value
+                if critic is None:
+                    raise ValueError(f"--init-value model {init_value} has no value network")
+                if critic.num_beams != sc.num_beams or critic.frames > sc.frames:
+                    raise ValueError(f"--init-value model {init_value} takes {critic.frames} x "
+                                     f"{critic.num_beams} scans, the simulator gives "
+                                     f"{sc.frames} x {sc.num_beams}")
+                self.value = widen_frames(critic, sc.frames).train()
             self.normalizer = loaded.normalizer
             self.normalizer.frozen = False
             self.init_meta = loaded.meta
@@ -272,6 +295,7 @@ class Trainer:
             "sim_rng": ckpt.rng_state(self.sim.rng),
             "sim_exact": sim_state is not None,
             "init_model": self.init_model,
+            "init_value": self.init_value,
             "group_names": list(self.sim.group_names),
             "curriculum_side": self.curriculum_side,
         }
@@ -302,6 +326,7 @@ class Trainer:
         self.robot_steps = int(meta["robot_steps"])
         self.wall_time_s = float(meta["wall_time_s"])
         self.init_model = meta.get("init_model")
+        self.init_value = meta.get("init_value")
         if meta.get("curriculum_side") is not None and self._curriculum:
             self._set_curriculum_side(float(meta["curriculum_side"]))
         if saved.get("sim") is not None:
@@ -328,6 +353,7 @@ class Trainer:
             "scenarios": list(self.sim.group_names),
             "num_robots": int(self.sim.num_robots),
             "init_model": self.init_model,
+            "init_value": self.init_value,
             "sim_config": sc.to_dict() if hasattr(sc, "to_dict") else None,
             "laser": {"beams": int(sc.num_beams), "fov_rad": float(sc.fov),
                       "range_max": float(sc.range_max), "offset": float(sc.laser_offset),

@@ -64,6 +64,10 @@ def _topic_trainer_class():
             from drl_maca.rl.ppo import PPOLearner
             from drl_maca.sim import SimConfig
 
+            if cfg.frames != SimConfig().frames or cfg.proximity_weight != 0:
+                raise ValueError("the topic trainer runs the paper's observation and reward "
+                                 "(PPOConfig.frames 3, proximity_weight 0): train other "
+                                 "settings with `drl-maca train`")
             self.out, self.ckpt_path, saved = open_run_dir(
                 out_dir, stage, resume, stage_opt="stage", out_opt="out",
                 resume_how="set resume:=true")
