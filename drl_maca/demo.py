@@ -14,12 +14,11 @@ Optional parts that are missing are reported in one line each instead of failing
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 import time
 from pathlib import Path
-from typing import Callable, Optional
+from typing import Callable, Optional, Tuple
 
 OUTCOMES = {1: "arrived", 2: "robot collision", 3: "obstacle collision", 4: "timeout"}
 
@@ -64,27 +63,28 @@ def goal_controller(obs):
     return np.stack([v, w], axis=1).astype(np.float32)
 
 
-def load_learned_policy(model_dir: Path, cfg) -> Callable:
-    """``obs -> actions (N, 2)`` from ``drl_maca.rl.policy.LearnedPolicy`` (deterministic).
+def load_learned_policy(model_dir: Path, cfg) -> Tuple[Callable, object]:
+    """``(obs -> actions (N, 2), cfg)`` from ``drl_maca.rl.policy.LearnedPolicy``
+    (deterministic); the returned ``cfg`` is the given ``SimConfig`` with the model's own
+    number of stacked scans (3 in the paper; ``PPOConfig.frames``).
 
     Raises FileNotFoundError / ImportError / others with the reason when it cannot be used.
     """
     if not (model_dir / "model.json").is_file():
         raise FileNotFoundError(f"no trained model in {model_dir} (model.json missing)")
+    from dataclasses import replace
+
     from drl_maca.rl.policy import LearnedPolicy
 
     policy = LearnedPolicy(model_dir, deterministic=True)
-    want = (cfg.frames, cfg.num_beams)
-    if (policy.frames, policy.num_beams) != want:
-        raise ValueError(
-            f"the model expects scans of (frames, beams) = {(policy.frames, policy.num_beams)}, "
-            f"the simulator produces {want}"
-        )
+    if policy.num_beams != cfg.num_beams:
+        raise ValueError(f"the model expects scans of {policy.num_beams} beams, the simulator "
+                         f"produces {cfg.num_beams}")
 
     def run(obs):
         return policy.act(obs.scans, obs.goal, obs.vel)
 
-    return run
+    return run, replace(cfg, frames=int(policy.frames))
 
 
 def _robot_poses(sim):
@@ -172,12 +172,6 @@ def main(argv: Optional[list] = None) -> int:
         args.policy = "nh-orca"
 
     cfg = SimConfig()
-    if args.policy == "learned" and (model_dir / "model.json").is_file():
-        try:  # stack as many scans as the model takes (3 in the paper; PPOConfig.frames)
-            arch = json.loads((model_dir / "model.json").read_text(encoding="utf-8"))["architecture"]
-            cfg = SimConfig(frames=int(arch["frames"]))
-        except (OSError, ValueError, KeyError, TypeError):
-            pass  # load_learned_policy below says what is wrong with the model
     scenario = get_generator("circle", num_robots=args.robots)(np.random.default_rng(args.seed))
     n = scenario.num_robots
     _say(f"scenario {scenario.name!r}: {n} robots, time limit {scenario.time_limit:g} s")
@@ -192,7 +186,7 @@ def main(argv: Optional[list] = None) -> int:
         policy_name = short_name = "NH-ORCA baseline"
     if args.policy == "learned":
         try:
-            policy = load_learned_policy(model_dir, cfg)
+            policy, cfg = load_learned_policy(model_dir, cfg)
             policy_name = f"learned policy {model_dir} (deterministic)"
             short_name = f"learned policy {model_dir.name}"
         except Exception as exc:  # any reason the model cannot be used: say it, then fall back

@@ -394,6 +394,11 @@ def test_demo_learned_policy_from_model_dir(tmp_path, capsys):
     out = capsys.readouterr().out
     assert f"policy: learned policy {model} (deterministic)" in out
     assert sum(_outcome_counts(out).values()) == 3
+    # a model of 4 stacked scans (PPOConfig.frames): the demo's simulator stacks 4
+    wide = tmp_path / "wide"
+    save_model(wide, PolicyNet(512, 4, seed=0), None, ObsNormalizer(512, 4), meta={})
+    assert main(["--robots", "3", "--policy", "learned", "--model", str(wide), "--no-plot"]) == 0
+    assert sum(_outcome_counts(capsys.readouterr().out).values()) == 3
 
 
 def test_demo_learned_policy_missing_model_is_an_error(tmp_path, capsys):
