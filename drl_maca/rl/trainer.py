@@ -191,19 +191,18 @@ class Trainer:
         if init_model and saved is None:
             from drl_maca.rl.model_io import load_model
 
+            def fit(net, source):  # PPOConfig.frames: older frames enter with zero weights
+                if net.num_beams != sc.num_beams or net.frames > sc.frames:
+                    raise ValueError(f"{source} takes {net.frames} x {net.num_beams} scans, the "
+                                     f"simulator gives {sc.frames} x {sc.num_beams} (a model can "
+                                     f"only be widened to more frames: PPOConfig.frames)")
+                return widen_frames(net, sc.frames) if net.frames < sc.frames else net
+
             loaded = load_model(init_model)
-            pol = loaded.policy
-            if pol.num_beams != sc.num_beams or pol.frames > sc.frames:
-                raise ValueError(f"--init model {init_model} takes {pol.frames} x {pol.num_beams} "
-                                 f"scans, the simulator gives {sc.frames} x {sc.num_beams} (a "
-                                 f"model can only be widened to more frames: PPOConfig.frames)")
-            if pol.frames < sc.frames:  # PPOConfig.frames: older frames enter with zero weights
-                self._say(f"widening --init model {init_model} from {pol.frames} to {sc.frames} "
-                          f"scan frames (added frames start with zero weights)")
-                pol = widen_frames(pol, sc.frames)
-                if loaded.value is not None:
-                    loaded.value = widen_frames(loaded.value, sc.frames)
-                loaded.normalizer = loaded.normalizer.with_frames(sc.frames)
+            if loaded.policy.frames < sc.frames:
+                self._say(f"widening --init model {init_model} from {loaded.policy.frames} to "
+                          f"{sc.frames} scan frames (added frames start with zero weights)")
+            pol = fit(loaded.policy, f"--init model {init_model}")
             if (pol.v_max, pol.w_max) != (sc.v_max, sc.w_max):
                 raise ValueError(f"--init model {init_model} has action bounds "
                                  f"({pol.v_max}, {pol.w_max}), the simulator ({sc.v_max}, "
@@ -214,21 +213,18 @@ class Trainer:
             if cfg.init_std_scale != 1.0:
                 with torch.no_grad():
                     self.policy.log_std.add_(math.log(cfg.init_std_scale))
-            if loaded.value is not None:
-                self.value = loaded.value.train()
+            critic, source = loaded.value, f"--init model {init_model}"
+            if init_value:  # the critic of another run (e.g. for a shipped, critic-less model)
+                critic, source = load_model(init_value).value, f"--init-value model {init_value}"
+                if critic is None:
+                    raise ValueError(f"{source} has no value network")
+            if critic is not None:
+                self.value = fit(critic, source).train()
                 for p in self.value.parameters():
                     p.requires_grad_(True)
             else:
                 self.value = ValueNet(sc.num_beams, sc.frames, seed=seeds["value"])
-            if init_value:  # the critic of another run (e.g. one of a shipped, critic-less model)
-                critic = load_model(init_value).value
-                if critic is None:
-                    raise ValueError(f"--init-value model {init_value} has no value network")
-                if critic.num_beams != sc.num_beams or critic.frames > sc.frames:
-                    raise ValueError(f"--init-value model {init_value} takes {critic.frames} x "
-                                     f"{critic.num_beams} scans, the simulator gives "
-                                     f"{sc.frames} x {sc.num_beams}")
-                self.value = widen_frames(critic, sc.frames).train()
+            loaded.normalizer = loaded.normalizer.with_frames(sc.frames)
             self.normalizer = loaded.normalizer
             self.normalizer.frozen = False
             self.init_meta = loaded.meta
