@@ -88,6 +88,7 @@ STAGE2B_ITERATIONS ?= 801
 STAGE2C_ITERATIONS ?= 600
 STAGE2D_ITERATIONS ?= 450
 STAGE2E_ITERATIONS ?= 350
+STAGE2M_ITERATIONS ?= 250
 reproduce: $(STAMP)
 	"$(VENV)/bin/drl-maca" train --stage 1 --out runs/stage1 --config fast --seed 0 \
 	  --iterations $(STAGE1_ITERATIONS) --resume
@@ -102,10 +103,13 @@ reproduce: $(STAMP)
 	  --config fast_stage2d --seed 4 --iterations $(STAGE2D_ITERATIONS) --resume
 	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/stage2d/model --out runs/stage2e \
 	  --config fast_stage2e --seed 5 --iterations $(STAGE2E_ITERATIONS) --resume
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2e runs/shipped/stage2e    # = the third release's models/stage2
+	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/shipped/stage2e --out runs/stage2m \
+	  --config fast_stage2m --seed 13 --iterations $(STAGE2M_ITERATIONS) --resume
 	"$(VENV)/bin/drl-maca" ship-model runs/stage1 runs/shipped/stage1
-	"$(VENV)/bin/drl-maca" ship-model runs/stage2e runs/shipped/stage2
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2m runs/shipped/stage2 --keep-value
 	cp config/ppo_fast.yaml runs/shipped/stage1/config.yaml
-	cp config/ppo_fast_stage2e.yaml runs/shipped/stage2/config.yaml
+	cp config/ppo_fast_stage2m.yaml runs/shipped/stage2/config.yaml
 	@echo "trained; to ship: cp -r runs/shipped/stage1 runs/shipped/stage2 models/"
 
 clean:

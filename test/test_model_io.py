@@ -434,6 +434,31 @@ def test_ship_model_from_a_shipped_init_takes_its_recorded_lineage(tmp_path):
             ("progress.csv", "progress_s2.csv", "progress_s1.csv")] == ["s3", "s2", "s1"]
 
 
+def test_a_shipped_snapshot_names_its_curve_after_its_run(tmp_path):
+    """models/stage2 shipped from RUN/snapshots/itN and continued: the next ship-model names
+    that ancestor's curve progress_RUN.csv (not progress_itN.csv), cut at iteration N."""
+    from drl_maca.rl import ship
+    from drl_maca.rl.model_io import save_model
+    from drl_maca.rl.network import PolicyNet
+    from drl_maca.rl.normalizer import ObsNormalizer
+
+    def model(path, iterations, init=None):
+        meta = {"stage": 2, "iterations": iterations, "robot_steps": 10 * iterations, "wall_time_s": 1.0}
+        if init:
+            meta["init_model"] = str(init)
+        save_model(path, PolicyNet(512, 3, seed=0), None, ObsNormalizer(512, 3), meta)
+
+    model(tmp_path / "s2e" / "snapshots" / "it000002", 2)
+    (tmp_path / "s2e" / "progress.csv").write_text("iteration\n1\n2\n3\n")
+    assert ship.main([str(tmp_path / "s2e" / "snapshots" / "it000002"), str(tmp_path / "shipped")]) == 0
+    model(tmp_path / "s2m" / "model", 5, init=tmp_path / "shipped")
+    (tmp_path / "s2m" / "progress.csv").write_text("iteration\n1\n")
+    assert ship.main([str(tmp_path / "s2m"), str(tmp_path / "out")]) == 0
+    curves = sorted(p.name for p in (tmp_path / "out").glob("progress*.csv"))
+    assert curves == ["progress.csv", "progress_s2e.csv"]
+    assert (tmp_path / "out" / "progress_s2e.csv").read_text() == "iteration\n1\n2\n"
+
+
 def test_ship_model_from_a_snapshot_cuts_the_curve_at_its_iteration(tmp_path):
     """ship-model RUN/snapshots/it000002 ships that snapshot (not RUN/model) with the run's
     curve up to iteration 2."""

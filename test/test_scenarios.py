@@ -139,7 +139,11 @@ def test_stage2_mixes():
     assert dense[-1].params["r_min"] == pytest.approx(0.6 / (2 * np.sin(np.pi / 30) - 0.12), rel=1e-6)
     assert dense[-1].params["r_min"] == pytest.approx(6.737, abs=1e-3)
     assert dense[-2].params["r_min"] == 4.0  # 20 robots: the evaluation radius, unchanged
-    with pytest.raises(ValueError, match="unknown stage-2 mix 'dense'; valid: paper, circles, circles_corridor, circles_dense"):
+    arrival = S.stage2_generators("circles_arrival")
+    assert [(g.name, g.num_robots) for g in arrival] == [(g.name, g.num_robots) for g in circles] + [
+        ("train_arrival", 10), ("train_arrival", 10)]
+    assert sum(g(rng(0)).num_robots for g in arrival) == 108
+    with pytest.raises(ValueError, match="unknown stage-2 mix 'dense'; valid: paper, circles, circles_corridor, circles_dense, circles_arrival"):
         S.stage2_generators("dense")
 
 # --------------------------------------------------------------------------- every generator
@@ -162,7 +166,8 @@ def test_generator_outputs_valid_layouts(label, gen):
         for i, r in enumerate(sc.robots):
             assert clearance(sc, starts[i]) > bound[i], f"{label}: start {i} touches an obstacle"
             assert clearance(sc, goals[i]) > bound[i], f"{label}: goal {i} touches an obstacle"
-            assert np.linalg.norm(goals[i] - starts[i]) > 1.0, f"{label}: robot {i} starts at its goal"
+            min_trip = 0.3 - 1e-9 if name == "train_arrival" else 1.0  # the last metre by design
+            assert np.linalg.norm(goals[i] - starts[i]) > min_trip, f"{label}: robot {i} starts at its goal"
             assert -math.pi - 1e-3 <= r.start[2] <= math.pi + 1e-3
         # time limit rule: ceil(max(floor, factor * longest straight path)), >= for detours
         factor, floor = S.TRAIN_TIME_RULE if name in RANDOMIZED else S.EVAL_TIME_RULE
@@ -465,6 +470,32 @@ def test_train_random_obstacles_redrawn_and_spread():
             for j in range(i + 1, len(obs)):
                 assert math.dist(obs[i][:2], obs[j][:2]) - obs[i][2] - obs[j][2] >= 1.0 - 1e-9
     assert not np.array_equal(a.circles, b.circles) or len(a.polygons) != len(b.polygons)
+
+
+def test_train_arrival_goals_near_their_starts_clear_of_obstacles_and_other_robots():
+    trips, behind = [], 0
+    for seed in range(20):
+        sc = S.get_generator("train_arrival")(rng(seed))
+        assert sc.num_robots == 10 and len(sc.circles) + len(sc.polygons) == 4
+        assert sc.time_limit == 15.0  # the training floor: a 1.5 m trip at most
+        starts = np.array([r.start[:2] for r in sc.robots])
+        goals = np.array([r.goal for r in sc.robots])
+        assert np.abs(starts).max() <= 3.5 and np.abs(goals).max() <= 3.5
+        for i, r in enumerate(sc.robots):
+            trip = math.dist(r.start[:2], r.goal)
+            assert 0.3 - 1e-9 <= trip <= 1.5 + 1e-9
+            trips.append(trip)
+            # clear of every obstacle by the sampling margin, and of the other robots' starts
+            assert clearance(sc, r.goal) > 0.12 + 0.15 and clearance(sc, r.start[:2]) > 0.12 + 0.15
+            others = np.delete(starts, i, axis=0)
+            assert np.min(np.hypot(*(others - goals[i]).T)) >= 0.6 - 1e-9
+            bearing = math.atan2(r.goal[1] - r.start[1], r.goal[0] - r.start[0]) - r.start[2]
+            behind += math.cos(bearing) < 0
+        assert np.min([math.dist(goals[i], goals[j]) for i in range(10) for j in range(i)]) >= 0.6 - 1e-9
+    assert behind > 50  # of 200: the goal is often behind the robot (uniform headings)
+    assert np.ptp(trips) > 1.0
+    with pytest.raises(ValueError, match="trip must be"):
+        S.get_generator("train_arrival", trip=(0.5, 0.2))
 
 
 def test_random_eval_layouts_fixed_distinct_and_spread():

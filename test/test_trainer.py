@@ -101,7 +101,12 @@ def test_shipped_configs_load_and_stage_files_are_table_one():
     e = PPOConfig().with_yaml(str(train_cli.resolve_config_path("fast_stage2e")))
     assert dataclasses.replace(e, lr_policy_stage2=5e-5, fast_kl_stop=0.015, value_warmup=20) == d
     assert (e.lr_policy_stage2, e.fast_kl_stop, e.value_warmup) == (2.5e-5, 0.0075, 0)
-    with pytest.raises(ConfigError, match="stage2_mix: must be one of \\('paper', 'circles', 'circles_corridor', 'circles_dense'\\)"):
+    # stage 2m (the fourth release): 2e's step on the "circles_arrival" mix, from the shipped 2e
+    # (no value network: a critic warm-up), fp32 and 2 value epochs (a CPU without AMX)
+    m = PPOConfig().with_yaml(str(train_cli.resolve_config_path("fast_stage2m")))
+    assert dataclasses.replace(m, stage2_mix="circles", value_warmup=0, bf16=True, epochs_value=4) == e
+    assert (m.stage2_mix, m.value_warmup, m.bf16, m.epochs_value) == ("circles_arrival", 30, False, 2)
+    with pytest.raises(ConfigError, match="stage2_mix: must be one of \\('paper', 'circles', 'circles_corridor', 'circles_dense', 'circles_arrival'\\)"):
         PPOConfig(stage2_mix="dense")
 
 def test_config_errors_name_the_key(tmp_path):

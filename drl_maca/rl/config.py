@@ -160,7 +160,9 @@ class PPOConfig:
     circles of 10 and 20 robots (``train_circle_even``, the symmetric head-on encounter of the
     evaluation circles), 88 robots; ``circles_corridor`` = ``circles`` plus two narrow
     corridors with blocks (``train_blocked_corridor``, 6 robots each), 100 robots;
-    ``circles_dense`` = the 7 plus evenly spaced circles of 20 and 30 robots, 108 robots. Only
+    ``circles_dense`` = the 7 plus evenly spaced circles of 20 and 30 robots, 108 robots;
+    ``circles_arrival`` = ``circles`` plus two groups of 10 robots that start 0.3-1.5 m from
+    their goals among obstacles (``train_arrival``: the last metre of a trip), 108 robots. Only
     ``paper`` is in the paper."""
     respawn: bool = True
     """Re-draw each robot of the stage-1 ``random_open`` scenario on its own as soon as it ends

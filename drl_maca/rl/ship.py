@@ -128,7 +128,8 @@ def ship(run_dir, dest, average: Sequence = (), keep_value: bool = False) -> Pat
             break
         model = Path(link["model"])
         if (model / "progress.csv").is_file():  # a shipped copy: its curve and its ancestors'
-            name = Path(link.get("shipped_from") or model).name
+            origin = Path(link.get("shipped_from") or model)  # a run, or RUN/snapshots/itN
+            name = origin.parents[1].name if origin.parent.name == "snapshots" else origin.name
             shutil.copy2(model / "progress.csv", dest / f"progress_{name}.csv")
             for curve in sorted(model.glob("progress_*.csv")):
                 shutil.copy2(curve, dest / curve.name)

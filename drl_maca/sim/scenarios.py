@@ -643,6 +643,48 @@ def make_train_random(num_robots=None, *, radius=DEFAULT_RADIUS, num_obstacles=9
                           robot_half=6.0, obs_half=4.0, min_trip=float(min_trip))
 
 
+def _build_train_arrival(rng, *, n, radius, n_obs, half, trip):
+    circles, polygons = _random_obstacles(rng, n_obs, half - 1.0, 1.0)
+    obst = _Obstacles((), circles, polygons)
+    clear = radius + OBSTACLE_MARGIN + 0.05
+    starts = _place(rng, n, _in_rect((-half, half, -half, half)), MIN_SEPARATION,
+                    accept=lambda p, i: obst.clearance(p) > clear, what="start", scenario="train_arrival")
+
+    def near_start(rng, i):
+        d, a = rng.uniform(*trip), rng.uniform(-math.pi, math.pi)
+        return starts[i] + d * np.array([math.cos(a), math.sin(a)])
+
+    def free_goal(p, i):
+        others = np.delete(starts, i, axis=0)
+        return (obst.clearance(p) > clear and max(abs(p[0]), abs(p[1])) <= half
+                and (len(others) == 0 or float(np.min(np.hypot(*(others - p).T))) >= MIN_SEPARATION))
+
+    goals = _place(rng, n, near_start, MIN_SEPARATION, accept=free_goal, what="goal", scenario="train_arrival")
+    theta = rng.uniform(-math.pi, math.pi, n)
+    robots = [_disc((*starts[i], theta[i]), goals[i], radius) for i in range(n)]
+    lengths = [_dist(starts[i], goals[i]) for i in range(n)]
+    return Scenario("train_arrival", robots, circles=circles, polygons=polygons,
+                    time_limit=time_limit_for(lengths, train=True))
+
+
+def make_train_arrival(num_robots=None, *, radius=DEFAULT_RADIUS, num_obstacles=4, half=3.5,
+                       trip=(0.3, 1.5)):
+    """Not in the paper: the last metre of a trip. Every episode draws ``num_obstacles``
+    obstacles as in ``train_random`` (centres in [-(half - 1), half - 1]^2 m, >= 1 m apart) and
+    starts in [-half, half]^2 m (default 3.5), each goal ``trip`` = 0.3-1.5 m from its start
+    in a random direction (>= 0.6 m from the other starts and goals), headings uniform: the
+    goal is often beside or behind the robot, among other robots that stop at their goals.
+    Default 10 robots. Used by the ``circles_arrival`` stage-2 mix (:data:`STAGE2_MIXES`):
+    the deterministic shipped policy can circle its goal at 0.15-0.4 m (turning at the full
+    1 rad/s without stopping) until it times out, a state the paper's scenarios visit rarely."""
+    n = 10 if num_robots is None else num_robots
+    lo, hi = (float(v) for v in trip)
+    if not (0 < lo <= hi) or hi >= half:
+        raise ValueError(f"train_arrival: trip must be (low, high) with 0 < low <= high < half ({half}), got {trip}")
+    return NamedGenerator("train_arrival", _build_train_arrival, n, n=n, radius=radius, n_obs=int(num_obstacles),
+                          half=float(half), trip=(lo, hi))
+
+
 # ============================================================================ evaluation
 def _circle_robots(n, r, specs=None):
     """Nominal circle: robot k at angle 2 pi k / n, goal = exact antipode, heading to the goal."""
@@ -834,6 +876,7 @@ SCENARIOS: dict = {
     "train_circle_even": make_train_circle_even,
     "train_swap_corridor": make_train_swap_corridor,
     "train_blocked_corridor": make_train_blocked_corridor,
+    "train_arrival": make_train_arrival,
     "train_cluttered": make_train_cluttered,
     "train_random": make_train_random,
     "circle": make_circle,
@@ -858,6 +901,7 @@ SCENARIO_KIND: dict = {
 DEFAULT_NUM_ROBOTS: dict = {
     "random_open": 20, "train_crossing": 8, "train_narrow_room": 6, "train_wall_gap": 8,
     "train_circle": 12, "train_circle_even": 20, "train_swap_corridor": 6, "train_blocked_corridor": 6,
+    "train_arrival": 10,
     "train_cluttered": 8, "train_random": 10,
     "circle": 20, "random_eval": 15, "group_swap": 12, "group_crossing": 12, "corridor": 6,
     "heterogeneous": 8, "noncooperative": 8, "circle100": 100,
@@ -880,13 +924,16 @@ STAGE2 = [
 #: 88 robots in all; ``circles_corridor`` adds two narrow blocked corridors of 6 robots
 #: (:func:`make_train_blocked_corridor`) to ``circles``, 100 robots; ``circles_dense`` has the
 #: 7 with evenly spaced circles of 20 and 30 robots (30 on a 6.7-8.7 m circle: a larger crowd
-#: at the centre than in any evaluation circle up to 20), 108 robots.
+#: at the centre than in any evaluation circle up to 20), 108 robots; ``circles_arrival`` adds
+#: two groups of 10 robots that start 0.3-1.5 m from their goals (:func:`make_train_arrival`)
+#: to ``circles``, 108 robots.
 _EVEN_CIRCLES = [("train_circle_even", 10), ("train_circle_even", 20)]
 STAGE2_MIXES: dict = {
     "paper": STAGE2,
     "circles": STAGE2 + _EVEN_CIRCLES,
     "circles_corridor": STAGE2 + _EVEN_CIRCLES + [("train_blocked_corridor", 6)] * 2,
     "circles_dense": STAGE2 + [("train_circle_even", 20), ("train_circle_even", 30)],
+    "circles_arrival": STAGE2 + _EVEN_CIRCLES + [("train_arrival", 10)] * 2,
 }
 
 #: The fixed layouts shipped as ``config/scenarios/<file>.yaml``: (file stem, name, kwargs).
