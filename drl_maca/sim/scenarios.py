@@ -675,8 +675,9 @@ def make_train_arrival(num_robots=None, *, radius=DEFAULT_RADIUS, num_obstacles=
     in a random direction (>= 0.6 m from the other starts and goals), headings uniform: the
     goal is often beside or behind the robot, among other robots that stop at their goals.
     Default 10 robots. Used by the ``circles_arrival`` stage-2 mix (:data:`STAGE2_MIXES`):
-    the deterministic shipped policy can circle its goal at 0.15-0.4 m (turning at the full
-    1 rad/s without stopping) until it times out, a state the paper's scenarios visit rarely."""
+    the third release's deterministic policy circled such goals at 0.15-0.4 m (turning at the
+    full 1 rad/s without stopping) until it timed out, a state the paper's scenarios rarely
+    reach."""
     n = 10 if num_robots is None else num_robots
     lo, hi = (float(v) for v in trip)
     if not (0 < lo <= hi) or hi >= half:
