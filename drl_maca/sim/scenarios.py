@@ -654,10 +654,10 @@ def _build_train_arrival(rng, *, n, radius, n_obs, half, trip):
         d, a = rng.uniform(*trip), rng.uniform(-math.pi, math.pi)
         return starts[i] + d * np.array([math.cos(a), math.sin(a)])
 
-    def free_goal(p, i):
-        others = np.delete(starts, i, axis=0)
-        return (obst.clearance(p) > clear and max(abs(p[0]), abs(p[1])) <= half
-                and (len(others) == 0 or float(np.min(np.hypot(*(others - p).T))) >= MIN_SEPARATION))
+    def free_goal(p, i):  # inside the area, clear of obstacles and of the other robots' starts
+        to_starts = np.hypot(*(starts - p).T)
+        to_starts[i] = math.inf
+        return obst.clearance(p) > clear and max(abs(p[0]), abs(p[1])) <= half and to_starts.min() >= MIN_SEPARATION
 
     goals = _place(rng, n, near_start, MIN_SEPARATION, accept=free_goal, what="goal", scenario="train_arrival")
     theta = rng.uniform(-math.pi, math.pi, n)
