@@ -143,7 +143,15 @@ def test_stage2_mixes():
     assert [(g.name, g.num_robots) for g in arrival] == [(g.name, g.num_robots) for g in circles] + [
         ("train_arrival", 10), ("train_arrival", 10)]
     assert sum(g(rng(0)).num_robots for g in arrival) == 108
-    with pytest.raises(ValueError, match="unknown stage-2 mix 'dense'; valid: paper, circles, circles_corridor, circles_dense, circles_arrival"):
+    dense_arrival = S.stage2_generators("circles_dense_arrival")
+    assert [(g.name, g.num_robots) for g in dense_arrival] == [(g.name, g.num_robots) for g in dense] + [
+        ("train_arrival", 10), ("train_arrival", 10)]
+    assert sum(g(rng(0)).num_robots for g in dense_arrival) == 128
+    converge = S.stage2_generators("circles_arrival_converge")
+    assert [(g.name, g.num_robots) for g in converge] == [(g.name, g.num_robots) for g in arrival] + [
+        ("train_converge", 12), ("train_converge", 12)]
+    assert sum(g(rng(0)).num_robots for g in converge) == 132
+    with pytest.raises(ValueError, match="unknown stage-2 mix 'dense'; valid: paper, circles, circles_corridor, circles_dense, circles_arrival, circles_dense_arrival, circles_arrival_converge"):
         S.stage2_generators("dense")
 
 # --------------------------------------------------------------------------- every generator
@@ -496,6 +504,33 @@ def test_train_arrival_goals_near_their_starts_clear_of_obstacles_and_other_robo
     assert np.ptp(trips) > 1.0
     with pytest.raises(ValueError, match="trip must be"):
         S.get_generator("train_arrival", trip=(0.5, 0.2))
+
+
+def test_train_converge_robots_side_by_side_on_an_arc_heading_through_the_centre():
+    radii, gaps = [], []
+    for seed in range(20):
+        sc = S.get_generator("train_converge")(rng(seed))
+        assert sc.num_robots == 12 and len(sc.circles) == len(sc.polygons) == len(sc.segments) == 0
+        starts = np.array([r.start[:2] for r in sc.robots])
+        goals = np.array([r.goal for r in sc.robots])
+        r = np.hypot(*starts.T)
+        assert np.ptp(r) < 1e-9 and 6.0 <= r[0] <= 10.0  # one circle per episode
+        radii.append(r[0])
+        np.testing.assert_allclose(goals, -starts)  # antipodes: every path passes the centre
+        gap = np.hypot(*(starts[1:] - starts[:-1]).T)  # neighbours along the arc, one spacing
+        assert np.ptp(gap) < 1e-9 and 0.6 - 1e-9 <= gap[0] <= 0.8
+        gaps.append(gap[0])
+        assert sc.time_limit == math.ceil(2.0 * 2.0 * r[0] - 1e-4)  # 2 x the trip at 1 m/s
+        towards = np.arctan2(-starts[:, 1], -starts[:, 0])
+        err = np.angle(np.exp(1j * (np.array([rb.start[2] for rb in sc.robots]) - towards)))
+        assert np.abs(err).max() < 1.0 and np.abs(err).mean() < 0.4  # facing the centre, 0.2 rad noise
+    assert np.ptp(radii) > 2.0 and np.ptp(gaps) > 0.1
+    with pytest.raises(ValueError, match="spacing must be"):
+        S.get_generator("train_converge", spacing=(0.4, 0.8))
+    with pytest.raises(ValueError, match="r_range must be"):
+        S.get_generator("train_converge", r_range=(5.0, 3.0))
+    with pytest.raises(ValueError, match="do not fit on half of a 2 m circle"):
+        S.get_generator("train_converge", r_range=(2.0, 3.0))
 
 
 def test_random_eval_layouts_fixed_distinct_and_spread():

@@ -106,7 +106,14 @@ def test_shipped_configs_load_and_stage_files_are_table_one():
     m = PPOConfig().with_yaml(str(train_cli.resolve_config_path("fast_stage2m")))
     assert dataclasses.replace(m, stage2_mix="circles", value_warmup=0, bf16=True, epochs_value=4) == e
     assert (m.stage2_mix, m.value_warmup, m.bf16, m.epochs_value) == ("circles_arrival", 30, False, 2)
-    with pytest.raises(ConfigError, match="stage2_mix: must be one of \\('paper', 'circles', 'circles_corridor', 'circles_dense', 'circles_arrival'\\)"):
+    # stage 2o (tried in session 10, not shipped): 2m's settings on "circles_dense_arrival",
+    # from the shipped 2m with its critic (no warm-up)
+    o = PPOConfig().with_yaml(str(train_cli.resolve_config_path("fast_stage2o")))
+    assert dataclasses.replace(o, stage2_mix="circles_arrival", value_warmup=30) == m
+    # stage 2q (session 10): the same on "circles_arrival_converge"
+    q = PPOConfig().with_yaml(str(train_cli.resolve_config_path("fast_stage2q")))
+    assert dataclasses.replace(q, stage2_mix="circles_arrival", value_warmup=30) == m
+    with pytest.raises(ConfigError, match="stage2_mix: must be one of \\('paper', 'circles', 'circles_corridor', 'circles_dense', 'circles_arrival', 'circles_dense_arrival', 'circles_arrival_converge'\\)"):
         PPOConfig(stage2_mix="dense")
 
 def test_config_errors_name_the_key(tmp_path):

@@ -686,6 +686,44 @@ def make_train_arrival(num_robots=None, *, radius=DEFAULT_RADIUS, num_obstacles=
                           half=float(half), trip=(lo, hi))
 
 
+def _build_train_converge(rng, *, n, radius, r_range, spacing, heading_noise):
+    r = float(rng.uniform(*r_range))
+    step = float(rng.uniform(*spacing)) / r  # angle between neighbours [rad]
+    a = float(rng.uniform(-math.pi, math.pi)) + step * (np.arange(n) - 0.5 * (n - 1))
+    starts = r * np.stack([np.cos(a), np.sin(a)], axis=1)
+    theta = np.array([_wrap(float(t)) for t in (a + math.pi + rng.normal(0.0, heading_noise, n))])
+    robots = [_disc((*starts[i], theta[i]), -starts[i], radius) for i in range(n)]
+    return Scenario("train_converge", robots, time_limit=time_limit_for([2.0 * r] * n, train=True))
+
+
+def make_train_converge(num_robots=None, *, radius=DEFAULT_RADIUS, r_range=(6.0, 10.0),
+                        spacing=(0.6, 0.8), heading_noise=0.2):
+    """Not in the paper: a converging flow. N robots (default 12) side by side on an arc of a
+    circle whose radius is drawn in ``r_range`` (default 6-10 m) every episode, ``spacing``
+    (default 0.6-0.8 m, one draw per episode) apart along the arc, each facing the centre
+    (heading noise ``heading_noise`` [rad] std) and going to its antipode: every path passes
+    the centre, so the gap to each side neighbour shrinks from the start, slowly at first,
+    and the robots must give way sideways before they are shoulder to shoulder. Used by the
+    ``circles_arrival_converge`` stage-2 mix (:data:`STAGE2_MIXES`): the fourth release drove
+    straight at the centre of the 100-robot evaluation circle until its robots collided
+    side by side about 4 m from it, where the third release had turned aside early."""
+    n = 12 if num_robots is None else num_robots
+    r_lo, r_hi = (float(v) for v in r_range)
+    s_lo, s_hi = (float(v) for v in spacing)
+    if not (0 < r_lo <= r_hi):
+        raise ValueError(f"train_converge: r_range must be (low, high) with 0 < low <= high [m], got {r_range}")
+    if not (MIN_SEPARATION <= s_lo <= s_hi):
+        raise ValueError(f"train_converge: spacing must be (low, high) with {MIN_SEPARATION} <= low <= high [m] "
+                         f"(robots closer than MIN_SEPARATION overlap at the start), got {spacing}")
+    if (n - 1) * s_hi > math.pi * r_lo:
+        raise ValueError(f"train_converge: {n} robots {s_hi:g} m apart do not fit on half of a {r_lo:g} m circle "
+                         f"(their antipodes would overlap the arc); use fewer robots, a smaller spacing or a larger r_range")
+    if heading_noise < 0:
+        raise ValueError(f"train_converge: heading_noise must be >= 0 rad, got {heading_noise}")
+    return NamedGenerator("train_converge", _build_train_converge, n, n=n, radius=radius, r_range=(r_lo, r_hi),
+                          spacing=(s_lo, s_hi), heading_noise=float(heading_noise))
+
+
 # ============================================================================ evaluation
 def _circle_robots(n, r, specs=None):
     """Nominal circle: robot k at angle 2 pi k / n, goal = exact antipode, heading to the goal."""
@@ -878,6 +916,7 @@ SCENARIOS: dict = {
     "train_swap_corridor": make_train_swap_corridor,
     "train_blocked_corridor": make_train_blocked_corridor,
     "train_arrival": make_train_arrival,
+    "train_converge": make_train_converge,
     "train_cluttered": make_train_cluttered,
     "train_random": make_train_random,
     "circle": make_circle,
@@ -902,7 +941,7 @@ SCENARIO_KIND: dict = {
 DEFAULT_NUM_ROBOTS: dict = {
     "random_open": 20, "train_crossing": 8, "train_narrow_room": 6, "train_wall_gap": 8,
     "train_circle": 12, "train_circle_even": 20, "train_swap_corridor": 6, "train_blocked_corridor": 6,
-    "train_arrival": 10,
+    "train_arrival": 10, "train_converge": 12,
     "train_cluttered": 8, "train_random": 10,
     "circle": 20, "random_eval": 15, "group_swap": 12, "group_crossing": 12, "corridor": 6,
     "heterogeneous": 8, "noncooperative": 8, "circle100": 100,
@@ -927,7 +966,9 @@ STAGE2 = [
 #: 7 with evenly spaced circles of 20 and 30 robots (30 on a 6.7-8.7 m circle: a larger crowd
 #: at the centre than in any evaluation circle up to 20), 108 robots; ``circles_arrival`` adds
 #: two groups of 10 robots that start 0.3-1.5 m from their goals (:func:`make_train_arrival`)
-#: to ``circles``, 108 robots.
+#: to ``circles``, 108 robots; ``circles_dense_arrival`` adds the same two groups to
+#: ``circles_dense``, 128 robots; ``circles_arrival_converge`` adds two converging flows of 12
+#: robots (:func:`make_train_converge`) to ``circles_arrival``, 132 robots.
 _EVEN_CIRCLES = [("train_circle_even", 10), ("train_circle_even", 20)]
 STAGE2_MIXES: dict = {
     "paper": STAGE2,
@@ -935,6 +976,10 @@ STAGE2_MIXES: dict = {
     "circles_corridor": STAGE2 + _EVEN_CIRCLES + [("train_blocked_corridor", 6)] * 2,
     "circles_dense": STAGE2 + [("train_circle_even", 20), ("train_circle_even", 30)],
     "circles_arrival": STAGE2 + _EVEN_CIRCLES + [("train_arrival", 10)] * 2,
+    "circles_dense_arrival": STAGE2 + [("train_circle_even", 20), ("train_circle_even", 30)]
+    + [("train_arrival", 10)] * 2,
+    "circles_arrival_converge": STAGE2 + _EVEN_CIRCLES + [("train_arrival", 10)] * 2
+    + [("train_converge", 12)] * 2,
 }
 
 #: The fixed layouts shipped as ``config/scenarios/<file>.yaml``: (file stem, name, kwargs).
