@@ -154,7 +154,7 @@ def test_auto_falls_back_to_torch_without_onnxruntime(model_dir, monkeypatch):
         LearnedPolicy(model_dir, backend="onnx")
     scans, goal, vel = _obs(np.random.default_rng(6), 3)
     np.testing.assert_allclose(pol.act(scans, goal, vel), _reference(model_dir, scans, goal, vel),
-                               atol=1e-6)
+                               atol=1e-5)  # float32, as the backends above (an AVX2 CPU: 1.04e-6 apart)
 
 
 def test_missing_model_is_a_clear_error(tmp_path):

@@ -63,7 +63,7 @@ def evaluate(policy, normalizer, gens, seeds):
 #: fast mode, sized for the small task (PPOConfig fields; see config/ppo_fast.yaml)
 SMALL_FAST = dict(mode="fast", t_max=2000, epochs_policy=10, epochs_value=5, minibatch_size=128,
                   lr_policy=1e-3, lr_value=1e-3, clip_range=0.2, fast_kl_stop=0.05,
-                  max_grad_norm=0.5, value_target="gae", bf16=True, threads=2,
+                  max_grad_norm=0.5, value_target="gae", bf16=False, threads=2,
                   checkpoint_every=1000, seed=0)
 
 
@@ -130,6 +130,36 @@ def test_config_errors_name_the_key(tmp_path):
     c = PPOConfig().with_overrides(["lr_policy=5e-4", "bf16=true", "t_max=123", "mode=fast"])
     assert (c.lr_policy, c.bf16, c.t_max, c.mode) == (5e-4, True, 123, "fast")
     assert PPOConfig.from_dict(c.to_dict()) == c
+
+
+def test_cpu_bf16_flags_and_the_trainer_warns_where_bf16_is_emulated(tmp_path, monkeypatch):
+    from drl_maca.rl import trainer as trainer_mod
+    from drl_maca.rl.ppo import cpu_has_native_bf16
+
+    info = tmp_path / "cpuinfo"
+    info.write_text("processor\t: 0\nflags\t\t: fpu sse2 avx2 avx512f\n\nprocessor\t: 1\n")
+    assert cpu_has_native_bf16(info) is False
+    info.write_text("processor\t: 0\nflags\t\t: fpu avx512f avx512_bf16 amx_tile\n")
+    assert cpu_has_native_bf16(info) is True
+    info.write_text("processor\t: 0\nflags\t\t: fpu amx_bf16 amx_tile\n")
+    assert cpu_has_native_bf16(info) is True
+    info.write_text("processor\t: 0\nmodel name\t: some ARM core\n")
+    assert cpu_has_native_bf16(info) is None  # no flags line: unknown
+    assert cpu_has_native_bf16(tmp_path / "missing") is None
+
+    monkeypatch.setattr(trainer_mod, "cpu_has_native_bf16", lambda: False)
+    cfg = PPOConfig(**{**SMALL_FAST, "bf16": True})
+    with pytest.warns(RuntimeWarning, match="no bfloat16 hardware.*--set bf16=false"):
+        Trainer(cfg, 1, tmp_path / "a", generators=[open_area()], tensorboard=False, stream=None)
+    monkeypatch.setattr(trainer_mod, "cpu_has_native_bf16", lambda: True)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        Trainer(cfg, 1, tmp_path / "b", generators=[open_area()], tensorboard=False, stream=None)
+        monkeypatch.setattr(trainer_mod, "cpu_has_native_bf16", lambda: False)
+        Trainer(dataclasses.replace(cfg, bf16=False), 1, tmp_path / "c", generators=[open_area()],
+                tensorboard=False, stream=None)
 
 
 def test_cli_usage_errors(tmp_path, capsys):

@@ -350,7 +350,7 @@ def evaluate(source, seeds, groups=16):
 
 LEARN_OVERRIDES = ("t_max=2000 epochs_policy=10 epochs_value=5 minibatch_size=128 "
                    "lr_policy=1e-3 lr_value=1e-3 clip_range=0.2 fast_kl_stop=0.05 "
-                   "max_grad_norm=0.5 value_target=gae bf16=true threads=1 checkpoint_every=1000")
+                   "max_grad_norm=0.5 value_target=gae bf16=false threads=1 checkpoint_every=1000")
 
 
 @pytest.mark.timeout(1800)

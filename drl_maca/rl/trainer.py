@@ -32,6 +32,7 @@ import platform
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 from typing import Callable, Dict, List, Optional, Sequence, TextIO
 
@@ -40,7 +41,7 @@ import torch
 
 from drl_maca.rl import checkpoint as ckpt
 from drl_maca.rl.config import PPOConfig
-from drl_maca.rl.ppo import PPOLearner
+from drl_maca.rl.ppo import PPOLearner, cpu_has_native_bf16
 from drl_maca.rl.rollout import RolloutCollector
 
 #: Iterations a stage runs when none are given (the paper: ~600 iterations for both stages).
@@ -162,6 +163,12 @@ class Trainer:
         self.stage = int(stage)
         torch.set_num_threads(cfg.threads)
         torch.manual_seed(cfg.seed)
+        if cfg.bf16 and cpu_has_native_bf16() is False:
+            warnings.warn("PPOConfig.bf16 is true but this CPU has no bfloat16 hardware (neither "
+                          "amx_bf16 nor avx512_bf16 in /proc/cpuinfo): the emulated bf16 update "
+                          "can be several times slower than fp32 (compare with drl-maca bench "
+                          "train); pass --set bf16=false to train in fp32", RuntimeWarning,
+                          stacklevel=2)
         seeds = _seeds(cfg.seed)
         if sim_config is not None and cfg.proximity_weight != 0:
             raise ValueError("PPOConfig.proximity_weight is set and a sim_config is given: set the "
