@@ -5,6 +5,7 @@ import dataclasses
 import csv
 import math
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -134,7 +135,7 @@ def test_config_errors_name_the_key(tmp_path):
 
 def test_cpu_bf16_flags_and_the_trainer_warns_where_bf16_is_emulated(tmp_path, monkeypatch):
     from drl_maca.rl import trainer as trainer_mod
-    from drl_maca.rl.ppo import cpu_has_native_bf16
+    from drl_maca.bench import cpu_has_native_bf16
 
     info = tmp_path / "cpuinfo"
     info.write_text("processor\t: 0\nflags\t\t: fpu sse2 avx2 avx512f\n\nprocessor\t: 1\n")
@@ -152,8 +153,6 @@ def test_cpu_bf16_flags_and_the_trainer_warns_where_bf16_is_emulated(tmp_path, m
     with pytest.warns(RuntimeWarning, match="no bfloat16 hardware.*--set bf16=false"):
         Trainer(cfg, 1, tmp_path / "a", generators=[open_area()], tensorboard=False, stream=None)
     monkeypatch.setattr(trainer_mod, "cpu_has_native_bf16", lambda: True)
-    import warnings
-
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)
         Trainer(cfg, 1, tmp_path / "b", generators=[open_area()], tensorboard=False, stream=None)

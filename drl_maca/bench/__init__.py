@@ -39,6 +39,16 @@ def _read(path: str) -> str:
         return ""
 
 
+def cpu_has_native_bf16(cpuinfo: str = "/proc/cpuinfo") -> Optional[bool]:
+    """Whether the CPU computes bfloat16 matrix products in hardware: True if its flags name
+    ``amx_bf16`` or ``avx512_bf16``, False if they name neither (bf16 autocast is then emulated:
+    11-13x slower than fp32 on a 2-core AMD EPYC with AVX2, ``drl-maca bench train``), None where
+    ``cpuinfo`` cannot be read or has no flags (not Linux)."""
+    flags = next((line.split(":", 1)[1].split() for line in _read(str(cpuinfo)).splitlines()
+                  if line.startswith("flags") and ":" in line), None)
+    return None if flags is None else bool({"amx_bf16", "avx512_bf16"} & set(flags))
+
+
 def _cpu_model_and_cores() -> tuple:
     """(model name, physical core count or None) from /proc/cpuinfo (Linux)."""
     model = None

@@ -41,7 +41,6 @@ from __future__ import annotations
 import contextlib
 import math
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Dict, Optional
 
 import numpy as np
@@ -116,20 +115,6 @@ def update_beta(beta: float, kl: float, cfg: PPOConfig) -> float:
     if kl < cfg.beta_low * cfg.kl_target:
         return beta / cfg.alpha
     return beta
-
-
-def cpu_has_native_bf16(cpuinfo="/proc/cpuinfo") -> Optional[bool]:
-    """Whether the CPU computes bfloat16 matrix products in hardware: True if its flags name
-    ``amx_bf16`` or ``avx512_bf16``, False if they name neither (bf16 autocast is then emulated:
-    10x slower than fp32 on a 2-core AMD EPYC with AVX2, ``drl-maca bench train``), None where
-    ``cpuinfo`` cannot be read or has no flags (not Linux)."""
-    try:
-        text = Path(cpuinfo).read_text(encoding="utf-8", errors="replace")
-    except OSError:
-        return None
-    flags = next((line.split(":", 1)[1].split() for line in text.splitlines()
-                  if line.startswith("flags") and ":" in line), None)
-    return None if flags is None else bool({"amx_bf16", "avx512_bf16"} & set(flags))
 
 
 def _autocast(enabled: bool):

@@ -41,7 +41,8 @@ import torch
 
 from drl_maca.rl import checkpoint as ckpt
 from drl_maca.rl.config import PPOConfig
-from drl_maca.rl.ppo import PPOLearner, cpu_has_native_bf16
+from drl_maca.bench import cpu_has_native_bf16
+from drl_maca.rl.ppo import PPOLearner
 from drl_maca.rl.rollout import RolloutCollector
 
 #: Iterations a stage runs when none are given (the paper: ~600 iterations for both stages).

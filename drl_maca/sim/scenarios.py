@@ -101,8 +101,8 @@ def circle_radius(num_robots: int, spacing: float = CIRCLE_SPACING) -> float:
     return max(CIRCLE_MIN_RADIUS, num_robots * spacing / _TWO_PI)
 
 
-def _wrap(a: float) -> float:
-    """Angle wrapped to [-pi, pi)."""
+def _wrap(a):
+    """Angle wrapped to [-pi, pi) (a float, or elementwise on an array)."""
     return (a + math.pi) % _TWO_PI - math.pi
 
 
@@ -463,7 +463,7 @@ def _build_train_circle_even(rng, *, n, radius, r_min, r_max, angle_noise, headi
     phase = float(rng.uniform(-math.pi, math.pi))
     a = phase + _TWO_PI * np.arange(n) / n + rng.normal(0.0, angle_noise, n)
     starts = np.stack([r * np.cos(a), r * np.sin(a)], axis=1)
-    theta = np.array([_wrap(float(t)) for t in (a + math.pi + rng.normal(0.0, heading_noise, n))])
+    theta = _wrap(a + math.pi + rng.normal(0.0, heading_noise, n))
     robots = [_disc((*starts[i], theta[i]), -starts[i], radius) for i in range(n)]
     lengths = [2.0 * r] * n
     return Scenario("train_circle_even", robots, time_limit=time_limit_for(lengths, train=True))
@@ -691,7 +691,7 @@ def _build_train_converge(rng, *, n, radius, r_range, spacing, heading_noise):
     step = float(rng.uniform(*spacing)) / r  # angle between neighbours [rad]
     a = float(rng.uniform(-math.pi, math.pi)) + step * (np.arange(n) - 0.5 * (n - 1))
     starts = r * np.stack([np.cos(a), np.sin(a)], axis=1)
-    theta = np.array([_wrap(float(t)) for t in (a + math.pi + rng.normal(0.0, heading_noise, n))])
+    theta = _wrap(a + math.pi + rng.normal(0.0, heading_noise, n))
     robots = [_disc((*starts[i], theta[i]), -starts[i], radius) for i in range(n)]
     return Scenario("train_converge", robots, time_limit=time_limit_for([2.0 * r] * n, train=True))
 
