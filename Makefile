@@ -76,10 +76,12 @@ demo: $(STAMP)
 bench: $(STAMP)
 	"$(VENV)/bin/drl-maca" bench sim --robots 58 --json
 
-# The shipped models' recipe: stage 1 from scratch, stage 2 from stage 1's model, then four
+# The shipped models' recipe: stage 1 from scratch, stage 2 from stage 1's model, then five
 # continuations of stage 2 (the pre-activation margin; half the step; the "circles" mix, from
-# the shipped copy of 2c as the third release was made; half the step again) (README, "The
-# shipped models").
+# the shipped copy of 2c as the third release was made; half the step again; the
+# "circles_arrival" mix, from the shipped copy of 2e) (README, "The shipped models"). The
+# fifth release is the fourth's policy with its laser moved from 0.08 m to 0.04 m ahead of the
+# centre (--laser-offset 0.04; README, "Session 11").
 # Resumable: re-running continues every run from its checkpoint. The deployable copies land
 # in runs/shipped/ (copy them to models/ to ship them).
 STAGE1_ITERATIONS ?= 450
@@ -89,25 +91,30 @@ STAGE2C_ITERATIONS ?= 600
 STAGE2D_ITERATIONS ?= 450
 STAGE2E_ITERATIONS ?= 350
 STAGE2M_ITERATIONS ?= 250
+# Extra `drl-maca train` arguments of every run. By default `--set bf16=false` on a CPU without
+# bfloat16 hardware (neither amx_bf16 nor avx512_bf16 in /proc/cpuinfo), where the bf16 update
+# of the configs that ask for it is emulated, 11-13x slower than fp32 (README, "Benchmarks");
+# empty where the CPU has it. Evaluated when the recipe runs, after the venv is built.
+TRAIN_ARGS ?= $(shell "$(VPY)" -c 'from drl_maca.bench import cpu_has_native_bf16 as f; print("--set bf16=false" if f() is False else "")')
 reproduce: $(STAMP)
 	"$(VENV)/bin/drl-maca" train --stage 1 --out runs/stage1 --config fast --seed 0 \
-	  --iterations $(STAGE1_ITERATIONS) --resume
+	  --iterations $(STAGE1_ITERATIONS) --resume $(TRAIN_ARGS)
 	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/stage1/model --out runs/stage2 \
-	  --config fast_stage2 --seed 0 --iterations $(STAGE2_ITERATIONS) --resume
+	  --config fast_stage2 --seed 0 --iterations $(STAGE2_ITERATIONS) --resume $(TRAIN_ARGS)
 	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/stage2/model --out runs/stage2b \
-	  --config fast_stage2b --seed 1 --iterations $(STAGE2B_ITERATIONS) --resume
+	  --config fast_stage2b --seed 1 --iterations $(STAGE2B_ITERATIONS) --resume $(TRAIN_ARGS)
 	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/stage2b/model --out runs/stage2c \
-	  --config fast_stage2c --seed 2 --iterations $(STAGE2C_ITERATIONS) --resume
+	  --config fast_stage2c --seed 2 --iterations $(STAGE2C_ITERATIONS) --resume $(TRAIN_ARGS)
 	"$(VENV)/bin/drl-maca" ship-model runs/stage2c runs/shipped/stage2c
 	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/shipped/stage2c --out runs/stage2d \
-	  --config fast_stage2d --seed 4 --iterations $(STAGE2D_ITERATIONS) --resume
+	  --config fast_stage2d --seed 4 --iterations $(STAGE2D_ITERATIONS) --resume $(TRAIN_ARGS)
 	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/stage2d/model --out runs/stage2e \
-	  --config fast_stage2e --seed 5 --iterations $(STAGE2E_ITERATIONS) --resume
+	  --config fast_stage2e --seed 5 --iterations $(STAGE2E_ITERATIONS) --resume $(TRAIN_ARGS)
 	"$(VENV)/bin/drl-maca" ship-model runs/stage2e runs/shipped/stage2e    # = the third release's models/stage2
 	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/shipped/stage2e --out runs/stage2m \
-	  --config fast_stage2m --seed 13 --iterations $(STAGE2M_ITERATIONS) --resume
+	  --config fast_stage2m --seed 13 --iterations $(STAGE2M_ITERATIONS) --resume $(TRAIN_ARGS)
 	"$(VENV)/bin/drl-maca" ship-model runs/stage1 runs/shipped/stage1
-	"$(VENV)/bin/drl-maca" ship-model runs/stage2m runs/shipped/stage2 --keep-value
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2m runs/shipped/stage2 --keep-value --laser-offset 0.04
 	cp config/ppo_fast.yaml runs/shipped/stage1/config.yaml
 	cp config/ppo_fast_stage2m.yaml runs/shipped/stage2/config.yaml
 	@echo "trained; to ship: cp -r runs/shipped/stage1 runs/shipped/stage2 models/"

@@ -27,3 +27,4 @@ gamma: 0.99
 threads: 2
 checkpoint_every: 10
 preact_penalty: 3.0e-3
+laser_offset: 0.08       # the laser 0.08 m ahead of the centre, as this run was trained (the default is now 0.04)

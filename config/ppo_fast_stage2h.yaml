@@ -28,3 +28,4 @@ preact_penalty: 3.0e-3
 preact_margin: 3.0
 stage2_mix: circles_dense
 value_warmup: 10
+laser_offset: 0.08       # the laser 0.08 m ahead of the centre, as this run was trained (the default is now 0.04)

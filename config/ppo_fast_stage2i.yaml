@@ -29,3 +29,4 @@ stage2_mix: circles
 value_warmup: 5
 proximity_weight: -1.0
 proximity_margin: 0.3
+laser_offset: 0.08       # the laser 0.08 m ahead of the centre, as this run was trained (the default is now 0.04)

@@ -6,7 +6,9 @@
 Arguments: ``robots`` (policy nodes robot_0 .. robot_<robots-1>; must match the scenario's
 policy-driven robots), ``scenario`` (name or .yaml file), ``mode`` (realtime | lockstep),
 ``seed``, ``model`` (empty: the shipped model), ``controller`` (learned | straight),
-``episodes`` (0 = forever). Every policy node runs with ``use_sim_time`` in namespace
+``episodes`` (0 = forever), ``laser_offset`` (the robots' laser mount ahead of their centre
+[m]; empty: the simulator's default, 0, as the shipped model was trained; 0.08 for
+models/stage1). Every policy node runs with ``use_sim_time`` in namespace
 ``/robot_<i>``. Without ``ros2 launch`` use ``drl-maca fleet`` (same processes, plus metrics).
 """
 from launch import LaunchDescription
@@ -23,10 +25,14 @@ def _nodes(context):
     model = LaunchConfiguration("model").perform(context)
     controller = LaunchConfiguration("controller").perform(context)
     episodes = int(LaunchConfiguration("episodes").perform(context))
+    laser_offset = LaunchConfiguration("laser_offset").perform(context).strip()
+    sim_params = {"scenario": scenario, "num_robots": robots, "mode": mode, "seed": seed,
+                  "episodes": episodes}
+    if laser_offset:
+        sim_params["laser_offset"] = float(laser_offset)
     actions = [
         Node(package="drl_maca", executable="sim_node", name="sim_node", output="screen",
-             parameters=[{"scenario": scenario, "num_robots": robots, "mode": mode, "seed": seed,
-                          "episodes": episodes}]),
+             parameters=[sim_params]),
     ]
     for i in range(robots):
         actions.append(
@@ -46,5 +52,7 @@ def generate_launch_description():
         DeclareLaunchArgument("model", default_value="", description="model directory (empty: shipped model)"),
         DeclareLaunchArgument("controller", default_value="learned", description="learned or straight"),
         DeclareLaunchArgument("episodes", default_value="0", description="episodes (0 = forever)"),
+        DeclareLaunchArgument("laser_offset", default_value="",
+                              description="laser mount ahead of the robot centre [m] (empty: 0)"),
         OpaqueFunction(function=_nodes),
     ])

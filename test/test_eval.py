@@ -175,6 +175,32 @@ def test_learned_controller_runs_a_saved_model(tmp_path):
     assert np.all(np.hypot(steps[..., 0], steps[..., 1]) <= 1.0 * 0.1 + 1e-9)  # v <= v_max
 
 
+def test_the_evaluation_puts_the_laser_where_the_model_was_trained_with_it(tmp_path):
+    """A model's ``laser.offset`` (0.05 m here; the shipped stage 1: 0.08, stage 2: 0) is where
+    run_episode's simulator mounts the laser; an explicit SimConfig still wins."""
+    from drl_maca.eval.policies import LearnedController
+    from drl_maca.rl.model_io import save_model
+    from drl_maca.rl.network import PolicyNet
+    from drl_maca.rl.normalizer import ObsNormalizer
+    from drl_maca.sim import SimConfig
+
+    class Spy(LearnedController):
+        def reset(self, sim, seed=0):
+            self.seen = sim.config.laser_offset
+            super().reset(sim, seed)
+
+    model = tmp_path / "ahead"
+    save_model(model, PolicyNet(512, 3, 1.0, 1.0, seed=0), None, ObsNormalizer(512, 3), {"note": "t"},
+               laser={"beams": 512, "fov_rad": np.pi, "range_max": 4.0, "offset": 0.05})
+    ctrl = Spy(str(model))
+    assert ctrl.laser_offset == 0.05 and ctrl.settings()["laser_offset"] == 0.05
+    sc = Scenario("one", [RobotSpec(start=(0.0, 0.0, 0.0), goal=(1.0, 0.0))], time_limit=0.5).validate()
+    run_episode(ctrl, sc, seed=0)
+    assert ctrl.seen == 0.05
+    run_episode(ctrl, sc, seed=0, config=SimConfig(laser_offset=0.02))
+    assert ctrl.seen == 0.02
+
+
 def test_results_page_runs_each_method_once_and_reuses_finished_evaluations(tmp_path):
     """drl-maca results: one page with the model and the baseline on the same seeds; a second
     run reuses the finished evaluations (same records, no new episodes); a changed model is
@@ -219,3 +245,15 @@ def test_results_page_states_the_from_scratch_training_of_a_continued_model():
         "training in 3 runs (stage 1 450 it., stage 2 801 it., stage 2 600 it.)")
     assert _lineage_text({"lineage_total": None, "lineage": meta["lineage"]}) == ""
     assert _lineage_text({}) == ""
+
+
+def test_results_page_states_where_the_laser_is_and_where_it_was_trained():
+    from drl_maca.eval.results import _laser_text
+
+    moved = {"laser_moved": {"trained_offset": 0.08, "offset": 0.04}}
+    assert _laser_text({"offset": 0.04}, moved) == (
+        " Its laser is simulated 0.04 m ahead of the robot centre (model.json `laser.offset`; "
+        "trained with it 0.08 m ahead, `training.laser_moved`).")
+    assert _laser_text({"offset": 0.0}, {}) == (
+        " Its laser is simulated 0 m ahead of the robot centre (model.json `laser.offset`).")
+    assert _laser_text({}, moved) == "" and _laser_text(None, {}) == ""

@@ -540,3 +540,44 @@ def test_ship_model_average_is_the_mean_of_the_policies(tmp_path):
         ship.ship(snap(2), tmp_path / "o2", average=[snap(4)])
     with pytest.raises(ValueError, match="another architecture"):
         ship.average_policies(PolicyNet(512, 3, seed=0), [PolicyNet(256, 3, seed=0)])
+
+
+def test_ship_model_moves_the_laser_and_reships_a_shipped_model_with_its_lineage(tmp_path):
+    """``--laser-offset 0`` changes only laser.offset (what evaluation and fleet simulate) and
+    records the training mount in laser_moved; a shipped model given as RUN_DIR (models/stage2)
+    keeps its recorded lineage, totals and curves, also when shipped in place."""
+    from drl_maca.rl import ship
+    from drl_maca.rl.model_io import load_model, save_model
+    from drl_maca.rl.network import PolicyNet, ValueNet
+    from drl_maca.rl.normalizer import ObsNormalizer
+
+    laser = {"beams": 512, "fov_rad": np.pi, "range_max": 4.0, "offset": 0.08}
+    save_model(tmp_path / "s1" / "model", PolicyNet(512, 3, seed=5), ValueNet(512, 3, seed=6),
+               ObsNormalizer(512, 3), {"stage": 1, "iterations": 10, "robot_steps": 100,
+                                       "wall_time_s": 1.5, "laser": laser}, laser=laser)
+    (tmp_path / "s1" / "progress.csv").write_text("iteration\ns1\n")
+    shipped = tmp_path / "shipped"
+    assert ship.main([str(tmp_path / "s1"), str(shipped), "--keep-value"]) == 0
+    before = load_model(shipped)
+    assert before.laser["offset"] == 0.08 and "laser_moved" not in before.meta
+    moved = tmp_path / "moved"
+    assert ship.main([str(shipped), str(moved), "--keep-value", "--laser-offset", "0"]) == 0
+    m = load_model(moved)
+    assert m.laser["offset"] == 0.0 and m.laser["beams"] == 512
+    assert m.meta["laser_moved"] == {"trained_offset": 0.08, "offset": 0.0}
+    assert m.meta["laser"]["offset"] == 0.08  # the training record is untouched
+    assert m.meta["lineage"] == before.meta["lineage"] and m.meta["lineage_total"] == \
+        {"robot_steps": 100, "wall_time_s": 1.5, "runs": 1}
+    assert m.meta["shipped_from"] == str(tmp_path / "s1") and m.meta["reshipped_from"] == str(shipped)
+    for k, t in before.policy.state_dict().items():
+        assert torch.equal(m.policy.state_dict()[k], t), k
+    for k, t in before.value.state_dict().items():
+        assert torch.equal(m.value.state_dict()[k], t), k
+    assert (moved / "progress.csv").read_text() == "iteration\ns1\n"
+    # in place, and moved again: the training mount stays the first one
+    assert ship.main([str(moved), str(moved), "--keep-value", "--laser-offset", "0.02"]) == 0
+    again = load_model(moved)
+    assert again.laser["offset"] == 0.02
+    assert again.meta["laser_moved"] == {"trained_offset": 0.08, "offset": 0.02}
+    assert (moved / "progress.csv").is_file()
+    assert ship.main([str(shipped), str(tmp_path / "bad"), "--laser-offset", "-0.1"]) == 2

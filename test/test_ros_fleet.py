@@ -85,3 +85,29 @@ def test_fleet_without_model_is_a_usage_error(tmp_path):
                          env=ros_env(), cwd=ROOT, capture_output=True, text=True, timeout=90)
     assert res.returncode == 2
     assert "no model at" in res.stderr and "--controller straight" in res.stderr
+
+
+def test_the_simulator_mounts_the_laser_where_the_model_had_it(tmp_path):
+    """The fleet passes the model's ``laser.offset`` to sim_node (0.08 m: models/stage1 and the
+    earlier releases); without a model, or with a model.json that does not say, the simulator's
+    default stays."""
+    import math
+
+    from drl_maca.ros import fleet
+    from drl_maca.rl.model_io import save_model
+    from drl_maca.rl.network import PolicyNet
+    from drl_maca.rl.normalizer import ObsNormalizer
+
+    model = tmp_path / "ahead"
+    save_model(model, PolicyNet(512, 3, 1.0, 1.0, seed=0), None, ObsNormalizer(), {"note": "t"},
+               laser={"beams": 512, "fov_rad": math.pi, "range_max": 4.0, "offset": 0.08})
+    args = fleet.build_parser().parse_args(["--scenario", "circle"])
+    assert fleet.model_laser_offset(str(model)) == 0.08
+    cmd = fleet.sim_command(args, 4, fleet.model_laser_offset(str(model)))
+    assert cmd[cmd.index("laser_offset:=0.08") - 1] == "-p"
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    (broken / "model.json").write_text("{not json")
+    for missing in (None, str(tmp_path / "nowhere"), str(broken)):
+        assert fleet.model_laser_offset(missing) is None
+    assert not any(a.startswith("laser_offset") for a in fleet.sim_command(args, 4, None))

@@ -186,7 +186,7 @@ def test_stamp_conversion_and_twist():
 
 def test_laser_spec_from_model_description():
     s = LaserSpec.from_model({"beams": 512, "fov_rad": math.pi, "range_max": 4.0, "offset": 0.08})
-    assert s == LaserSpec()
+    assert s == LaserSpec(offset=0.08) and s.offset == 0.08
     assert s.angle_increment == pytest.approx(math.pi / 511)
     assert LaserSpec.from_model(None) == LaserSpec()
     with pytest.raises(ValueError):

@@ -48,7 +48,8 @@ def sim(tmp_path_factory):
     logs = tmp_path_factory.mktemp("sim_logs")
     node = NodeProcess("drl_maca.ros.sim_node",
                        ["-p", "scenario:=circle", "-p", "num_robots:=2", "-p", "mode:=realtime",
-                        "-p", "wait_for_robots:=false", "-p", "episodes:=0", "-p", "seed:=1"],
+                        "-p", "wait_for_robots:=false", "-p", "episodes:=0", "-p", "seed:=1",
+                        "-p", "laser_offset:=0.05"],
                        logs / "sim_node.log")
     bus = Bus("sim_test")
     lis = Listener(bus)
@@ -85,6 +86,22 @@ def test_odometry_frames_and_start_pose(sim):
     # circle of 2: robot 0 starts at (4, 0) facing its antipode (heading pi), small jitter
     assert (o.x, o.y) == pytest.approx((4.0, 0.0), abs=0.1)
     assert abs(abs(o.yaw) - math.pi) < 0.1 and (o.v, o.w) == (0.0, 0.0)
+
+
+def test_laser_offset_parameter_places_the_simulated_laser(sim):
+    """``-p laser_offset:=0.05`` reaches the simulator: sim_info (latched) reports it."""
+    import json
+
+    from std_msgs.msg import String
+
+    got = []
+    sub = sim.bus.node.create_subscription(String, "/sim_info", lambda m: got.append(json.loads(m.data)),
+                                           sim.qos.EPISODE)
+    try:
+        assert sim.bus.spin_until(lambda: got, 10)
+    finally:
+        sim.bus.node.destroy_subscription(sub)
+    assert got[-1]["laser"]["offset"] == pytest.approx(0.05)
 
 
 def test_goal_pose_is_latched_for_late_subscribers(sim):

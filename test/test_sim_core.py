@@ -53,7 +53,8 @@ def test_nan_action_is_a_clear_error():
 # ------------------------------------------------------------------ laser
 def test_beam_hits_wall_at_known_distance():
     # laser 0.08 m ahead of (0,0), facing +x; wall at x = 2 from y=-10..10
-    sim, obs = make_sim([RobotSpec(start=(0, 0, 0), goal=(1, 0))], segments=[[2, -10, 2, 10]])
+    sim, obs = make_sim([RobotSpec(start=(0, 0, 0), goal=(1, 0))], segments=[[2, -10, 2, 10]],
+                        laser_offset=0.08)
     a = SimConfig().beam_angles()
     expected = np.where(np.cos(a) > 1e-12, (2 - 0.08) / np.maximum(np.cos(a), 1e-12), np.inf)
     expected = np.minimum(expected, 4.0)
@@ -61,6 +62,22 @@ def test_beam_hits_wall_at_known_distance():
     # the two central beams are at +-pi/1022: 1.92 / cos(pi / 1022)
     assert obs.scans[0, -1, 255] == pytest.approx(1.92 / math.cos(math.pi / 1022), abs=1e-5)
     assert obs.scans[0, -1, 0] == 4.0  # parallel to the wall: no hit
+
+
+def test_a_laser_nearer_the_centre_sees_a_shoulder_to_shoulder_neighbour_on_more_beams():
+    """A neighbour 0.3 m to the left, side by side: 67 beams see it from the centre (by hand: its
+    tangents from the centre are at 90 +- asin(0.12 / 0.3) = 66.4..113.6 deg, and the beams end at
+    90 deg: 23.6 deg / (180 / 511) = 67), 45 from the default mount 0.04 m ahead, 23 from 0.08 m."""
+    robots = [RobotSpec(start=(0, 0, 0), goal=(5, 0)), RobotSpec(start=(0, 0.3, 0), goal=(5, 0.3))]
+    assert SimConfig().laser_offset == 0.04
+    counts = {}
+    for offset in (0.0, 0.04, 0.08):
+        _, obs = make_sim(robots, laser_offset=offset)
+        counts[offset] = int(np.sum(obs.scans[0, -1] < 4.0))
+    assert counts == {0.0: 67, 0.04: 45, 0.08: 23}
+    for bad in (-0.01, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="laser_offset"):
+            SimConfig(laser_offset=bad)
 
 
 def test_beam_hits_disc_at_known_distance():

@@ -3,6 +3,7 @@ iteration, and a real small learning run whose success rate rises from ~0 to >= 
 import copy
 import dataclasses
 import csv
+import json
 import math
 import time
 import warnings
@@ -178,9 +179,10 @@ def test_two_iterations_write_csv_tensorboard_model_checkpoint(tmp_path):
     from drl_maca.rl.policy import LearnedPolicy
 
     cfg = PPOConfig(**{**SMALL_FAST, "t_max": 200, "epochs_policy": 2, "epochs_value": 2,
-                       "checkpoint_every": 1})
+                       "checkpoint_every": 1, "laser_offset": 0.05})
     tr = Trainer(cfg, 1, tmp_path, generators=[open_area(2, name="a"), open_area(3, name="b")],
                  tensorboard=True, stream=None)
+    assert tr.sim.config.laser_offset == 0.05
     hist = tr.train(2)
     assert [r["iteration"] for r in hist] == [1, 2]
     assert all(r["samples"] > 200 for r in hist)
@@ -199,6 +201,7 @@ def test_two_iterations_write_csv_tensorboard_model_checkpoint(tmp_path):
         assert key in m.meta, key
     assert m.meta["iterations"] == 2 and m.meta["robot_steps"] == tr.robot_steps
     assert m.meta["config"]["mode"] == "fast"
+    assert m.laser["offset"] == 0.05  # where the evaluation will put the laser
     torch.testing.assert_close(m.policy.state_dict()["log_std"], tr.policy.log_std.detach())
     np.testing.assert_array_equal(m.normalizer.mean("scan"), tr.normalizer.mean("scan"))
     act = LearnedPolicy(tmp_path / "model").act(np.full((2, 3, 512), 4.0, np.float32),
@@ -206,6 +209,16 @@ def test_two_iterations_write_csv_tensorboard_model_checkpoint(tmp_path):
                                                 np.zeros((2, 2), np.float32))
     assert act.shape == (2, 2) and np.all(np.isfinite(act))
     assert (tmp_path / "checkpoint.pt").is_file()
+    assert Trainer.saved_config(tmp_path) == cfg
+    # a checkpoint written before laser_offset existed resumes with the 0.08 m it was trained with
+    from drl_maca.rl import checkpoint as ckpt
+
+    data = ckpt.load_checkpoint(tmp_path / "checkpoint.pt")
+    meta = json.loads(data["meta_json"])
+    del meta["config"]["laser_offset"]
+    data["meta_json"] = json.dumps(meta)
+    ckpt.save_checkpoint(tmp_path / "checkpoint.pt", data)
+    assert Trainer.saved_config(tmp_path) == cfg.replace(laser_offset=0.08)
     # a second run into the same directory without --resume is refused
     with pytest.raises(ValueError, match="--resume"):
         Trainer(cfg, 1, tmp_path, generators=[open_area(2)], tensorboard=False, stream=None)

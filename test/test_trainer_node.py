@@ -309,6 +309,8 @@ def test_trainer_node_sigkill_then_resume(tmp_path):
         m = load_model(out / "model")
         assert m.meta["iterations"] == total and m.meta["robot_steps"] == steps[-1]
         assert m.meta["transport"]["namespaces"] == ["/r0"]
+        # the laser where sim_node has it (its default), not the 0.08 m of config/ppo_fast.yaml
+        assert m.laser["offset"] == 0.04 and meta["config"]["laser_offset"] == 0.04
     finally:
         sim.stop()
 

@@ -124,6 +124,10 @@ class LearnedController(Controller):
         self.name = Path(self.model_dir).name or "learned"
         #: scan frames the policy takes (the simulator of an evaluation stacks as many)
         self.frames = int(self.policy.frames)
+        #: the model's laser mount ahead of the centre [m] (model.json laser.offset; the
+        #: simulator of an evaluation puts it there); None for a model that does not say
+        off = self.policy.laser.get("offset")
+        self.laser_offset = None if off is None else float(off)
 
     def reset(self, sim, seed: int = 0) -> None:
         if not self.deterministic:
@@ -136,7 +140,8 @@ class LearnedController(Controller):
 
     def settings(self) -> dict:
         return {"name": self.name, "model_dir": self.model_dir, "deterministic": self.deterministic,
-                "backend": getattr(self.policy, "backend", None), "frames": self.frames}
+                "backend": getattr(self.policy, "backend", None), "frames": self.frames,
+                "laser_offset": self.laser_offset}
 
 
 class NHORCAController(Controller):

@@ -108,10 +108,11 @@ def run(args) -> Path:
     figs = out / "figures"
     figs.mkdir(exist_ok=True)
     chosen = args.suite or [s for s, _, _ in SUITES]
-    meta = {}
+    meta, laser = {}, {}
     try:
-        meta = json.loads((Path(model) / "model.json").read_text(encoding="utf-8")).get("training", {})
-    except (OSError, ValueError):
+        info = json.loads((Path(model) / "model.json").read_text(encoding="utf-8"))
+        meta, laser = info.get("training", {}), info.get("laser") or {}
+    except (OSError, ValueError, AttributeError):
         pass
     sections = []
     total_eval = 0.0
@@ -180,7 +181,7 @@ def run(args) -> Path:
         "",
         f"Model: `{model}`: stage {meta.get('stage')}, {meta.get('iterations')} iterations, "
         f"{meta.get('robot_steps')} robot-steps, {meta.get('wall_time_s')} s of training "
-        f"(from its model.json)" + _lineage_text(meta) + ".",
+        f"(from its model.json)" + _lineage_text(meta) + "." + _laser_text(laser, meta),
         "",
     ]
     page = "\n".join(head) + "\n" + "\n".join(sections)
@@ -197,6 +198,18 @@ def _lineage_text(meta: dict) -> str:
     return (f"; from scratch, with the runs it was initialised from: {total['robot_steps']} "
             f"robot-steps, {total['wall_time_s']:.0f} s of training in {total['runs']} runs "
             f"({runs})")
+
+
+def _laser_text(laser: dict, meta: dict) -> str:
+    """' Its laser is simulated X m ahead of the robot centre (...)' or '' (no offset given)."""
+    off = laser.get("offset") if isinstance(laser, dict) else None
+    if off is None:
+        return ""
+    text = f" Its laser is simulated {float(off):g} m ahead of the robot centre (model.json `laser.offset`"
+    moved = meta.get("laser_moved")
+    if isinstance(moved, dict) and moved.get("trained_offset") is not None:
+        text += f"; trained with it {float(moved['trained_offset']):g} m ahead, `training.laser_moved`"
+    return text + ")."
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:

@@ -92,15 +92,21 @@ def run_episode(controller, generator, seed: int, config=None, record: bool = Tr
     """Run one episode of ``generator`` (a Scenario or ``rng -> Scenario``) in ``mode="eval"``
     until every policy-driven robot has arrived, collided or timed out.
 
-    ``config`` defaults to the paper's ``SimConfig()`` with the scan frames the controller
-    asks for (``controller.frames``, a learned policy's input; 3 otherwise)."""
+    ``config`` defaults to the paper's ``SimConfig()`` with the scan frames and the laser mount
+    the controller asks for (``controller.frames`` and ``controller.laser_offset``: a learned
+    policy's input and its model's laser mount; the defaults otherwise). An explicit ``config``
+    sets the mount itself."""
     from drl_maca.sim import MultiRobotSim, SimConfig
 
     from .policies import GroundTruth
 
     frames = getattr(controller, "frames", None)
+    offset = getattr(controller, "laser_offset", None)
     if config is None:
-        config = SimConfig() if frames is None else SimConfig(frames=int(frames))
+        kw = {} if frames is None else {"frames": int(frames)}
+        if offset is not None:
+            kw["laser_offset"] = float(offset)
+        config = SimConfig(**kw)
     elif frames is not None and int(frames) != config.frames:
         raise ValueError(f"the controller takes {frames} scan frames, the SimConfig gives "
                          f"{config.frames}: pass config=None or SimConfig(frames={frames})")

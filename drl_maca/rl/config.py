@@ -154,6 +154,14 @@ class PPOConfig:
     widened (:func:`drl_maca.rl.network.widen_frames`: the added, older frames enter with zero
     weights, so the run starts from exactly the init model's behaviour). Only 3 is in the
     paper."""
+    laser_offset: float = 0.04
+    """``SimConfig.laser_offset`` of the training simulator [m]: the laser's mount ahead of the
+    robot centre along its heading (default 0.04 m, the simulator's, where the fifth release of
+    models/stage2 drives). The configs of models/stage1 and of every stage-2 run so far set
+    0.08 m, our first reading of the paper's "mounted on the forepart": there a neighbour 0.3 m
+    to the side, shoulder to shoulder, falls on 23 of the 512 beams (45 at 0.04 m, 67 at the
+    centre). Saved in the model (``laser.offset``); the evaluation simulates the laser where
+    the model says it is."""
     stage2_mix: str = "paper"
     """Scenario mix of stage 2 (``drl_maca.sim.scenarios.STAGE2_MIXES``): ``paper`` = the 7
     training scenarios of Fig. 6, 58 robots; ``circles`` = those plus two evenly spaced
@@ -250,10 +258,10 @@ class PPOConfig:
         need(self.stage2_mix in STAGE2_MIXES, "stage2_mix", f"must be one of {tuple(STAGE2_MIXES)}")
         from drl_maca.sim import SimConfig
 
-        try:  # the simulator's own rules (SimConfig.w_proximity / proximity_margin / frames)
+        try:  # the simulator's own rules (SimConfig.w_proximity / proximity_margin / frames / laser_offset)
             self.sim_config()
         except ValueError as exc:
-            raise ConfigError(f"proximity_weight / proximity_margin / frames: {exc}") from None
+            raise ConfigError(f"proximity_weight / proximity_margin / frames / laser_offset: {exc}") from None
         need(0 < self.init_std_scale <= 10, "init_std_scale", "must be in (0, 10] (1 = keep)")
         need(self.value_warmup >= 0, "value_warmup", "must be >= 0 iterations (0 = off)")
         need(self.seed >= 0, "seed", "must be >= 0")
@@ -266,7 +274,8 @@ class PPOConfig:
         from drl_maca.sim import SimConfig
 
         return SimConfig(w_proximity=self.proximity_weight,
-                         proximity_margin=self.proximity_margin, frames=self.frames)
+                         proximity_margin=self.proximity_margin, frames=self.frames,
+                         laser_offset=self.laser_offset)
 
     @classmethod
     def for_stage(cls, stage: int) -> "PPOConfig":

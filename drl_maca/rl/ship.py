@@ -25,6 +25,18 @@ No training is added: robot-steps and wall time stay RUN_DIR's.
 ``--keep-value`` keeps RUN_DIR's value network in the copy (twice the size, ~8.6 MB), so that
 a later run continued from the shipped model (``--init``) starts with the critic it was trained
 with instead of a fresh one (not with ``--average``: the mean policy has no critic of its own).
+
+``--laser-offset M`` ships the policy for a laser mounted ``M`` m ahead of the robot centre
+(``laser.offset`` of model.json, where the evaluation and ``drl-maca fleet`` put the simulated
+laser) instead of where it was trained; ``laser_moved`` records both, the training config
+keeps the training value. The fifth release of models/stage2 is the fourth's policy with its
+laser moved from 0.08 m to 0.04 m ahead of the centre (README, "Session 11")::
+
+    drl-maca ship-model runs/stage2m runs/shipped/stage2 --keep-value --laser-offset 0.04
+    drl-maca ship-model models/stage2 models/stage2 --keep-value --laser-offset 0.04  # in place
+
+RUN_DIR may also be a shipped model (a directory holding model.json itself, like
+models/stage2): it is shipped again with the lineage, totals and curves it records.
 """
 from __future__ import annotations
 
@@ -92,13 +104,25 @@ def average_policies(policy, others: Sequence) -> None:
     policy.load_state_dict({k: v.to(own[k].dtype) for k, v in mean.items()})
 
 
-def ship(run_dir, dest, average: Sequence = (), keep_value: bool = False) -> Path:
+def ship(run_dir, dest, average: Sequence = (), keep_value: bool = False,
+         laser_offset: Optional[float] = None) -> Path:
+    import math
+
     from drl_maca.rl.model_io import load_model, save_model
 
     run_dir, dest = Path(run_dir), Path(dest)
-    # a snapshot (drl-maca train --snapshot-every: RUN/snapshots/itNNNNNN) or a run's model/
+    # a snapshot (drl-maca train --snapshot-every: RUN/snapshots/itNNNNNN), a run's model/, or
+    # a shipped model (model.json in RUN_DIR itself, no model/ below it)
     snapshot = run_dir.parent.name == "snapshots" and (run_dir / "model.json").is_file()
-    src, run = (run_dir, run_dir.parents[1]) if snapshot else (run_dir / "model", run_dir)
+    shipped = (not snapshot and (run_dir / "model.json").is_file()
+               and not (run_dir / "model").is_dir())
+    if laser_offset is not None and not (math.isfinite(laser_offset) and laser_offset >= 0):
+        raise ValueError(f"--laser-offset must be a distance >= 0 m ahead of the robot centre, "
+                         f"got {laser_offset!r}")
+    if shipped:
+        src, run = run_dir, run_dir
+    else:
+        src, run = (run_dir, run_dir.parents[1]) if snapshot else (run_dir / "model", run_dir)
     if keep_value and average:
         raise ValueError("--keep-value and --average: an averaged policy has no value network "
                          "of its own; ship it without --keep-value")
@@ -106,7 +130,10 @@ def ship(run_dir, dest, average: Sequence = (), keep_value: bool = False) -> Pat
     if keep_value and m.value is None:
         raise ValueError(f"--keep-value: {src} has no value network")
     meta = dict(m.meta)
-    meta["shipped_from"] = str(run_dir)
+    if shipped and "lineage" in meta:  # shipped before: its chain as recorded
+        meta["reshipped_from"] = str(run_dir)
+    else:
+        meta["shipped_from"] = str(run_dir)
     if average:
         others = [load_model(a) for a in average]
         for a, o in zip(average, others):
@@ -117,9 +144,22 @@ def ship(run_dir, dest, average: Sequence = (), keep_value: bool = False) -> Pat
         average_policies(m.policy, [o.policy for o in others])
         meta["averaged_with"] = [str(a) for a in average]
     meta["value_net_dropped"] = not keep_value
+    laser = dict(m.laser) if m.laser else None
+    if laser_offset is not None:
+        from drl_maca.rl.model_io import _default_laser
+
+        laser = laser or _default_laser(m.policy.num_beams)
+        moved = meta.get("laser_moved") or {"trained_offset": laser.get("offset")}
+        meta["laser_moved"] = {**moved, "offset": float(laser_offset)}
+        laser["offset"] = float(laser_offset)
+    if shipped and "lineage" in meta:
+        save_model(dest, m.policy, m.value if keep_value else None, m.normalizer, meta, laser=laser)
+        if dest.resolve() != run_dir.resolve():
+            for curve in sorted(run_dir.glob("progress*.csv")):
+                shutil.copy2(curve, dest / curve.name)
+        return dest
     meta["lineage"], meta["lineage_total"] = lineage(meta)
-    save_model(dest, m.policy, m.value if keep_value else None, m.normalizer, meta,
-               laser=m.laser or None)
+    save_model(dest, m.policy, m.value if keep_value else None, m.normalizer, meta, laser=laser)
     _copy_curve(run / "progress.csv", dest / "progress.csv",
                 (meta.get("iterations") or 0) if snapshot else None)
     # the curves of the --init ancestors: progress_<their run directory>.csv
@@ -165,16 +205,22 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                          "models (earlier snapshots of the same run)")
     ap.add_argument("--keep-value", action="store_true",
                     help="keep the value network (to continue training from the shipped copy)")
+    ap.add_argument("--laser-offset", type=float, default=None, metavar="M",
+                    help="ship the policy for a laser M m ahead of the robot centre (model.json "
+                         "laser.offset) instead of where it was trained (0: at the centre)")
     args = ap.parse_args(list(argv) if argv is not None else None)
     from drl_maca.rl.model_io import ModelFormatError
 
     try:
-        dest = ship(args.run_dir, args.dest, average=args.average, keep_value=args.keep_value)
+        dest = ship(args.run_dir, args.dest, average=args.average, keep_value=args.keep_value,
+                    laser_offset=args.laser_offset)
     except (ModelFormatError, ValueError, FileNotFoundError) as exc:
         print(f"drl-maca ship-model: error: {exc}", file=sys.stderr)
         return 2
     what = (f"mean policy of {1 + len(args.average)} models" if args.average
             else "policy + value network" if args.keep_value else "policy")
+    if args.laser_offset is not None:
+        what += f", laser {args.laser_offset:g} m ahead of the centre"
     print(f"wrote {dest} ({what} + normaliser, {sum(p.stat().st_size for p in dest.iterdir())} bytes)")
     return 0
 

@@ -284,7 +284,10 @@ class Trainer:
         if not path.is_file():
             return None
         meta = json.loads(ckpt.load_checkpoint(path)["meta_json"])
-        return PPOConfig.from_dict(meta["config"])
+        saved = dict(meta["config"])
+        # runs checkpointed before the field existed had their laser 0.08 m ahead of the centre
+        saved.setdefault("laser_offset", 0.08)
+        return PPOConfig.from_dict(saved)
 
     def checkpoint_payload(self) -> dict:
         sim_state = ckpt.sim_state(self.sim)

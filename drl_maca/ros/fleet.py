@@ -97,12 +97,26 @@ def _scenario_info(spec: str, robots: Optional[int], seed: int):
     return sc, controlled
 
 
-def sim_command(args, num_robots: int) -> list:
+def model_laser_offset(model_dir: Optional[str]) -> Optional[float]:
+    """A model's laser mount ahead of the robot centre [m] (``model.json`` ``laser.offset``), or
+    None (no model, or a model that does not say): the simulator then keeps its default."""
+    if not model_dir:
+        return None
+    try:
+        off = json.loads((Path(model_dir) / "model.json").read_text())["laser"]["offset"]
+        return None if off is None else float(off)
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def sim_command(args, num_robots: int, laser_offset: Optional[float] = None) -> list:
     cmd = [sys.executable, "-m", "drl_maca.ros.sim_node", "--ros-args",
            "-p", f"scenario:={args.scenario}", "-p", f"num_robots:={num_robots}",
            "-p", f"seed:={args.seed}", "-p", f"mode:={args.mode}",
            "-p", f"start_timeout:={float(args.start_timeout)}",
            "-p", f"lockstep_timeout:={float(args.lockstep_timeout)}", "-p", "episodes:=1"]
+    if laser_offset is not None:  # the robots' lasers where the model says its laser sits
+        cmd += ["-p", f"laser_offset:={float(laser_offset)!r}"]
     return cmd
 
 
@@ -305,7 +319,7 @@ def main(argv: Optional[list] = None) -> int:
             children.start("recorder", recorder_command(args), env,
                            log_path=Path(args.record).with_suffix(".recorder.log"))
             wait_for_log(children, "recorder", ["recording to"], 15.0, stop)
-        children.start("sim_node", sim_command(args, sc.num_robots), env)
+        children.start("sim_node", sim_command(args, sc.num_robots, model_laser_offset(model_dir)), env)
         if args.record:  # lockstep runs as fast as the policies answer: they start once the
             # recorder has subscribed to every robot's odometry and scan (the sim waits for them)
             want = [f"recording /robot_{i}/{t} " for i in range(sc.num_robots) for t in ("odom", "scan")]

@@ -76,8 +76,8 @@ class LaserSpec:
     """Field of view [rad], centred on the heading."""
     range_max: float = 4.0
     """Range of a beam without a hit [m]; every model beam is clipped to it."""
-    offset: float = 0.08
-    """Mount position ahead of the robot centre [m] (what the simulator uses)."""
+    offset: float = 0.04
+    """Mount position ahead of the robot centre [m] (the simulator's default)."""
 
     def __post_init__(self):
         if int(self.num_beams) != self.num_beams or self.num_beams < 2:

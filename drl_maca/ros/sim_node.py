@@ -195,7 +195,7 @@ class SimNode(Node):
 
     def __init__(self, node_name: str = "sim_node"):
         super().__init__(node_name)
-        from drl_maca.sim import OUTCOME_NAMES, MultiRobotSim
+        from drl_maca.sim import OUTCOME_NAMES, MultiRobotSim, SimConfig
         from drl_maca.sim.scenario_io import resolve_scenario
 
         p = self._params = {}
@@ -211,6 +211,10 @@ class SimNode(Node):
                               "independent copies of the scenario (simulator groups) in one world "
                               "(count; robots are numbered group after group)")
         p["seed"] = declare(self, "seed", 0, "simulator seed (scenario draws, start jitter)")
+        p["laser_offset"] = declare(self, "laser_offset", SimConfig().laser_offset,
+                                    "laser mount ahead of each robot's centre [m]; set it to the "
+                                    "policy's model.json laser.offset (0.04 for the shipped "
+                                    "models/stage2, 0.08 for models/stage1)")
         p["jitter"] = declare(self, "jitter", -1.0,
                               "start-pose noise std [m] (negative: the scenario's default)")
         p["mode"] = declare(self, "mode", "realtime", "realtime (timer at rate_hz) or lockstep")
@@ -258,10 +262,11 @@ class SimNode(Node):
         kw.update(parse_scenario_args(p["scenario_args"]))
         gen = resolve_scenario(p["scenario"], p["num_robots"] or None, **kw)
         gens = [gen] * int(p["groups"])
+        sim_cfg = SimConfig(laser_offset=float(p["laser_offset"]))
         if self.train:
-            self.sim = TrainModeSim(gens, seed=int(p["seed"]))
+            self.sim = TrainModeSim(gens, seed=int(p["seed"]), config=sim_cfg)
         else:
-            self.sim = MultiRobotSim(gens, seed=int(p["seed"]), mode="eval")
+            self.sim = MultiRobotSim(gens, seed=int(p["seed"]), mode="eval", config=sim_cfg)
         cfg = self.cfg = self.sim.config
         n = self.n = self.sim.num_robots
         self.dt = float(cfg.dt)
@@ -354,7 +359,8 @@ class SimNode(Node):
             v = p[key]
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
                 raise ValueError(f"parameter {key} must be a positive number, got {v!r}")
-        for key in ("lockstep_timeout", "lockstep_max_rate_hz", "start_timeout", "marker_rate_hz"):
+        for key in ("lockstep_timeout", "lockstep_max_rate_hz", "start_timeout", "marker_rate_hz",
+                    "laser_offset"):
             v = p[key]
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"parameter {key} must be a number >= 0, got {v!r}")

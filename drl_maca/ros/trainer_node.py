@@ -77,7 +77,7 @@ def _topic_trainer_class():
             torch.set_num_threads(cfg.threads)
             torch.manual_seed(cfg.seed)
             seeds = _seeds(cfg.seed)
-            self.sim_config = sc = SimConfig()
+            self.sim_config = sc = cfg.sim_config()  # the paper's, with the run's laser_offset
             self.generators = []
             self.init_model = None
             self.init_meta = None
@@ -217,6 +217,7 @@ class TrainerNode(Node):
         p = self._params
         # a resumed run keeps its checkpointed config (then the overrides), as drl-maca train
         cfg = Trainer.saved_config(p["out"]) if p["resume"] else None
+        self.resuming = cfg is not None
         if cfg is None:
             cfg = PPOConfig.for_stage(p["stage"])
             if p["config"]:
@@ -231,15 +232,21 @@ class TrainerNode(Node):
 
     def _discover(self) -> list:
         """Spin until every simulator's sim_info came (or the discovery time-out)."""
-        from drl_maca.sim import SimConfig
-
         p = self._params
         end = time.monotonic() + p["discovery_timeout"]
         while time.monotonic() < end and not all(lk.info is not None for lk in self.links):
             if self.stop_requested:
                 raise KeyboardInterrupt
             self.spin_executor.spin_once(timeout_sec=0.05)
-        sc = SimConfig()
+        first = next((lk for lk in self.links if lk.info is not None), None)
+        mount = (first.info.get("laser") or {}).get("offset") if first is not None else None
+        if mount is not None and not self.resuming and float(mount) != self.cfg.laser_offset:
+            # where the laser sits is the simulator's to say (sim_node's laser_offset); a new
+            # run trains there and records it (a resumed run keeps its own and refuses others)
+            self.get_logger().info(f"laser {float(mount):g} m ahead of the centre, as {first.name}'s "
+                                   f"sim_node has it (the config said {self.cfg.laser_offset:g} m)")
+            self.cfg = self.cfg.replace(laser_offset=float(mount))
+        sc = self.cfg.sim_config()
         want = {"dt": sc.dt, "v_max": sc.v_max, "w_max": sc.w_max, "frames": sc.frames}
         found = []
         for lk in self.links:
@@ -251,7 +258,8 @@ class TrainerNode(Node):
             bad = [k for k in COMPAT_KEYS if abs(float(lk.info[k]) - float(want[k])) > 1e-9]
             laser = lk.info.get("laser", {})
             if int(laser.get("beams", sc.num_beams)) != sc.num_beams or \
-                    abs(float(laser.get("range_max", sc.range_max)) - sc.range_max) > 1e-9:
+                    abs(float(laser.get("range_max", sc.range_max)) - sc.range_max) > 1e-9 or \
+                    abs(float(laser.get("offset", sc.laser_offset)) - sc.laser_offset) > 1e-9:
                 bad.append("laser")
             if bad:
                 self.get_logger().error(f"{lk.name}: simulator constants {bad} differ from the "

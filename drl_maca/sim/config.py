@@ -24,9 +24,14 @@ class SimConfig:
     """Laser field of view [rad], centred on the heading (paper: 180 degrees)."""
     range_max: float = 4.0
     """Laser maximum range [m]; beams without a hit read this value (paper: 4 m)."""
-    laser_offset: float = 0.08
-    """Laser mount position ahead of the robot centre along its heading [m] (paper: 'mounted on
-    the forepart of the robot'; 0.08 m is two thirds of the default 0.12 m radius)."""
+    laser_offset: float = 0.04
+    """Laser mount position ahead of the robot centre along its heading [m] (the paper: 'mounted
+    on the forepart of the robot instead of the center'). 0.04 m, a third of the default 0.12 m
+    radius, is where the shipped models/stage2 (fifth release) drives; models/stage1 and the
+    first four releases of models/stage2 were trained with 0.08 m (two thirds), where a
+    neighbour 0.3 m to the side, shoulder to shoulder, falls on 23 of the 512 beams (45 at
+    0.04 m, 67 at the centre; README, "Session 11"). A model records its mount
+    (``laser.offset``) and the evaluation simulates its laser there."""
     frames: int = 3
     """Consecutive scans stacked in an observation (paper: 3)."""
     arrival_radius: float = 0.1
@@ -60,6 +65,8 @@ class SimConfig:
         need(isinstance(self.num_beams, int) and self.num_beams >= 2, "num_beams", "must be an integer >= 2")
         need(0 < self.fov < 2 * math.pi, "fov", "must be in (0, 2*pi) rad")
         need(self.range_max > 0, "range_max", "must be > 0 m")
+        need(math.isfinite(self.laser_offset) and self.laser_offset >= 0, "laser_offset",
+             "must be a finite distance >= 0 m ahead of the robot centre (0 = at the centre)")
         need(isinstance(self.frames, int) and self.frames >= 1, "frames", "must be an integer >= 1")
         need(self.arrival_radius > 0, "arrival_radius", "must be > 0 m")
         need(self.w_threshold >= 0, "w_threshold", "must be >= 0 rad/s")

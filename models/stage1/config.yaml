@@ -29,3 +29,4 @@ lam: 0.95
 gamma: 0.99
 threads: 2
 checkpoint_every: 10
+laser_offset: 0.08       # the laser 0.08 m ahead of the centre, as this run was trained (the default is now 0.04)
