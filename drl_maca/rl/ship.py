@@ -130,10 +130,8 @@ def ship(run_dir, dest, average: Sequence = (), keep_value: bool = False,
     if keep_value and m.value is None:
         raise ValueError(f"--keep-value: {src} has no value network")
     meta = dict(m.meta)
-    if shipped and "lineage" in meta:  # shipped before: its chain as recorded
-        meta["reshipped_from"] = str(run_dir)
-    else:
-        meta["shipped_from"] = str(run_dir)
+    reship = shipped and "lineage" in meta  # shipped before: its chain and curves as recorded
+    meta["reshipped_from" if reship else "shipped_from"] = str(run_dir)
     if average:
         others = [load_model(a) for a in average]
         for a, o in zip(average, others):
@@ -152,14 +150,14 @@ def ship(run_dir, dest, average: Sequence = (), keep_value: bool = False,
         moved = meta.get("laser_moved") or {"trained_offset": laser.get("offset")}
         meta["laser_moved"] = {**moved, "offset": float(laser_offset)}
         laser["offset"] = float(laser_offset)
-    if shipped and "lineage" in meta:
-        save_model(dest, m.policy, m.value if keep_value else None, m.normalizer, meta, laser=laser)
+    if not reship:
+        meta["lineage"], meta["lineage_total"] = lineage(meta)
+    save_model(dest, m.policy, m.value if keep_value else None, m.normalizer, meta, laser=laser)
+    if reship:
         if dest.resolve() != run_dir.resolve():
             for curve in sorted(run_dir.glob("progress*.csv")):
                 shutil.copy2(curve, dest / curve.name)
         return dest
-    meta["lineage"], meta["lineage_total"] = lineage(meta)
-    save_model(dest, m.policy, m.value if keep_value else None, m.normalizer, meta, laser=laser)
     _copy_curve(run / "progress.csv", dest / "progress.csv",
                 (meta.get("iterations") or 0) if snapshot else None)
     # the curves of the --init ancestors: progress_<their run directory>.csv
