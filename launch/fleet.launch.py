@@ -7,7 +7,7 @@ Arguments: ``robots`` (policy nodes robot_0 .. robot_<robots-1>; must match the 
 policy-driven robots), ``scenario`` (name or .yaml file), ``mode`` (realtime | lockstep),
 ``seed``, ``model`` (empty: the shipped model), ``controller`` (learned | straight),
 ``episodes`` (0 = forever), ``laser_offset`` (the robots' laser mount ahead of their centre
-[m]; empty: the simulator's default, 0, as the shipped model was trained; 0.08 for
+[m]; empty: the simulator's default, 0.04, where the shipped model drives; 0.08 for
 models/stage1). Every policy node runs with ``use_sim_time`` in namespace
 ``/robot_<i>``. Without ``ros2 launch`` use ``drl-maca fleet`` (same processes, plus metrics).
 """
@@ -53,6 +53,6 @@ def generate_launch_description():
         DeclareLaunchArgument("controller", default_value="learned", description="learned or straight"),
         DeclareLaunchArgument("episodes", default_value="0", description="episodes (0 = forever)"),
         DeclareLaunchArgument("laser_offset", default_value="",
-                              description="laser mount ahead of the robot centre [m] (empty: 0)"),
+                              description="laser mount ahead of the robot centre [m] (empty: 0.04)"),
         OpaqueFunction(function=_nodes),
     ])

@@ -106,9 +106,8 @@ def average_policies(policy, others: Sequence) -> None:
 
 def ship(run_dir, dest, average: Sequence = (), keep_value: bool = False,
          laser_offset: Optional[float] = None) -> Path:
-    import math
-
     from drl_maca.rl.model_io import load_model, save_model
+    from drl_maca.sim import SimConfig
 
     run_dir, dest = Path(run_dir), Path(dest)
     # a snapshot (drl-maca train --snapshot-every: RUN/snapshots/itNNNNNN), a run's model/, or
@@ -116,9 +115,11 @@ def ship(run_dir, dest, average: Sequence = (), keep_value: bool = False,
     snapshot = run_dir.parent.name == "snapshots" and (run_dir / "model.json").is_file()
     shipped = (not snapshot and (run_dir / "model.json").is_file()
                and not (run_dir / "model").is_dir())
-    if laser_offset is not None and not (math.isfinite(laser_offset) and laser_offset >= 0):
-        raise ValueError(f"--laser-offset must be a distance >= 0 m ahead of the robot centre, "
-                         f"got {laser_offset!r}")
+    if laser_offset is not None:
+        try:  # the simulator's rule for a mount
+            SimConfig(laser_offset=float(laser_offset))
+        except ValueError as exc:
+            raise ValueError(f"--laser-offset: {exc}") from None
     if shipped:
         src, run = run_dir, run_dir
     else:
