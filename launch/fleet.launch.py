@@ -8,9 +8,14 @@ policy-driven robots), ``scenario`` (name or .yaml file), ``mode`` (realtime | l
 ``seed``, ``model`` (empty: the shipped model), ``controller`` (learned | straight),
 ``episodes`` (0 = forever), ``laser_offset`` (the robots' laser mount ahead of their centre
 [m]; empty: the simulator's default, 0.04, where the shipped model drives; 0.08 for
-models/stage1). Every policy node runs with ``use_sim_time`` in namespace
+models/stage1), ``scanner_fov_deg`` and ``scanner_beams`` (empty: the model's 180 deg and 512
+beams; with ``laser_offset`` they give the robots another scanner than the model's laser,
+which every policy node then re-projects to the model's laser origin, as ``drl-maca fleet
+--scanner-offset``). Every policy node runs with ``use_sim_time`` in namespace
 ``/robot_<i>``. Without ``ros2 launch`` use ``drl-maca fleet`` (same processes, plus metrics).
 """
+import math
+
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
@@ -28,8 +33,17 @@ def _nodes(context):
     laser_offset = LaunchConfiguration("laser_offset").perform(context).strip()
     sim_params = {"scenario": scenario, "num_robots": robots, "mode": mode, "seed": seed,
                   "episodes": episodes}
+    fov_deg = LaunchConfiguration("scanner_fov_deg").perform(context).strip()
+    beams = LaunchConfiguration("scanner_beams").perform(context).strip()
+    policy_params = {}
     if laser_offset:
         sim_params["laser_offset"] = float(laser_offset)
+    if fov_deg or beams:  # the robots' own scanner: the policies re-project it
+        if not laser_offset:
+            raise ValueError("scanner_fov_deg / scanner_beams need laser_offset (where the scanner sits)")
+        sim_params["laser_fov"] = math.radians(float(fov_deg or 180.0))
+        sim_params["laser_beams"] = int(beams or 512)
+        policy_params["scanner_x"] = float(laser_offset)
     actions = [
         Node(package="drl_maca", executable="sim_node", name="sim_node", output="screen",
              parameters=[sim_params]),
@@ -39,7 +53,7 @@ def _nodes(context):
             Node(package="drl_maca", executable="policy_node", name="policy_node",
                  namespace=f"robot_{i}", output="screen",
                  parameters=[{"use_sim_time": True, "model": model, "controller": controller,
-                              "seed": seed + i}]))
+                              "seed": seed + i, **policy_params}]))
     return actions
 
 
@@ -54,5 +68,9 @@ def generate_launch_description():
         DeclareLaunchArgument("episodes", default_value="0", description="episodes (0 = forever)"),
         DeclareLaunchArgument("laser_offset", default_value="",
                               description="laser mount ahead of the robot centre [m] (empty: 0.04)"),
+        DeclareLaunchArgument("scanner_fov_deg", default_value="",
+                              description="the robots' own scanner: field of view [deg] (empty: 180)"),
+        DeclareLaunchArgument("scanner_beams", default_value="",
+                              description="the robots' own scanner: beams (empty: 512)"),
         OpaqueFunction(function=_nodes),
     ])

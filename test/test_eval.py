@@ -201,6 +201,56 @@ def test_the_evaluation_puts_the_laser_where_the_model_was_trained_with_it(tmp_p
     assert ctrl.seen == 0.02
 
 
+def test_a_scanner_elsewhere_is_simulated_and_reprojected_to_the_models_laser(tmp_path):
+    """--scanner-offset: the simulator renders the robots' own scanner (a 270 deg, 768-beam
+    scanner 0.1 m ahead here) and the controller feeds the policy those scans re-projected to
+    the model's laser (0.05 m ahead, 512 beams); re-projecting only the newest frame of each
+    robot gives the same stack as re-projecting all three."""
+    import math
+
+    from drl_maca.eval.cli import main
+    from drl_maca.eval.policies import LearnedController, SimulatedScanner
+    from drl_maca.rl.model_io import save_model
+    from drl_maca.rl.network import PolicyNet
+    from drl_maca.rl.normalizer import ObsNormalizer
+    from drl_maca.sim import SimConfig
+
+    model = tmp_path / "m"
+    save_model(model, PolicyNet(512, 3, 1.0, 1.0, seed=0), None, ObsNormalizer(512, 3), {"note": "t"},
+               laser={"beams": 512, "fov_rad": np.pi, "range_max": 4.0, "offset": 0.05})
+    scanner = SimulatedScanner(offset=0.1, fov=1.5 * math.pi, beams=768)
+    seen = []
+
+    class Spy(LearnedController):
+        def reset(self, sim, seed=0):
+            self.cfg = sim.config
+            super().reset(sim, seed)
+
+        def act(self, obs, state):
+            fresh = self.reprojector(obs.scans, -0.5 * self._src.fov, self._src.angle_increment)
+            a = super().act(obs, state)
+            seen.append((obs.scans.shape, np.array_equal(self._prev[1], fresh)))
+            return a
+
+    ctrl = Spy(str(model), scanner=scanner)
+    sc = Scenario("pair", [RobotSpec(start=(-2.0, 0.0, 0.0), goal=(2.0, 0.0)),
+                           RobotSpec(start=(2.0, 0.3, 3.1), goal=(-2.0, 0.3))], time_limit=2.0).validate()
+    run_episode(ctrl, sc, seed=1)
+    assert (ctrl.cfg.laser_offset, ctrl.cfg.num_beams, ctrl.cfg.fov) == (0.1, 768, 1.5 * math.pi)
+    assert len(seen) >= 10 and all(shape == (2, 3, 768) and same for shape, same in seen)
+    assert ctrl.settings()["scanner"] == {"offset": 0.1, "fov": 1.5 * math.pi, "beams": 768}
+    with pytest.raises(ValueError, match="num_beams"):
+        SimulatedScanner(offset=0.1, beams=1)
+    out = tmp_path / "o"
+    assert main(["--policy", str(model), "--policy", "straight", "--suite", "circle", "--robots", "4",
+                 "--repeats", "1", "--workers", "1", "--no-plots", "--scanner-offset", "0.1",
+                 "--scanner-fov", "270", "--scanner-beams", "768", "--out", str(out)]) == 0
+    res = json.loads((out / "results.json").read_text())
+    assert res["settings"]["methods"]["m"]["scanner"]["beams"] == 768
+    assert main(["--policy", "straight", "--suite", "circle", "--robots", "4", "--scanner-fov", "270",
+                 "--out", str(tmp_path / "o2")]) == 2
+
+
 def test_results_page_runs_each_method_once_and_reuses_finished_evaluations(tmp_path):
     """drl-maca results: one page with the model and the baseline on the same seeds; a second
     run reuses the finished evaluations (same records, no new episodes); a changed model is

@@ -111,3 +111,33 @@ def test_the_simulator_mounts_the_laser_where_the_model_had_it(tmp_path):
     for missing in (None, str(tmp_path / "nowhere"), str(broken)):
         assert fleet.model_laser_offset(missing) is None
     assert not any(a.startswith("laser_offset") for a in fleet.sim_command(args, 4, None))
+
+
+def test_a_fleet_whose_robots_carry_another_scanner_reprojects_it(tmp_path):
+    """--scanner-offset 0.1 --scanner-fov 270 --scanner-beams 768: sim_node renders that scanner
+    (its log says so) and every policy_node re-projects its scans to the model's laser (0.04 m
+    ahead); the episode runs to its metrics over DDS. Usage errors are refused up front."""
+    from drl_maca.ros import fleet
+
+    args = fleet.build_parser().parse_args(["--scanner-offset", "0.1", "--scanner-fov", "270",
+                                            "--scanner-beams", "768"])
+    cmd = fleet.sim_command(args, 2, 0.04)
+    assert "laser_offset:=0.1" in cmd and "laser_beams:=768" in cmd and "laser_offset:=0.04" not in cmd
+    assert "scanner_x:=0.1" in fleet.policy_command(args, 0, "m")
+    model = make_test_model(tmp_path / "model")
+    logs = tmp_path / "logs"
+    res = subprocess.run(
+        fleet_cmd("--scenario", "circle", "--robots", "2", "--model", str(model), "--no-record",
+                  "--scanner-offset", "0.1", "--scanner-fov", "270", "--scanner-beams", "768",
+                  "--log-dir", str(logs)),
+        env=ros_env(), cwd=ROOT, capture_output=True, text=True, timeout=320)
+    out = res.stdout + res.stderr
+    assert res.returncode == 0, out
+    assert "success rate" in out
+    assert "laser 768 beams / 270 deg at 0.1 m ahead" in (logs / "sim_node.log").read_text()
+    for i in range(2):
+        assert "scans re-projected" in (logs / f"policy_node_{i}.log").read_text()
+    for bad in (["--scanner-fov", "270"], ["--scanner-offset", "-1"]):
+        r = subprocess.run(fleet_cmd("--controller", "straight", *bad, limit=60), env=ros_env(), cwd=ROOT,
+                           capture_output=True, text=True, timeout=90)
+        assert r.returncode == 2 and "--scanner" in r.stderr, r.stderr

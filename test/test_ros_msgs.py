@@ -114,6 +114,32 @@ def test_360_beams_over_270_degrees_onto_512_over_180():
     np.testing.assert_array_equal(out[~near], 4.0)
 
 
+def test_a_scanner_mounted_elsewhere_is_reprojected_to_the_models_origin():
+    from drl_maca.sim.scan_reproject import ScannerMount, ScanReprojector
+
+    spec = LaserSpec()
+    assert ScanResampler(spec, mount=ScannerMount(x=spec.offset)).reprojector is None  # the model's own mount
+    mount = ScannerMount(x=0.15, y=-0.02, yaw=0.3)
+    rs = ScanResampler(spec, mount=mount)
+    r = np.full(360, 10.0, dtype=np.float32)  # a 270 deg scanner, 30 m range
+    r[100:140] = 1.5
+    r[5:20] = np.nan
+    out = msgs.scan_to_model(_scan(r, D(-135), D(0.75), 0.05, 30.0), rs)
+    want = ScanReprojector(512, math.pi, 4.0, spec.offset, mount)(clean_ranges(r, 0.05, 30.0, 4.0), D(-135), D(0.75))
+    np.testing.assert_array_equal(out, want)
+    assert 1.3 < out.min() < 1.7 and out.max() == 4.0
+    # the invalid share counts the readings whose direction is in the model's view: turned by
+    # 0.3 rad (17.19 deg), those are the source beams at -107.2 .. +72.8 deg, indices 37 .. 277
+    bad_outside = np.full(360, 2.0, dtype=np.float32)
+    bad_outside[:37] = np.nan
+    bad_outside[278:] = np.nan  # 119 invalid, all out of view: accepted
+    msgs.scan_to_model(_scan(bad_outside, D(-135), D(0.75), 0.05, 30.0), rs)
+    bad_inside = np.full(360, 2.0, dtype=np.float32)
+    bad_inside[37:167] = np.nan  # 130 of the 241 in view
+    with pytest.raises(ScanError, match="130 of the 241"):
+        msgs.scan_to_model(_scan(bad_inside, D(-135), D(0.75), 0.05, 30.0), rs)
+
+
 def test_scan_geometry_errors():
     rs = ScanResampler(LaserSpec())
     ok = _scan(np.ones(512), -math.pi / 2, math.pi / 511)

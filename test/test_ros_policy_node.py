@@ -15,7 +15,7 @@ BOUND_V, BOUND_W = 1.0, 1.0
 class Rig:
     """Publishes scan / odom / goal_pose into NS and collects cmd_vel."""
 
-    def __init__(self, bus: Bus):
+    def __init__(self, bus: Bus, ns: str = NS):
         from geometry_msgs.msg import PoseStamped, Twist
         from nav_msgs.msg import Odometry
         from sensor_msgs.msg import LaserScan
@@ -24,12 +24,12 @@ class Rig:
 
         self.bus, self.msgs = bus, msgs
         n = bus.node
-        self.scan_pub = n.create_publisher(LaserScan, f"{NS}/scan", qos.SENSOR_PUB)
-        self.odom_pub = n.create_publisher(Odometry, f"{NS}/odom", qos.SENSOR_PUB)
-        self.goal_pub = n.create_publisher(PoseStamped, f"{NS}/goal_pose", qos.GOAL_LATCHED)
-        self.goal_pub_volatile = n.create_publisher(PoseStamped, f"{NS}/goal_pose", qos.GOAL_VOLATILE)
+        self.scan_pub = n.create_publisher(LaserScan, f"{ns}/scan", qos.SENSOR_PUB)
+        self.odom_pub = n.create_publisher(Odometry, f"{ns}/odom", qos.SENSOR_PUB)
+        self.goal_pub = n.create_publisher(PoseStamped, f"{ns}/goal_pose", qos.GOAL_LATCHED)
+        self.goal_pub_volatile = n.create_publisher(PoseStamped, f"{ns}/goal_pose", qos.GOAL_VOLATILE)
         self.cmds = []
-        n.create_subscription(Twist, f"{NS}/cmd_vel",
+        n.create_subscription(Twist, f"{ns}/cmd_vel",
                               lambda m: self.cmds.append((time.monotonic(), m.linear.x, m.angular.z)), qos.CMD)
         self.spec = msgs.LaserSpec()
         self.scan = msgs.make_scan(self.spec, "base_scan", 0.1)
@@ -247,6 +247,35 @@ def test_360_beam_270_degree_scanner_is_resampled(rig, reference):
     assert model_input.shape == (512,) and model_input.min() == np.float32(0.6)
     want = expected(reference, model_input, 3.0, 0.2, rig.pose)
     assert cmds[-1][1:] == pytest.approx((float(want[0]), float(want[1])), abs=1e-5)
+
+
+def test_a_scanner_mounted_elsewhere_is_reprojected_by_the_node(rig, model_dir, reference, tmp_path):
+    """scanner_x / scanner_y / scanner_yaw: a 270 deg scanner 0.2 m ahead, 5 cm right, turned
+    0.4 rad left; the node's command is the policy's on the scan re-projected to the model's
+    laser (drl_maca.sim.scan_reproject), not on the scan as it came."""
+    from drl_maca.ros.msgs import LaserSpec, ScanResampler, scan_to_model
+    from drl_maca.sim.scan_reproject import ScannerMount
+
+    node = NodeProcess("drl_maca.ros.policy_node",
+                       ["-r", "__ns:=/r1", "-p", f"model:={model_dir}", "-p", "scanner_x:=0.2",
+                        "-p", "scanner_y:=-0.05", "-p", "scanner_yaw:=0.4"], tmp_path / "r1.log")
+    r1 = Rig(rig.bus, ns="/r1")
+    r = np.full(360, 3.0, dtype=np.float32)
+    r[150:200] = 0.7  # something ahead-left of the scanner
+    r1.set_ranges(r, angle_min=math.radians(-135), inc=math.radians(0.75))
+    r1.pose = (0.0, 0.0, 0.0, 0.3, 0.0)
+    try:
+        assert rig.bus.spin_until(lambda: r1.cmds, 90, every=r1.send), f"no answer:\n{node.text()}"
+        r1.goal(3.0, -0.5)
+        cmds = r1.drive(0.8)
+        assert "scans re-projected" in node.text()
+    finally:
+        node.stop()
+    moved = scan_to_model(r1.scan, ScanResampler(LaserSpec(), mount=ScannerMount(0.2, -0.05, 0.4)))
+    as_is = scan_to_model(r1.scan, ScanResampler(LaserSpec()))
+    assert np.abs(moved - as_is).max() > 0.5
+    want = expected(reference, moved, 3.0, -0.5, r1.pose)
+    assert cmds and cmds[-1][1:] == pytest.approx((float(want[0]), float(want[1])), abs=1e-5)
 
 
 def test_fuzz_thousands_of_malformed_messages(rig):

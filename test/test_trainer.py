@@ -494,3 +494,26 @@ def test_stage1_density_curriculum_shrinks_on_success_and_resumes(tmp_path):
     off = Trainer(cfg.replace(curriculum_side=0.0), 1, tmp_path / "off",
                   generators=[make_random_open(4)], tensorboard=False, stream=None)
     assert off.curriculum_side is None and "curriculum_side" not in off.iterate()
+
+
+def test_laser_offset_jitter_redraws_the_mount_every_iteration_and_resumes_with_it(tmp_path):
+    """laser_offset 0.04 +- 0.03: each iteration's simulator has its own mount in [0.01, 0.07]
+    (logged as laser_offset), the model keeps the centre of the range, and a resumed run draws
+    the same mounts as an uninterrupted one."""
+    cfg = PPOConfig(**{**SMALL_FAST, "t_max": 100, "epochs_policy": 1, "epochs_value": 1,
+                       "checkpoint_every": 1, "laser_offset": 0.04, "laser_offset_jitter": 0.03})
+    gens = [open_area(2)]
+    tr = Trainer(cfg, 1, tmp_path / "a", generators=gens, tensorboard=False, stream=None)
+    rows = tr.train(4)
+    mounts = [r["laser_offset"] for r in rows]
+    assert all(0.01 <= m <= 0.07 for m in mounts) and len(set(mounts)) == 4
+    assert tr.model_meta()["laser"]["offset"] == 0.04
+    part = Trainer(cfg, 1, tmp_path / "b", generators=gens, tensorboard=False, stream=None)
+    part.train(2)
+    del part
+    back = Trainer(cfg, 1, tmp_path / "b", generators=gens, resume=True, tensorboard=False, stream=None)
+    assert back.sim.config.laser_offset == mounts[1]
+    assert [r["laser_offset"] for r in back.train(4)[-2:]] == mounts[2:]
+    for bad in (-0.01, 0.05, float("nan")):
+        with pytest.raises(ConfigError, match="laser_offset_jitter"):
+            PPOConfig(laser_offset=0.04, laser_offset_jitter=bad).validate()

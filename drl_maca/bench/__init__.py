@@ -6,6 +6,7 @@ Sub-commands (each a module with ``main(argv) -> int`` that prints its results, 
 - ``sim``    -> ``drl_maca.bench.sim``    simulator step throughput
 - ``train``  -> ``drl_maca.bench.train``  PPO update / rollout throughput
 - ``policy`` -> ``drl_maca.bench.policy`` policy inference latency
+- ``reproject`` -> ``drl_maca.bench.reproject`` scan resampling / re-projection per scan
 - ``ros``    -> ``drl_maca.ros.bench``    scan -> cmd_vel latency of a policy_node over DDS
 - ``ros-train`` -> ``drl_maca.ros.bench_train`` training throughput over ROS topics (1 and 2
   sim_nodes) next to the in-process trainer
@@ -25,6 +26,7 @@ BENCHMARKS = {
     "sim": ("drl_maca.bench.sim", "simulator steps per second (e.g. --robots 58 --json)"),
     "train": ("drl_maca.bench.train", "PPO rollout and update throughput"),
     "policy": ("drl_maca.bench.policy", "policy inference latency and throughput"),
+    "reproject": ("drl_maca.bench.reproject", "scan resampling and re-projection to the model's laser, per scan"),
     "ros": ("drl_maca.ros.bench", "scan -> cmd_vel latency of one policy_node over DDS"),
     "ros-train": ("drl_maca.ros.bench_train",
                   "training robot-steps/s over ROS topics (1, 2 sim_nodes) vs in-process"),

@@ -36,6 +36,8 @@ EXIT_USAGE = 2
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .policies import add_scanner_arguments
+
     p = argparse.ArgumentParser(
         prog="drl-maca eval",
         description="Evaluate policies on the paper's scenarios with the paper's metrics (Sec. V-B).",
@@ -61,6 +63,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--nh", action="append", default=[], metavar="KEY=VALUE",
                    help="override an NH-ORCA / ORCA setting (drl_maca.eval.nh_orca.NHORCAParams), "
                         "e.g. --nh pref_rotation=0.2")
+    add_scanner_arguments(p, "the learned policies re-project its scans to their model's laser "
+                             "origin, as policy_node does with scanner_x (the baselines use ground "
+                             "truth and are unaffected)")
     p.add_argument("--no-plots", action="store_true", help="skip the trajectory PNGs")
     p.add_argument("--out", required=True, help="output directory")
     return p
@@ -176,7 +181,7 @@ def run(args) -> dict:
     from drl_maca.sim import SimConfig
     from drl_maca.sim.scenarios import DEFAULT_JITTER
 
-    from .policies import make_controller
+    from .policies import make_controller, scanner_from_args
     from .runner import ControllerSpec, evaluate, make_pool
 
     robots = _parse_robots(args.robots)
@@ -190,8 +195,10 @@ def run(args) -> dict:
     cases = _cases(args, robots)
     for c in cases:  # fail early on a bad scenario (unknown name, bad file, wrong robot count)
         c.generator()
+    scanner = scanner_from_args(args)
     names = _method_names(args.policy)
-    specs = [ControllerSpec(p, deterministic=not args.stochastic, nh_params=nh_params) for p in args.policy]
+    specs = [ControllerSpec(p, deterministic=not args.stochastic, nh_params=nh_params, scanner=scanner)
+             for p in args.policy]
     settings_by_method = {}
     for name, p in zip(names, args.policy):  # fail early on a missing model
         if p.lower() in ("nh-orca", "orca", "straight"):
@@ -203,7 +210,9 @@ def run(args) -> dict:
                 raise FileNotFoundError(
                     f"--policy {p!r}: not nh-orca, orca or straight, and not a model directory "
                     "(it must hold the model.json and weights written by the trainer, e.g. models/stage2)")
-            settings_by_method[name] = {"name": name, "model_dir": p, "deterministic": not args.stochastic}
+            settings_by_method[name] = {"name": name, "model_dir": p, "deterministic": not args.stochastic,
+                                        "scanner": None if scanner is None else
+                                        {"offset": scanner.offset, "fov": scanner.fov, "beams": scanner.beams}}
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -16,6 +16,7 @@ ended) are ignored by the simulator; controllers return zeros there.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
@@ -112,10 +113,68 @@ class StraightController(Controller):
         return {"name": self.name, "turn_time": self.turn_time}
 
 
-class LearnedController(Controller):
-    """The trained policy; every robot acts on its own observation only (sensor level)."""
+@dataclass(frozen=True)
+class SimulatedScanner:
+    """A robot scanner other than the model's laser: the simulator renders this one (forward
+    facing, ``offset`` ahead of the centre) and :class:`LearnedController` re-projects its scans
+    to the model's laser origin (:mod:`drl_maca.sim.scan_reproject`), as ``policy_node`` does
+    on a robot whose scanner sits elsewhere."""
 
-    def __init__(self, model_dir, deterministic: bool = True, seed: int = 0, threads: Optional[int] = None):
+    offset: float
+    """Position ahead of the robot centre [m]."""
+    fov: float = math.pi
+    """Field of view [rad], centred on the heading."""
+    beams: int = 512
+    """Beams per scan."""
+
+    def __post_init__(self):
+        self.sim_kwargs()  # SimConfig validates the geometry and says what is wrong
+
+    def sim_kwargs(self) -> dict:
+        """The :class:`~drl_maca.sim.SimConfig` fields of this scanner."""
+        from drl_maca.sim import SimConfig
+
+        kw = {"laser_offset": float(self.offset), "fov": float(self.fov), "num_beams": self.beams}
+        SimConfig(**kw)
+        return kw
+
+
+def add_scanner_arguments(parser, effect: str) -> None:
+    """``--scanner-offset M``, ``--scanner-fov DEG``, ``--scanner-beams N`` (``drl-maca eval`` and
+    ``drl-maca fleet``); ``effect`` says what the learned policies do with that scanner."""
+    parser.add_argument("--scanner-offset", type=float, default=None, metavar="M",
+                        help="give the simulated robots a forward scanner M metres ahead of their "
+                             f"centre instead of the model's laser; {effect}")
+    parser.add_argument("--scanner-fov", type=float, default=180.0, metavar="DEG",
+                        help="field of view of that scanner [deg] (default 180)")
+    parser.add_argument("--scanner-beams", type=int, default=512, metavar="N",
+                        help="beams of that scanner (default 512)")
+
+
+def scanner_from_args(args) -> Optional[SimulatedScanner]:
+    """The :class:`SimulatedScanner` of :func:`add_scanner_arguments`' options, or None (the
+    model's laser). Raises ValueError for a bad geometry, or a field of view / beam count
+    without ``--scanner-offset``."""
+    if args.scanner_offset is None:
+        if args.scanner_fov != 180.0 or args.scanner_beams != 512:
+            raise ValueError("--scanner-fov and --scanner-beams describe the scanner of "
+                             "--scanner-offset: give that too")
+        return None
+    try:
+        return SimulatedScanner(offset=args.scanner_offset, fov=math.radians(args.scanner_fov),
+                                beams=args.scanner_beams)
+    except ValueError as exc:
+        raise ValueError(f"bad --scanner-*: {exc}") from None
+
+
+class LearnedController(Controller):
+    """The trained policy; every robot acts on its own observation only (sensor level).
+
+    ``scanner``: a :class:`SimulatedScanner` the robots carry instead of the model's laser (the
+    simulator renders it, the controller re-projects its scans); None = the model's laser."""
+
+    def __init__(self, model_dir, deterministic: bool = True, seed: int = 0, threads: Optional[int] = None,
+                 scanner: Optional[SimulatedScanner] = None):
         from drl_maca.rl.policy import LearnedPolicy
 
         self.model_dir = str(model_dir)
@@ -128,20 +187,62 @@ class LearnedController(Controller):
         #: simulator of an evaluation puts it there); None for a model that does not say
         off = self.policy.laser.get("offset")
         self.laser_offset = None if off is None else float(off)
+        self.scanner = scanner
+        self.reprojector = None
+        if scanner is not None:
+            from drl_maca.sim import SimConfig
+            from drl_maca.sim.scan_reproject import ScannerMount, ScanReprojector
+
+            d, laser = SimConfig(), self.policy.laser
+            self.reprojector = ScanReprojector(
+                int(laser.get("beams", d.num_beams)), float(laser.get("fov_rad", d.fov)),
+                float(laser.get("range_max", d.range_max)),
+                float(d.laser_offset if off is None else off), ScannerMount(x=float(scanner.offset)))
+            self._src = SimConfig(**scanner.sim_kwargs())
+        self._prev = None
+
+    @property
+    def sim_laser(self) -> dict:
+        """SimConfig fields of the laser the simulator of an evaluation renders."""
+        if self.scanner is not None:
+            return self.scanner.sim_kwargs()
+        return {} if self.laser_offset is None else {"laser_offset": self.laser_offset}
 
     def reset(self, sim, seed: int = 0) -> None:
+        self._prev = None
         if not self.deterministic:
             self.policy.reseed(seed)
 
+    def _model_scans(self, raw: np.ndarray) -> np.ndarray:
+        """(N, frames, K) scans of the scanner -> (N, frames, model beams) at the model's
+        origin. A robot's older frames are the last step's frames shifted, so only its newest
+        frame is re-projected when they are."""
+        rp, a0, inc = self.reprojector, -0.5 * self._src.fov, self._src.angle_increment
+        n, f, _ = raw.shape
+        out = np.empty((n, f, rp.num_beams), dtype=np.float32)
+        same = np.zeros(n, dtype=bool)
+        if self._prev is not None and f > 1 and self._prev[0].shape == raw.shape:
+            same = np.all(raw[:, :-1] == self._prev[0][:, 1:], axis=(1, 2))
+        if same.any():
+            out[same, :-1] = self._prev[1][same, 1:]
+            out[same, -1] = rp(raw[same, -1], a0, inc)
+        if not same.all():
+            out[~same] = rp(raw[~same], a0, inc)
+        self._prev = (raw.copy(), out)
+        return out
+
     def act(self, obs, state: GroundTruth) -> np.ndarray:
-        act = np.asarray(self.policy.act(obs.scans, obs.goal, obs.vel), dtype=np.float64)
+        scans = obs.scans if self.reprojector is None else self._model_scans(obs.scans)
+        act = np.asarray(self.policy.act(scans, obs.goal, obs.vel), dtype=np.float64)
         act[~(state.active & state.controlled)] = 0.0
         return act
 
     def settings(self) -> dict:
         return {"name": self.name, "model_dir": self.model_dir, "deterministic": self.deterministic,
                 "backend": getattr(self.policy, "backend", None), "frames": self.frames,
-                "laser_offset": self.laser_offset}
+                "laser_offset": self.laser_offset,
+                "scanner": None if self.scanner is None else
+                {"offset": self.scanner.offset, "fov": self.scanner.fov, "beams": self.scanner.beams}}
 
 
 class NHORCAController(Controller):
@@ -212,8 +313,10 @@ class ORCAController(NHORCAController):
 
 
 def make_controller(spec: str, seed: int = 0, deterministic: bool = True, threads: Optional[int] = None,
-                    nh_params: Optional[NHORCAParams] = None) -> Controller:
-    """``nh-orca``, ``orca``, ``straight`` or a model directory -> a controller.
+                    nh_params: Optional[NHORCAParams] = None,
+                    scanner: Optional[SimulatedScanner] = None) -> Controller:
+    """``nh-orca``, ``orca``, ``straight`` or a model directory -> a controller (``scanner``:
+    the robots' scanner, for a learned policy only; see :class:`LearnedController`).
 
     Raises FileNotFoundError (with the reason) for a path that is not a model directory."""
     key = str(spec).strip()
@@ -229,4 +332,4 @@ def make_controller(spec: str, seed: int = 0, deterministic: bool = True, thread
         raise FileNotFoundError(
             f"--policy {spec!r}: not one of {', '.join(BASELINES)} and not a model directory "
             "(a model directory holds model.json and the weights file written by the trainer, e.g. models/stage2)")
-    return LearnedController(key, deterministic=deterministic, seed=seed, threads=threads)
+    return LearnedController(key, deterministic=deterministic, seed=seed, threads=threads, scanner=scanner)

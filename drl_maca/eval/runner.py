@@ -54,12 +54,16 @@ class ControllerSpec:
     """Learned policy: mean action (True) or sampled (False)."""
     nh_params: Optional[object] = None
     """:class:`~drl_maca.eval.nh_orca.NHORCAParams` for ``nh-orca`` / ``orca`` (None = defaults)."""
+    scanner: Optional[object] = None
+    """Learned policy: the robots' :class:`~drl_maca.eval.policies.SimulatedScanner` (None = the
+    model's laser); the baselines ignore it (they use ground truth, not scans)."""
 
     def __call__(self, seed: int = 0):
-        from .policies import make_controller
+        from .policies import BASELINES, make_controller
 
+        scanner = None if self.policy.strip().lower() in BASELINES else self.scanner
         return make_controller(self.policy, seed=seed, deterministic=self.deterministic, threads=1,
-                               nh_params=self.nh_params)
+                               nh_params=self.nh_params, scanner=scanner)
 
 
 @dataclass
@@ -92,20 +96,18 @@ def run_episode(controller, generator, seed: int, config=None, record: bool = Tr
     """Run one episode of ``generator`` (a Scenario or ``rng -> Scenario``) in ``mode="eval"``
     until every policy-driven robot has arrived, collided or timed out.
 
-    ``config`` defaults to the paper's ``SimConfig()`` with the scan frames and the laser mount
-    the controller asks for (``controller.frames`` and ``controller.laser_offset``: a learned
-    policy's input and its model's laser mount; the defaults otherwise). An explicit ``config``
-    sets the mount itself."""
+    ``config`` defaults to the paper's ``SimConfig()`` with the scan frames and the laser the
+    controller asks for (``controller.frames`` and ``controller.sim_laser``: a learned policy's
+    input and its model's laser mount, or the scanner it re-projects from; the defaults
+    otherwise). An explicit ``config`` sets the laser itself."""
     from drl_maca.sim import MultiRobotSim, SimConfig
 
     from .policies import GroundTruth
 
     frames = getattr(controller, "frames", None)
-    offset = getattr(controller, "laser_offset", None)
     if config is None:
         kw = {} if frames is None else {"frames": int(frames)}
-        if offset is not None:
-            kw["laser_offset"] = float(offset)
+        kw.update(getattr(controller, "sim_laser", None) or {})
         config = SimConfig(**kw)
     elif frames is not None and int(frames) != config.frames:
         raise ValueError(f"the controller takes {frames} scan frames, the SimConfig gives "

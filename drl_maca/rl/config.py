@@ -162,6 +162,13 @@ class PPOConfig:
     to the side, shoulder to shoulder, falls on 23 of the 512 beams (45 at 0.04 m, 67 at the
     centre). Saved in the model (``laser.offset``); the evaluation simulates the laser where
     the model says it is."""
+    laser_offset_jitter: float = 0.0
+    """Half-width [m] of a uniform draw of the training laser's mount around ``laser_offset``,
+    redrawn before every iteration's rollout (all robots of the iteration share it; 0 = fixed,
+    the default). A policy that sees its neighbours from slightly different mounts cannot rely
+    on the few beams at the edge of one mount's view (README, "Session 12": moving a re-projected
+    scanner by 1 cm swung the evaluation corridor between 0.07 and 0.65). Must not exceed
+    ``laser_offset`` (the mount stays ahead of the centre). Not in the paper."""
     stage2_mix: str = "paper"
     """Scenario mix of stage 2 (``drl_maca.sim.scenarios.STAGE2_MIXES``): ``paper`` = the 7
     training scenarios of Fig. 6, 58 robots; ``circles`` = those plus two evenly spaced
@@ -262,6 +269,8 @@ class PPOConfig:
             self.sim_config()
         except ValueError as exc:
             raise ConfigError(f"proximity_weight / proximity_margin / frames / laser_offset: {exc}") from None
+        need(math.isfinite(self.laser_offset_jitter) and 0 <= self.laser_offset_jitter <= self.laser_offset,
+             "laser_offset_jitter", "must be in [0, laser_offset] m (0 = a fixed mount)")
         need(0 < self.init_std_scale <= 10, "init_std_scale", "must be in (0, 10] (1 = keep)")
         need(self.value_warmup >= 0, "value_warmup", "must be >= 0 iterations (0 = off)")
         need(self.seed >= 0, "seed", "must be >= 0")

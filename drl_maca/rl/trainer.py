@@ -25,6 +25,7 @@ nothing in training draws from it.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import os
@@ -244,6 +245,8 @@ class Trainer:
             self.init_meta = None
         self.action_rng = np.random.default_rng(seeds["actions"])
         self.minibatch_rng = np.random.default_rng(seeds["minibatch"])
+        #: draws of the laser mount per iteration (PPOConfig.laser_offset_jitter)
+        self.mount_rng = np.random.default_rng([int(cfg.seed), 0x1A5E])
         self.collector = RolloutCollector(self.sim, self.policy, self.normalizer, self.action_rng,
                                           backend=cfg.rollout_backend, threads=cfg.threads)
         self.learner = PPOLearner(self.policy, self.value, cfg, stage=self.stage)
@@ -299,6 +302,8 @@ class Trainer:
             "config": self.cfg.to_dict(),
             "action_rng": ckpt.rng_state(self.action_rng),
             "minibatch_rng": ckpt.rng_state(self.minibatch_rng),
+            "mount_rng": ckpt.rng_state(self.mount_rng),
+            "sim_laser_offset": float(self.sim.config.laser_offset),
             "sim_rng": ckpt.rng_state(self.sim.rng),
             "sim_exact": sim_state is not None,
             "init_model": self.init_model,
@@ -328,6 +333,9 @@ class Trainer:
         self.normalizer.load_state_dict(ckpt.tensor_dict_to_arrays(saved["normalizer"]))
         ckpt.set_rng_state(self.action_rng, meta["action_rng"])
         ckpt.set_rng_state(self.minibatch_rng, meta["minibatch_rng"])
+        if "mount_rng" in meta:  # checkpoints from before laser_offset_jitter have none
+            ckpt.set_rng_state(self.mount_rng, meta["mount_rng"])
+            self.sim.config = dataclasses.replace(self.sim.config, laser_offset=float(meta["sim_laser_offset"]))
         torch.set_rng_state(saved["torch_rng"])
         self.iteration = int(meta["iteration"])
         self.robot_steps = int(meta["robot_steps"])
@@ -439,6 +447,10 @@ class Trainer:
     def iterate(self) -> dict:
         """Run one iteration (collect, update, checkpoint, log); returns its log row."""
         t0 = time.perf_counter()
+        if self.cfg.laser_offset_jitter > 0:  # this iteration's laser mount
+            j = self.cfg.laser_offset_jitter
+            mount = self.cfg.laser_offset + float(self.mount_rng.uniform(-j, j))
+            self.sim.config = dataclasses.replace(self.sim.config, laser_offset=mount)
         ro = self.collector.collect(self.cfg.t_max)
         batch = self.collector.make_batch(ro, self.value, self.cfg)
         t1 = time.perf_counter()
@@ -449,6 +461,8 @@ class Trainer:
         self.robot_steps += ro.num_samples
         row = self._row(ro, stats, collect_s=ro.collect_s, batch_s=t1 - t0 - ro.collect_s,
                         update_s=t2 - t1, elapsed=t2 - t0)
+        if self.cfg.laser_offset_jitter > 0:
+            row["laser_offset"] = self.sim.config.laser_offset  # this batch's mount
         if self.curriculum_side is not None:
             row["curriculum_side"] = self.curriculum_side  # the side this batch was drawn in
             self._advance_curriculum(row["success"])

@@ -42,6 +42,8 @@ STOP_GRACE = (10.0, 5.0)
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from drl_maca.eval.policies import add_scanner_arguments
+
     ap = argparse.ArgumentParser(
         prog="drl-maca fleet",
         description="Run sim_node and one policy_node process per robot over ROS 2, wait for the "
@@ -65,6 +67,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="MCAP bag of the run (default out/fleet_<timestamp>.mcap)")
     ap.add_argument("--no-record", action="store_true", help="do not record the run")
     ap.add_argument("--log-dir", default=None, help="where the nodes' logs go (default: a temporary directory)")
+    add_scanner_arguments(ap, "each policy_node re-projects its scans to the model's laser origin "
+                              "(scanner_x)")
     ap.add_argument("--json", action="store_true", help="also print the metrics as one JSON line")
     return ap
 
@@ -115,7 +119,12 @@ def sim_command(args, num_robots: int, laser_offset: Optional[float] = None) -> 
            "-p", f"seed:={args.seed}", "-p", f"mode:={args.mode}",
            "-p", f"start_timeout:={float(args.start_timeout)}",
            "-p", f"lockstep_timeout:={float(args.lockstep_timeout)}", "-p", "episodes:=1"]
-    if laser_offset is not None:  # the robots' lasers where the model says its laser sits
+    scanner = getattr(args, "scanner_offset", None)
+    if scanner is not None:  # the robots carry their own scanner
+        cmd += ["-p", f"laser_offset:={float(scanner)!r}",
+                "-p", f"laser_fov:={math.radians(float(args.scanner_fov))!r}",
+                "-p", f"laser_beams:={int(args.scanner_beams)}"]
+    elif laser_offset is not None:  # the robots' lasers where the model says its laser sits
         cmd += ["-p", f"laser_offset:={float(laser_offset)!r}"]
     return cmd
 
@@ -145,6 +154,8 @@ def policy_command(args, i: int, model_dir: Optional[str]) -> list:
            "-p", f"deterministic:={'false' if args.stochastic else 'true'}"]
     if model_dir:
         cmd += ["-p", f"model:={model_dir}"]
+    if getattr(args, "scanner_offset", None) is not None:  # re-project to the model's laser
+        cmd += ["-p", f"scanner_x:={float(args.scanner_offset)!r}"]
     return cmd
 
 
@@ -265,6 +276,13 @@ def main(argv: Optional[list] = None) -> int:
     args = build_parser().parse_args(argv)
     if args.robots is not None and args.robots < 1:
         print("drl-maca fleet: --robots must be >= 1", file=sys.stderr)
+        return 2
+    from drl_maca.eval.policies import scanner_from_args
+
+    try:
+        scanner_from_args(args)
+    except ValueError as exc:
+        print(f"drl-maca fleet: {exc}", file=sys.stderr)
         return 2
     if args.no_record:
         args.record = None

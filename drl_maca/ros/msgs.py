@@ -43,8 +43,15 @@ of view, ordering (negative ``angle_increment``) and range. :func:`scan_to_model
    the two neighbouring readings when it falls between them). The same geometry as the
    model's (the simulator's own scans) maps each beam onto itself.
 
-   The scanner is assumed to be mounted like the model's laser (``laser["offset"]`` ahead of the
-   robot centre, facing forward, level); no TF is applied to scans.
+   By default the scanner is taken to be mounted like the model's laser (``laser["offset"]``
+   ahead of the robot centre, facing forward, level). A scanner mounted elsewhere
+   (:class:`~drl_maca.sim.scan_reproject.ScannerMount`, ``policy_node``'s ``scanner_x``,
+   ``scanner_y``, ``scanner_yaw``) has its scan moved to the model's origin instead of step 2:
+   its returns become points in the robot frame, neighbouring returns are joined into surfaces
+   and the model's beams are cast from the model's origin
+   (:mod:`drl_maca.sim.scan_reproject`). The invalid share is then counted over the readings
+   whose direction lies in the model's field of view. No TF is looked up: the mount is a
+   parameter.
 """
 from __future__ import annotations
 
@@ -142,14 +149,21 @@ class ScanResampler:
     """Maps scans of any geometry onto a :class:`LaserSpec` (method in the module doc).
 
     The index map of a geometry ``(beams, angle_min, angle_increment)`` is computed once and
-    cached (``cache_size`` geometries, least recently used dropped).
+    cached (``cache_size`` geometries, least recently used dropped). With a ``mount`` other
+    than the model's own laser, scans are re-projected to the model's origin instead
+    (:class:`~drl_maca.sim.scan_reproject.ScanReprojector`).
     """
 
-    def __init__(self, spec: LaserSpec, cache_size: int = 8):
+    def __init__(self, spec: LaserSpec, cache_size: int = 8, mount=None):
         self.spec = spec
         self._angles = spec.angles()
         self._cache: "OrderedDict[tuple, tuple]" = OrderedDict()
         self._cache_size = int(cache_size)
+        self.reprojector = None
+        if mount is not None and not mount.is_at(spec.offset):
+            from drl_maca.sim.scan_reproject import ScanReprojector
+
+            self.reprojector = ScanReprojector(spec.num_beams, spec.fov, spec.range_max, spec.offset, mount)
 
     def index_map(self, num_beams: int, angle_min: float, angle_increment: float):
         """``(idx, used)``: ``idx`` (model beams, W) source-beam indices per model beam, padded
@@ -188,6 +202,10 @@ class ScanResampler:
         ``used``: source readings inside the model's field of view; ``invalid_used``: how many of
         them are invalid."""
         n = len(cleaned)
+        if self.reprojector is not None:
+            used = self.reprojector.in_view(n, angle_min, angle_increment)
+            out = self.reprojector(cleaned, angle_min, angle_increment)
+            return out, int(np.count_nonzero(used)), int(np.count_nonzero(np.isnan(cleaned) & used))
         idx, used = self.index_map(n, angle_min, angle_increment)
         padded = np.empty(n + 1, dtype=np.float64)
         padded[:n] = cleaned

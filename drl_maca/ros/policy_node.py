@@ -8,7 +8,9 @@ Run it in the robot's namespace::
 Topics (relative, so inside the namespace):
 
 * ``scan`` (sensor_msgs/LaserScan, sensor-data QoS) -- any scanner; resampled onto the model's
-  512 x 180 deg input with REP 117 handling (:mod:`drl_maca.ros.msgs`).
+  512 x 180 deg input with REP 117 handling (:mod:`drl_maca.ros.msgs`), re-projected to the
+  model's laser origin when ``scanner_x`` / ``scanner_y`` / ``scanner_yaw`` put the scanner
+  elsewhere (:mod:`drl_maca.sim.scan_reproject`).
 * ``odom`` (nav_msgs/Odometry, best effort) -- pose for the goal, twist as velocity input.
 * ``goal_pose`` (geometry_msgs/PoseStamped; transient-local *and* volatile readers).
 * ``cmd_vel`` (geometry_msgs/Twist) -- published exactly once per received scan (plus zero
@@ -134,7 +136,17 @@ class PolicyNode(Node):
         self.max_w = self._bounded("max_w", self.w_bound)
 
         self.spec = LaserSpec.from_model(getattr(self.controller, "laser", None))
-        self.resampler = ScanResampler(self.spec)
+        p["scanner_x"] = declare(self, "scanner_x", self.spec.offset,
+                                 f"scanner position ahead of the robot centre [m]; default: the "
+                                 f"model's laser mount ({self.spec.offset:g} m), where scans are "
+                                 f"used as they are; a scanner elsewhere has its scans re-projected "
+                                 f"to the model's laser origin")
+        p["scanner_y"] = declare(self, "scanner_y", 0.0, "scanner position left of the robot centre [m]")
+        p["scanner_yaw"] = declare(self, "scanner_yaw", 0.0,
+                                   "direction of the scanner's zero angle relative to the robot "
+                                   "heading [rad], counter-clockwise")
+        self.mount = self._scanner_mount()
+        self.resampler = ScanResampler(self.spec, mount=self.mount)
         self.frames = int(getattr(self.controller, "frames", 3))
         self.aliases = {a.strip() for a in p["goal_frame_aliases"].split(",") if a.strip()}
 
@@ -173,7 +185,11 @@ class PolicyNode(Node):
             + (f" ({getattr(self.controller, 'backend', '?')} backend, model "
                f"{self._model_dir})" if p["controller"] == "learned" else "")
             + f", laser {self.spec.num_beams} beams / {math.degrees(self.spec.fov):.0f} deg / "
-              f"{self.spec.range_max:g} m, max_v {self.max_v:g} m/s, max_w {self.max_w:g} rad/s")
+              f"{self.spec.range_max:g} m at {self.spec.offset:g} m ahead"
+            + ("" if self.resampler.reprojector is None else
+               f" (scanner at x {self.mount.x:g} m, y {self.mount.y:g} m, yaw {self.mount.yaw:g} rad: "
+               f"scans re-projected)")
+            + f", max_v {self.max_v:g} m/s, max_w {self.max_w:g} rad/s")
 
     # ------------------------------------------------------------------ set-up
     def _validate_basic(self) -> None:
@@ -203,6 +219,22 @@ class PolicyNode(Node):
         self._model_dir = p["model"] or str(default_model_dir())
         return LearnedPolicy(self._model_dir, deterministic=bool(p["deterministic"]),
                              seed=int(p["seed"]), threads=int(p["threads"]))
+
+    def _scanner_mount(self):
+        """The scanner's :class:`~drl_maca.sim.scan_reproject.ScannerMount`, or None where it is
+        the model's own laser mount (then the simulator and its numba kernels are not loaded)."""
+        p = self._params
+        for key in ("scanner_x", "scanner_y", "scanner_yaw"):
+            v = p[key]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"parameter {key} must be a finite number (metres / radians in the "
+                                 f"robot's base frame), got {v!r}")
+        x, y, yaw = float(p["scanner_x"]), float(p["scanner_y"]), float(p["scanner_yaw"])
+        if abs(x - self.spec.offset) <= 1e-9 and abs(y) <= 1e-9 and abs(math.remainder(yaw, 2 * math.pi)) <= 1e-9:
+            return None
+        from drl_maca.sim.scan_reproject import ScannerMount
+
+        return ScannerMount(x=x, y=y, yaw=yaw)
 
     def _bounded(self, key: str, bound: float) -> float:
         v = self._params[key]

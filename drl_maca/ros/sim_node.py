@@ -215,6 +215,12 @@ class SimNode(Node):
                                     "laser mount ahead of each robot's centre [m]; set it to the "
                                     "policy's model.json laser.offset (0.04 for the shipped "
                                     "models/stage2, 0.08 for models/stage1)")
+        p["laser_fov"] = declare(self, "laser_fov", SimConfig().fov,
+                                 "field of view of each robot's laser [rad], centred on its heading "
+                                 "(the policy's: pi; policy_node resamples or re-projects any other, "
+                                 "trainer_node needs the model's)")
+        p["laser_beams"] = declare(self, "laser_beams", SimConfig().num_beams,
+                                   "beams per scan (count; the policy's: 512)")
         p["jitter"] = declare(self, "jitter", -1.0,
                               "start-pose noise std [m] (negative: the scenario's default)")
         p["mode"] = declare(self, "mode", "realtime", "realtime (timer at rate_hz) or lockstep")
@@ -262,7 +268,8 @@ class SimNode(Node):
         kw.update(parse_scenario_args(p["scenario_args"]))
         gen = resolve_scenario(p["scenario"], p["num_robots"] or None, **kw)
         gens = [gen] * int(p["groups"])
-        sim_cfg = SimConfig(laser_offset=float(p["laser_offset"]))
+        sim_cfg = SimConfig(laser_offset=float(p["laser_offset"]), fov=float(p["laser_fov"]),
+                            num_beams=int(p["laser_beams"]))
         if self.train:
             self.sim = TrainModeSim(gens, seed=int(p["seed"]), config=sim_cfg)
         else:
@@ -340,7 +347,8 @@ class SimNode(Node):
             f"{self.sim.group_names[0]}: {n} robots ({int(self.controlled.sum())} policy-driven) in "
             f"{len(gens)} group(s), sim_mode {p['sim_mode']}, "
             f"mode {p['mode']}" + ("" if self.lockstep else f" at {p['rate_hz']:g} Hz")
-            + f", TF {'on' if self.tf_enabled else 'off'}")
+            + f", laser {cfg.num_beams} beams / {math.degrees(cfg.fov):g} deg at {cfg.laser_offset:g} m "
+              f"ahead, TF {'on' if self.tf_enabled else 'off'}")
 
     # ------------------------------------------------------------------ set-up
     def _validate(self) -> None:
@@ -364,6 +372,12 @@ class SimNode(Node):
             v = p[key]
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"parameter {key} must be a number >= 0, got {v!r}")
+        v = p["laser_fov"]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0 < v < 2 * math.pi):
+            raise ValueError(f"parameter laser_fov must be in (0, 2 pi) rad, got {v!r}")
+        if not (isinstance(p["laser_beams"], int) and not isinstance(p["laser_beams"], bool)
+                and p["laser_beams"] >= 2):
+            raise ValueError(f"parameter laser_beams must be an integer >= 2, got {p['laser_beams']!r}")
         for key in ("num_robots", "episodes", "trail_length"):
             if not (isinstance(p[key], int) and p[key] >= 0):
                 raise ValueError(f"parameter {key} must be an integer >= 0, got {p[key]!r}")

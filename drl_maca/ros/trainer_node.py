@@ -258,6 +258,7 @@ class TrainerNode(Node):
             bad = [k for k in COMPAT_KEYS if abs(float(lk.info[k]) - float(want[k])) > 1e-9]
             laser = lk.info.get("laser", {})
             if int(laser.get("beams", sc.num_beams)) != sc.num_beams or \
+                    abs(float(laser.get("fov_rad", sc.fov)) - sc.fov) > 1e-9 or \
                     abs(float(laser.get("range_max", sc.range_max)) - sc.range_max) > 1e-9 or \
                     abs(float(laser.get("offset", sc.laser_offset)) - sc.laser_offset) > 1e-9:
                 bad.append("laser")

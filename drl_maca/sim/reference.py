@@ -196,3 +196,54 @@ def clearance_reference(scan, radius, offset, beam_angles):
             own = 0.5 * (lo + hi)
         best = min(best, float(rng) - own)
     return best
+
+
+def reproject_scan_reference(ranges, src_angles, mount_xy_yaw, model_offset, model_angles, range_max,
+                             join_gap, join_factor):
+    """One scan moved from a scanner at ``mount_xy_yaw`` = (x, y, yaw) to a forward laser
+    ``model_offset`` ahead of the centre (:mod:`drl_maca.sim.scan_reproject`), beam by beam:
+    every model beam is intersected with every joined pair of neighbouring returns (solving
+    the 2 x 2 system for the ray and the segment's parameters) and compared with every point
+    whose angle lies in its cell. ``src_angles``: the angle of every source beam (scanner
+    frame, in sweep order); ``model_angles``: evenly spaced model beam angles."""
+    sx, sy, syaw = (float(v) for v in mount_xy_yaw)
+    pts = []
+    for r, a in zip(ranges, src_angles):
+        if not (float(r) < range_max):
+            pts.append(None)
+            continue
+        pts.append((sx + r * math.cos(a + syaw) - model_offset, sy + r * math.sin(a + syaw), float(r)))
+    inc = float(src_angles[1] - src_angles[0])
+    pairs = list(zip(range(len(pts) - 1), range(1, len(pts))))
+    if abs(abs(inc) * len(pts) - 2 * math.pi) < 0.5 * abs(inc):
+        pairs.append((len(pts) - 1, 0))
+    segs = []
+    for i, k in pairs:
+        p, q = pts[i], pts[k]
+        if p is None or q is None:
+            continue
+        if math.hypot(q[0] - p[0], q[1] - p[1]) <= max(join_gap, join_factor * max(p[2], q[2]) * abs(inc)):
+            segs.append((p, q))
+    half = 0.5 * float(model_angles[1] - model_angles[0])
+    out = np.full(len(model_angles), float(range_max))
+    for j, th in enumerate(model_angles):
+        u = (math.cos(th), math.sin(th))
+        best = float(range_max)
+        for p in pts:
+            if p is None:
+                continue
+            dang = math.atan2(p[1], p[0]) - th
+            if -half <= dang < half:
+                best = min(best, math.hypot(p[0], p[1]))
+        for p, q in segs:
+            # u * t = p + s (q - p)  ->  [u, p - q] [t, s]^T = p
+            a11, a12, a21, a22 = u[0], p[0] - q[0], u[1], p[1] - q[1]
+            det = a11 * a22 - a12 * a21
+            if abs(det) < 1e-12:
+                continue
+            t = (p[0] * a22 - a12 * p[1]) / det
+            s = (a11 * p[1] - a21 * p[0]) / det
+            if t >= 0.0 and 0.0 <= s <= 1.0:
+                best = min(best, t)
+        out[j] = best
+    return out
