@@ -211,8 +211,7 @@ def run(args) -> dict:
                     f"--policy {p!r}: not nh-orca, orca or straight, and not a model directory "
                     "(it must hold the model.json and weights written by the trainer, e.g. models/stage2)")
             settings_by_method[name] = {"name": name, "model_dir": p, "deterministic": not args.stochastic,
-                                        "scanner": None if scanner is None else
-                                        {"offset": scanner.offset, "fov": scanner.fov, "beams": scanner.beams}}
+                                        "scanner": None if scanner is None else asdict(scanner)}
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

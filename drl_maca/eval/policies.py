@@ -17,7 +17,7 @@ ended) are ignored by the simulator; controllers return zeros there.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Optional
 
@@ -241,8 +241,7 @@ class LearnedController(Controller):
         return {"name": self.name, "model_dir": self.model_dir, "deterministic": self.deterministic,
                 "backend": getattr(self.policy, "backend", None), "frames": self.frames,
                 "laser_offset": self.laser_offset,
-                "scanner": None if self.scanner is None else
-                {"offset": self.scanner.offset, "fov": self.scanner.fov, "beams": self.scanner.beams}}
+                "scanner": None if self.scanner is None else asdict(self.scanner)}
 
 
 class NHORCAController(Controller):
