@@ -119,11 +119,13 @@ def sim_command(args, num_robots: int, laser_offset: Optional[float] = None) -> 
            "-p", f"seed:={args.seed}", "-p", f"mode:={args.mode}",
            "-p", f"start_timeout:={float(args.start_timeout)}",
            "-p", f"lockstep_timeout:={float(args.lockstep_timeout)}", "-p", "episodes:=1"]
-    scanner = getattr(args, "scanner_offset", None)
+    from drl_maca.eval.policies import scanner_from_args
+
+    scanner = scanner_from_args(args)
     if scanner is not None:  # the robots carry their own scanner
-        cmd += ["-p", f"laser_offset:={float(scanner)!r}",
-                "-p", f"laser_fov:={math.radians(float(args.scanner_fov))!r}",
-                "-p", f"laser_beams:={int(args.scanner_beams)}"]
+        kw = scanner.sim_kwargs()
+        cmd += ["-p", f"laser_offset:={kw['laser_offset']!r}", "-p", f"laser_fov:={kw['fov']!r}",
+                "-p", f"laser_beams:={kw['num_beams']}"]
     elif laser_offset is not None:  # the robots' lasers where the model says its laser sits
         cmd += ["-p", f"laser_offset:={float(laser_offset)!r}"]
     return cmd

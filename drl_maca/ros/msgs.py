@@ -196,6 +196,18 @@ class ScanResampler:
             self._cache.popitem(last=False)
         return hit
 
+    def _in_view(self, num_beams: int, angle_min: float, angle_increment: float) -> np.ndarray:
+        """The reprojector's ``in_view`` of a geometry, cached like :meth:`index_map`."""
+        key = ("in_view", int(num_beams), float(angle_min), float(angle_increment))
+        hit = self._cache.get(key)
+        if hit is None:
+            hit = self._cache[key] = self.reprojector.in_view(*key[1:])
+            if len(self._cache) > self._cache_size:
+                self._cache.popitem(last=False)
+        else:
+            self._cache.move_to_end(key)
+        return hit
+
     def resample(self, cleaned: np.ndarray, angle_min: float, angle_increment: float):
         """Cleaned source readings (NaN = invalid) -> ``(model ranges float32, used, invalid_used)``.
 
@@ -203,7 +215,7 @@ class ScanResampler:
         them are invalid."""
         n = len(cleaned)
         if self.reprojector is not None:
-            used = self.reprojector.in_view(n, angle_min, angle_increment)
+            used = self._in_view(n, angle_min, angle_increment)
             out = self.reprojector(cleaned, angle_min, angle_increment)
             return out, int(np.count_nonzero(used)), int(np.count_nonzero(np.isnan(cleaned) & used))
         idx, used = self.index_map(n, angle_min, angle_increment)
