@@ -11,7 +11,8 @@ policy-driven robots), ``scenario`` (name or .yaml file), ``mode`` (realtime | l
 models/stage1), ``scanner_fov_deg`` and ``scanner_beams`` (empty: the model's 180 deg and 512
 beams; with ``laser_offset`` they give the robots another scanner than the model's laser,
 which every policy node then re-projects to the model's laser origin, as ``drl-maca fleet
---scanner-offset``). Every policy node runs with ``use_sim_time`` in namespace
+--scanner-offset``), ``scan_noise`` [m] and ``scan_dropout`` (the simulated scanner's range
+noise std and share of missing returns; default 0, exact scans). Every policy node runs with ``use_sim_time`` in namespace
 ``/robot_<i>``. Without ``ros2 launch`` use ``drl-maca fleet`` (same processes, plus metrics).
 """
 import math
@@ -36,6 +37,8 @@ def _nodes(context):
     fov_deg = LaunchConfiguration("scanner_fov_deg").perform(context).strip()
     beams = LaunchConfiguration("scanner_beams").perform(context).strip()
     policy_params = {}
+    for key in ("scan_noise", "scan_dropout"):  # the simulated scanner's errors
+        sim_params[key] = float(LaunchConfiguration(key).perform(context))
     if laser_offset:
         sim_params["laser_offset"] = float(laser_offset)
     if fov_deg or beams:  # the robots' own scanner: the policies re-project it
@@ -72,5 +75,9 @@ def generate_launch_description():
                               description="the robots' own scanner: field of view [deg] (empty: 180)"),
         DeclareLaunchArgument("scanner_beams", default_value="",
                               description="the robots' own scanner: beams (empty: 512)"),
+        DeclareLaunchArgument("scan_noise", default_value="0.0",
+                              description="std of the simulated scanner's range noise [m] (0: exact)"),
+        DeclareLaunchArgument("scan_dropout", default_value="0.0",
+                              description="probability that a simulated beam reports no return"),
         OpaqueFunction(function=_nodes),
     ])

@@ -103,16 +103,19 @@ def _assert_same_run(a: Trainer, b: Trainer):
     np.testing.assert_array_equal(a.normalizer.mean("scan"), b.normalizer.mean("scan"))
 
 
-def test_resumed_run_equals_uninterrupted_run(tmp_path):
+@pytest.mark.parametrize("errors", [{}, {"scan_noise": 0.02, "scan_dropout": 0.05}],
+                         ids=["exact_scans", "scan_noise"])
+def test_resumed_run_equals_uninterrupted_run(tmp_path, errors):
+    """Also with a noisy scanner, whose random stream is part of the simulator snapshot."""
     gens = [open_area(2), open_area(3)]
-    full = Trainer(_small_cfg(), 1, tmp_path / "full", generators=gens, tensorboard=False,
+    full = Trainer(_small_cfg(**errors), 1, tmp_path / "full", generators=gens, tensorboard=False,
                    stream=None)
     full.train(4)
-    part = Trainer(_small_cfg(), 1, tmp_path / "part", generators=gens, tensorboard=False,
+    part = Trainer(_small_cfg(**errors), 1, tmp_path / "part", generators=gens, tensorboard=False,
                    stream=None)
     part.train(2)
     del part
-    resumed = Trainer(_small_cfg(), 1, tmp_path / "part", generators=gens, resume=True,
+    resumed = Trainer(_small_cfg(**errors), 1, tmp_path / "part", generators=gens, resume=True,
                       tensorboard=False, stream=None)
     assert resumed.iteration == 2 and resumed.resumed_exactly
     resumed.train(4)

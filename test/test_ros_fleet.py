@@ -111,6 +111,15 @@ def test_the_simulator_mounts_the_laser_where_the_model_had_it(tmp_path):
     for missing in (None, str(tmp_path / "nowhere"), str(broken)):
         assert fleet.model_laser_offset(missing) is None
     assert not any(a.startswith("laser_offset") for a in fleet.sim_command(args, 4, None))
+    # the scanner's errors go to sim_node, the gap filter to every policy_node
+    assert not any(a.startswith(("scan_noise", "scan_dropout")) for a in fleet.sim_command(args, 4, None))
+    assert not any(a.startswith("fill_gaps") for a in fleet.policy_command(args, 0, "m"))
+    noisy = fleet.build_parser().parse_args(["--scan-noise", "0.02", "--scan-dropout", "0.05",
+                                             "--fill-gaps", "3"])
+    cmd = fleet.sim_command(noisy, 4, None)
+    assert "scan_noise:=0.02" in cmd and "scan_dropout:=0.05" in cmd
+    assert "fill_gaps:=3" in fleet.policy_command(noisy, 1, "m")
+    assert fleet.main(["--scan-dropout", "1.5", "--no-record"]) == 2
 
 
 def test_a_fleet_whose_robots_carry_another_scanner_reprojects_it(tmp_path):

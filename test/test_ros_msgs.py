@@ -228,6 +228,10 @@ def test_launch_file_is_valid_python_naming_both_executables():
     assert "generate_launch_description" in names
     strings = {n.value for n in ast.walk(tree) if isinstance(n, ast.Constant) and isinstance(n.value, str)}
     assert {"sim_node", "policy_node", "drl_maca"} <= strings
+    # the simulator parameters it sets are sim_node's own
+    sim_src = (ROOT / "drl_maca" / "ros" / "sim_node.py").read_text()
+    for key in ("laser_offset", "laser_fov", "laser_beams", "scan_noise", "scan_dropout"):
+        assert key in strings and f'declare(self, "{key}"' in sim_src, key
 
 
 def test_node_executables_are_declared_for_lib_drl_maca():

@@ -278,6 +278,44 @@ def test_a_scanner_mounted_elsewhere_is_reprojected_by_the_node(rig, model_dir, 
     assert cmds and cmds[-1][1:] == pytest.approx((float(want[0]), float(want[1])), abs=1e-5)
 
 
+def test_fill_gaps_closes_missing_returns_in_a_surface_before_the_policy(rig, model_dir, reference,
+                                                                         tmp_path):
+    """fill_gaps:=3: a wall 1.5 m ahead whose scan misses returns (+inf and NaN, 1-3 beams
+    wide) reaches the policy closed, as drl_maca.sim.scan_gaps fills it; a 20-beam opening
+    stays open."""
+    from drl_maca.ros.msgs import LaserSpec, ScanResampler, scan_to_model
+    from drl_maca.sim.scan_gaps import fill_scan_gaps
+
+    node = NodeProcess("drl_maca.ros.policy_node",
+                       ["-r", "__ns:=/r2", "-p", f"model:={model_dir}", "-p", "fill_gaps:=3"],
+                       tmp_path / "r2.log")
+    r2 = Rig(rig.bus, ns="/r2")
+    spec = LaserSpec()
+    wall = (1.5 / np.maximum(np.cos(spec.angles()), 0.3)).astype(np.float32)  # a wall ahead
+    r = wall.copy()
+    r[100] = np.inf
+    r[200:202] = np.nan
+    r[300:303] = np.inf
+    r[400:420] = np.inf  # an opening, not a gap
+    r2.set_ranges(r)
+    r2.pose = (0.0, 0.0, 0.0, 0.3, 0.0)
+    try:
+        assert rig.bus.spin_until(lambda: r2.cmds, 90, every=r2.send), f"no answer:\n{node.text()}"
+        r2.goal(3.0, 0.5)
+        cmds = r2.drive(0.8)
+        assert "gaps of up to 3 beams filled" in node.text()
+    finally:
+        node.stop()
+    as_is = scan_to_model(r2.scan, ScanResampler(spec))
+    filled = fill_scan_gaps(as_is, spec.angle_min, spec.angle_increment, spec.range_max, 3)
+    assert np.all(as_is[[100, 200, 201, 300, 301, 302]] == 4.0)
+    holes = [100, 200, 201, 300, 301, 302]
+    assert filled[holes] == pytest.approx(wall[holes], abs=1e-3)  # where the wall is
+    assert np.all(filled[400:420] == 4.0)
+    want = expected(reference, filled, 3.0, 0.5, r2.pose)
+    assert cmds and cmds[-1][1:] == pytest.approx((float(want[0]), float(want[1])), abs=1e-5)
+
+
 def test_fuzz_thousands_of_malformed_messages(rig):
     """NaN/inf/negative ranges, empty arrays, wrong beam counts, zero/negative increments, stale
     and future stamps, wrong frames, huge values; bad odometry and goals in between."""

@@ -49,7 +49,8 @@ def sim(tmp_path_factory):
     node = NodeProcess("drl_maca.ros.sim_node",
                        ["-p", "scenario:=circle", "-p", "num_robots:=2", "-p", "mode:=realtime",
                         "-p", "wait_for_robots:=false", "-p", "episodes:=0", "-p", "seed:=1",
-                        "-p", "laser_offset:=0.05"],
+                        "-p", "laser_offset:=0.05", "-p", "scan_noise:=0.01",
+                        "-p", "scan_dropout:=0.02"],
                        logs / "sim_node.log")
     bus = Bus("sim_test")
     lis = Listener(bus)
@@ -102,6 +103,9 @@ def test_laser_offset_parameter_places_the_simulated_laser(sim):
     finally:
         sim.bus.node.destroy_subscription(sub)
     assert got[-1]["laser"]["offset"] == pytest.approx(0.05)
+    # and -p scan_noise / scan_dropout (the scanner's errors; SimConfig validates them)
+    assert (got[-1]["laser"]["scan_noise"], got[-1]["laser"]["scan_dropout"]) == \
+        pytest.approx((0.01, 0.02))
 
 
 def test_goal_pose_is_latched_for_late_subscribers(sim):

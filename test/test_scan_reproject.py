@@ -193,5 +193,8 @@ def test_bench_reproject_reports_every_geometry(capsys):
         for key in ("resample_us_per_scan", "reproject_us_per_scan", "reproject_batch_us_per_scan"):
             assert math.isfinite(r[key]) and r[key] > 0
     assert res["machine"]["cpu_model"] and res["batch"] == 4
+    fill = res["fill_gaps"]  # the gap filter of missing returns, on the model's scans
+    assert (fill["max_gap"], fill["dropout"]) == (3, 0.05)
+    assert math.isfinite(fill["us_per_scan"]) and fill["us_per_scan"] > 0 and fill["batch_us_per_scan"] > 0
     with pytest.raises(SystemExit):
         main(["--batch", "0"])

@@ -277,6 +277,16 @@ def test_trainer_node_rejects_a_missing_out(tmp_path):
     assert "invalid configuration" in node.text() and "out" in node.text()
 
 
+def test_trainer_node_refuses_what_sim_node_decides_before_waiting_for_it(tmp_path):
+    """The scanner's errors are sim_node's parameters: a PPOConfig that sets them is refused at
+    start-up (no simulator runs here), with what to do instead."""
+    node = NodeProcess("drl_maca.ros.trainer_node",
+                       ["-p", f"out:={tmp_path / 'run'}", "-p", "overrides:=scan_dropout=0.02",
+                        "-p", "discovery_timeout:=300.0"], tmp_path / "t.log", limit=120)
+    assert node.proc.wait(120) == 2, node.text()
+    assert "invalid configuration" in node.text() and "scan_noise / scan_dropout parameters" in node.text()
+
+
 def test_trainer_node_sigkill_then_resume(tmp_path):
     from drl_maca.rl import checkpoint as ckpt
     from drl_maca.rl.model_io import load_model

@@ -6,7 +6,9 @@ scan reaches the policy: the angular-cell resampling of a scanner at the model's
 (:mod:`drl_maca.sim.scan_reproject`), for one scan (``policy_node``: one per control step) and
 for a batch (``drl-maca eval --scanner-offset``: every robot's newest frame per step). The scans
 are rendered by the simulator among ``--robots`` other robots, a wall and a post, so that they
-hold the returns, joins and gaps of a real scene.
+hold the returns, joins and gaps of a real scene. Also times the gap filter of missing returns
+(:mod:`drl_maca.sim.scan_gaps`, ``policy_node`` ``fill_gaps`` 3) on the model's 180 deg / 512
+beam scans of those scenes with 5 % of their returns missing.
 """
 from __future__ import annotations
 
@@ -80,8 +82,21 @@ def main(argv: Optional[list] = None) -> int:
             "reproject_batch_us_per_scan": _median_us(lambda: moved.reprojector(scans, a0, inc),
                                                       max(1, args.repeats // 10)) / args.batch,
         })
+    import numpy as np
+
+    from drl_maca.sim.scan_gaps import fill_scan_gaps
+    from drl_maca.sim.world import corrupt_scans
+
+    scans, cfg = _scans(math.pi, 512, args.batch, args.robots, seed=512)
+    lossy = corrupt_scans(scans, 0.0, 0.05, cfg.range_max, np.random.default_rng(0)).astype(np.float32)
+    a0, inc = -0.5 * cfg.fov, cfg.angle_increment
+    fill = {"max_gap": 3, "dropout": 0.05,
+            "us_per_scan": _median_us(lambda: fill_scan_gaps(lossy[0], a0, inc, cfg.range_max, 3),
+                                      args.repeats),
+            "batch_us_per_scan": _median_us(lambda: fill_scan_gaps(lossy, a0, inc, cfg.range_max, 3),
+                                            max(1, args.repeats // 10)) / args.batch}
     result = {"benchmark": "reproject", "batch": args.batch, "robots_per_scene": args.robots,
-              "rows": rows, "machine": machine_info()}
+              "rows": rows, "fill_gaps": fill, "machine": machine_info()}
     if args.json:
         print(json.dumps(result, indent=1))
         return 0
@@ -91,6 +106,9 @@ def main(argv: Optional[list] = None) -> int:
     for r in rows:
         print(f"{r['fov_deg']:>8.0f} deg {r['beams']:>4} {r['resample_us_per_scan']:>12.1f} "
               f"{r['reproject_us_per_scan']:>12.1f} {r['reproject_batch_us_per_scan']:>20.1f}")
+    print(f"gap filter (fill_gaps {fill['max_gap']}, 180 deg x 512, {fill['dropout']:.0%} of the "
+          f"returns missing): {fill['us_per_scan']:.1f} us per scan, "
+          f"{fill['batch_us_per_scan']:.1f} us per scan in batches of {args.batch}")
     return 0
 
 

@@ -67,16 +67,18 @@ def reference_step_seconds(sim, steps: int, rng) -> float:
 
 
 def run(robots: int = 58, steps: int = 2000, scenario: str = "auto", seed: int = 0,
-        threads: int | None = None, reference_steps: int = 3) -> dict:
+        threads: int | None = None, reference_steps: int = 3, scan_noise: float = 0.0,
+        scan_dropout: float = 0.0) -> dict:
     import numba
 
     from drl_maca.bench import machine_info
-    from drl_maca.sim import MultiRobotSim
+    from drl_maca.sim import MultiRobotSim, SimConfig
 
     if threads:
         numba.set_num_threads(threads)
     name, gens = _scenarios(scenario, robots)
-    sim = MultiRobotSim(gens, seed=seed, mode="train")
+    cfg = SimConfig(scan_noise=scan_noise, scan_dropout=scan_dropout)
+    sim = MultiRobotSim(gens, seed=seed, mode="train", config=cfg)
     rng = np.random.default_rng(seed)
     obs = sim.reset()
     for _ in range(20):  # JIT warm-up
@@ -98,6 +100,8 @@ def run(robots: int = 58, steps: int = 2000, scenario: str = "auto", seed: int =
         "scenario": name,
         "robots": n,
         "steps": steps,
+        "scan_noise": cfg.scan_noise,
+        "scan_dropout": cfg.scan_dropout,
         "robot_steps_per_s": round(fast, 1),
         "valid_robot_steps_per_s": round(valid / elapsed, 1),
         "step_ms": round(1e3 * elapsed / steps, 4),
@@ -127,11 +131,19 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None, help="numba threads (default: all cores)")
     p.add_argument("--reference-steps", type=int, default=3, help="steps timed for the reference")
+    p.add_argument("--scan-noise", type=float, default=0.0, metavar="M",
+                   help="SimConfig.scan_noise: range noise std of every return [m] (default 0)")
+    p.add_argument("--scan-dropout", type=float, default=0.0, metavar="P",
+                   help="SimConfig.scan_dropout: probability of a missing return (default 0)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     a = p.parse_args(argv)
     if a.robots < 1 or a.steps < 1:
         p.error("--robots and --steps must be >= 1")
-    res = run(a.robots, a.steps, a.scenario, a.seed, a.threads, a.reference_steps)
+    try:
+        res = run(a.robots, a.steps, a.scenario, a.seed, a.threads, a.reference_steps,
+                  a.scan_noise, a.scan_dropout)
+    except ValueError as exc:  # SimConfig says which value is wrong
+        p.error(str(exc))
     if a.json:
         print(json.dumps(res))
     else:

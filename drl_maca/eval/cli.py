@@ -36,7 +36,7 @@ EXIT_USAGE = 2
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .policies import add_scanner_arguments
+    from .policies import add_scan_error_arguments, add_scanner_arguments
 
     p = argparse.ArgumentParser(
         prog="drl-maca eval",
@@ -66,6 +66,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_scanner_arguments(p, "the learned policies re-project its scans to their model's laser "
                              "origin, as policy_node does with scanner_x (the baselines use ground "
                              "truth and are unaffected)")
+    add_scan_error_arguments(p)
     p.add_argument("--no-plots", action="store_true", help="skip the trajectory PNGs")
     p.add_argument("--out", required=True, help="output directory")
     return p
@@ -181,7 +182,7 @@ def run(args) -> dict:
     from drl_maca.sim import SimConfig
     from drl_maca.sim.scenarios import DEFAULT_JITTER
 
-    from .policies import make_controller, scanner_from_args
+    from .policies import make_controller, scan_errors_from_args, scanner_from_args
     from .runner import ControllerSpec, evaluate, make_pool
 
     robots = _parse_robots(args.robots)
@@ -196,9 +197,10 @@ def run(args) -> dict:
     for c in cases:  # fail early on a bad scenario (unknown name, bad file, wrong robot count)
         c.generator()
     scanner = scanner_from_args(args)
+    errors = scan_errors_from_args(args)
     names = _method_names(args.policy)
-    specs = [ControllerSpec(p, deterministic=not args.stochastic, nh_params=nh_params, scanner=scanner)
-             for p in args.policy]
+    specs = [ControllerSpec(p, deterministic=not args.stochastic, nh_params=nh_params, scanner=scanner,
+                            **errors) for p in args.policy]
     settings_by_method = {}
     for name, p in zip(names, args.policy):  # fail early on a missing model
         if p.lower() in ("nh-orca", "orca", "straight"):
@@ -211,7 +213,8 @@ def run(args) -> dict:
                     f"--policy {p!r}: not nh-orca, orca or straight, and not a model directory "
                     "(it must hold the model.json and weights written by the trainer, e.g. models/stage2)")
             settings_by_method[name] = {"name": name, "model_dir": p, "deterministic": not args.stochastic,
-                                        "scanner": None if scanner is None else asdict(scanner)}
+                                        "scanner": None if scanner is None else asdict(scanner),
+                                        **errors}
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -151,6 +151,37 @@ def add_scanner_arguments(parser, effect: str) -> None:
                         help="beams of that scanner (default 512)")
 
 
+def add_scan_error_arguments(parser) -> None:
+    """``--scan-noise M`` and ``--scan-dropout P`` (``drl-maca eval``): the errors of the
+    simulated robots' scanner (``SimConfig.scan_noise`` / ``scan_dropout``), and ``--fill-gaps
+    N``, the learned policies' gap filter (:func:`drl_maca.sim.scan_gaps.fill_scan_gaps`)."""
+    parser.add_argument("--scan-noise", type=float, default=0.0, metavar="M",
+                        help="std of Gaussian range noise on every return of the learned "
+                             "policies' scans [m] (default 0: exact; the baselines use ground truth)")
+    parser.add_argument("--scan-dropout", type=float, default=0.0, metavar="P",
+                        help="probability that a beam of those scans reports no return "
+                             "(default 0)")
+    parser.add_argument("--fill-gaps", type=int, default=0, metavar="N",
+                        help="the learned policies close gaps of up to N beams without a return "
+                             "in a surface, as policy_node's fill_gaps (default 0: off)")
+
+
+def scan_errors_from_args(args) -> dict:
+    """``{"scan_noise": M, "scan_dropout": P, "fill_gaps": N}`` of
+    :func:`add_scan_error_arguments`' options;
+    raises ValueError (naming the option) for a value the simulator refuses."""
+    from drl_maca.sim import SimConfig
+
+    kw = {"scan_noise": float(args.scan_noise), "scan_dropout": float(args.scan_dropout)}
+    try:
+        SimConfig(**kw)
+    except ValueError as exc:
+        raise ValueError(f"bad --scan-noise / --scan-dropout: {exc}") from None
+    if args.fill_gaps < 0:
+        raise ValueError(f"--fill-gaps must be >= 0 beams (0 = off), got {args.fill_gaps}")
+    return {**kw, "fill_gaps": int(args.fill_gaps)}
+
+
 def scanner_from_args(args) -> Optional[SimulatedScanner]:
     """The :class:`SimulatedScanner` of :func:`add_scanner_arguments`' options, or None (the
     model's laser). Raises ValueError for a bad geometry, or a field of view / beam count
@@ -171,10 +202,15 @@ class LearnedController(Controller):
     """The trained policy; every robot acts on its own observation only (sensor level).
 
     ``scanner``: a :class:`SimulatedScanner` the robots carry instead of the model's laser (the
-    simulator renders it, the controller re-projects its scans); None = the model's laser."""
+    simulator renders it, the controller re-projects its scans); None = the model's laser.
+    ``scan_noise`` [m] / ``scan_dropout``: the errors of the robots' scanner
+    (``SimConfig.scan_noise`` / ``scan_dropout``; 0 = exact scans). ``fill_gaps``: close gaps of
+    up to that many beams without a return in a surface before the policy sees the scan
+    (:func:`drl_maca.sim.scan_gaps.fill_scan_gaps`, as ``policy_node``'s ``fill_gaps``; 0 = off)."""
 
     def __init__(self, model_dir, deterministic: bool = True, seed: int = 0, threads: Optional[int] = None,
-                 scanner: Optional[SimulatedScanner] = None):
+                 scanner: Optional[SimulatedScanner] = None, scan_noise: float = 0.0,
+                 scan_dropout: float = 0.0, fill_gaps: int = 0):
         from drl_maca.rl.policy import LearnedPolicy
 
         self.model_dir = str(model_dir)
@@ -188,16 +224,24 @@ class LearnedController(Controller):
         off = self.policy.laser.get("offset")
         self.laser_offset = None if off is None else float(off)
         self.scanner = scanner
+        self.scan_noise, self.scan_dropout = float(scan_noise), float(scan_dropout)
+        from drl_maca.sim import SimConfig
+
+        SimConfig(scan_noise=self.scan_noise, scan_dropout=self.scan_dropout)  # says what is wrong
+        if isinstance(fill_gaps, bool) or not isinstance(fill_gaps, (int, np.integer)) or fill_gaps < 0:
+            raise ValueError(f"fill_gaps must be an integer >= 0 beams (0 = off), got {fill_gaps!r}")
+        self.fill_gaps = int(fill_gaps)
+        d, laser = SimConfig(), self.policy.laser
+        #: the model's laser: beams, field of view [rad], range [m]
+        self._model_laser = (int(laser.get("beams", d.num_beams)), float(laser.get("fov_rad", d.fov)),
+                             float(laser.get("range_max", d.range_max)))
         self.reprojector = None
         if scanner is not None:
-            from drl_maca.sim import SimConfig
             from drl_maca.sim.scan_reproject import ScannerMount, ScanReprojector
 
-            d, laser = SimConfig(), self.policy.laser
             self.reprojector = ScanReprojector(
-                int(laser.get("beams", d.num_beams)), float(laser.get("fov_rad", d.fov)),
-                float(laser.get("range_max", d.range_max)),
-                float(d.laser_offset if off is None else off), ScannerMount(x=float(scanner.offset)))
+                *self._model_laser, float(d.laser_offset if off is None else off),
+                ScannerMount(x=float(scanner.offset)))
             self._src = SimConfig(**scanner.sim_kwargs())
         self._prev = None
 
@@ -205,8 +249,12 @@ class LearnedController(Controller):
     def sim_laser(self) -> dict:
         """SimConfig fields of the laser the simulator of an evaluation renders."""
         if self.scanner is not None:
-            return self.scanner.sim_kwargs()
-        return {} if self.laser_offset is None else {"laser_offset": self.laser_offset}
+            kw = self.scanner.sim_kwargs()
+        else:
+            kw = {} if self.laser_offset is None else {"laser_offset": self.laser_offset}
+        if self.scan_noise > 0 or self.scan_dropout > 0:
+            kw.update(scan_noise=self.scan_noise, scan_dropout=self.scan_dropout)
+        return kw
 
     def reset(self, sim, seed: int = 0) -> None:
         self._prev = None
@@ -233,6 +281,11 @@ class LearnedController(Controller):
 
     def act(self, obs, state: GroundTruth) -> np.ndarray:
         scans = obs.scans if self.reprojector is None else self._model_scans(obs.scans)
+        if self.fill_gaps:
+            from drl_maca.sim.scan_gaps import fill_scan_gaps
+
+            beams, fov, rmax = self._model_laser
+            scans = fill_scan_gaps(scans, -0.5 * fov, fov / (beams - 1), rmax, self.fill_gaps)
         act = np.asarray(self.policy.act(scans, obs.goal, obs.vel), dtype=np.float64)
         act[~(state.active & state.controlled)] = 0.0
         return act
@@ -241,7 +294,9 @@ class LearnedController(Controller):
         return {"name": self.name, "model_dir": self.model_dir, "deterministic": self.deterministic,
                 "backend": getattr(self.policy, "backend", None), "frames": self.frames,
                 "laser_offset": self.laser_offset,
-                "scanner": None if self.scanner is None else asdict(self.scanner)}
+                "scanner": None if self.scanner is None else asdict(self.scanner),
+                "scan_noise": self.scan_noise, "scan_dropout": self.scan_dropout,
+                "fill_gaps": self.fill_gaps}
 
 
 class NHORCAController(Controller):
@@ -313,9 +368,11 @@ class ORCAController(NHORCAController):
 
 def make_controller(spec: str, seed: int = 0, deterministic: bool = True, threads: Optional[int] = None,
                     nh_params: Optional[NHORCAParams] = None,
-                    scanner: Optional[SimulatedScanner] = None) -> Controller:
-    """``nh-orca``, ``orca``, ``straight`` or a model directory -> a controller (``scanner``:
-    the robots' scanner, for a learned policy only; see :class:`LearnedController`).
+                    scanner: Optional[SimulatedScanner] = None, scan_noise: float = 0.0,
+                    scan_dropout: float = 0.0, fill_gaps: int = 0) -> Controller:
+    """``nh-orca``, ``orca``, ``straight`` or a model directory -> a controller (``scanner``,
+    ``scan_noise``, ``scan_dropout``, ``fill_gaps``: the robots' scanner, its errors and the
+    gap filter, for a learned policy only; see :class:`LearnedController`).
 
     Raises FileNotFoundError (with the reason) for a path that is not a model directory."""
     key = str(spec).strip()
@@ -331,4 +388,5 @@ def make_controller(spec: str, seed: int = 0, deterministic: bool = True, thread
         raise FileNotFoundError(
             f"--policy {spec!r}: not one of {', '.join(BASELINES)} and not a model directory "
             "(a model directory holds model.json and the weights file written by the trainer, e.g. models/stage2)")
-    return LearnedController(key, deterministic=deterministic, seed=seed, threads=threads, scanner=scanner)
+    return LearnedController(key, deterministic=deterministic, seed=seed, threads=threads, scanner=scanner,
+                             scan_noise=scan_noise, scan_dropout=scan_dropout, fill_gaps=fill_gaps)

@@ -57,13 +57,21 @@ class ControllerSpec:
     scanner: Optional[object] = None
     """Learned policy: the robots' :class:`~drl_maca.eval.policies.SimulatedScanner` (None = the
     model's laser); the baselines ignore it (they use ground truth, not scans)."""
+    scan_noise: float = 0.0
+    """Learned policy: std of the range noise of the robots' scans [m] (``SimConfig.scan_noise``)."""
+    scan_dropout: float = 0.0
+    """Learned policy: probability of a missing return (``SimConfig.scan_dropout``)."""
+    fill_gaps: int = 0
+    """Learned policy: close gaps of up to this many beams in a surface (0 = off)."""
 
     def __call__(self, seed: int = 0):
         from .policies import BASELINES, make_controller
 
-        scanner = None if self.policy.strip().lower() in BASELINES else self.scanner
+        if self.policy.strip().lower() in BASELINES:
+            return make_controller(self.policy, seed=seed, nh_params=self.nh_params)
         return make_controller(self.policy, seed=seed, deterministic=self.deterministic, threads=1,
-                               nh_params=self.nh_params, scanner=scanner)
+                               scanner=self.scanner, scan_noise=self.scan_noise,
+                               scan_dropout=self.scan_dropout, fill_gaps=self.fill_gaps)
 
 
 @dataclass

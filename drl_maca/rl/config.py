@@ -169,6 +169,14 @@ class PPOConfig:
     on the few beams at the edge of one mount's view (README, "Session 12": moving a re-projected
     scanner by 1 cm swung the evaluation corridor between 0.07 and 0.65). Must not exceed
     ``laser_offset`` (the mount stays ahead of the centre). Not in the paper."""
+    scan_noise: float = 0.0
+    """``SimConfig.scan_noise`` of the training simulator [m]: std of Gaussian range noise on
+    every return (0 = exact, the paper). Not in the paper: training with a real scanner's
+    noise. Saved in the model's config; ``drl-maca eval --scan-noise`` measures any model under
+    noise."""
+    scan_dropout: float = 0.0
+    """``SimConfig.scan_dropout`` of the training simulator: probability that a beam reports no
+    return (0 = none, the paper). Not in the paper."""
     stage2_mix: str = "paper"
     """Scenario mix of stage 2 (``drl_maca.sim.scenarios.STAGE2_MIXES``): ``paper`` = the 7
     training scenarios of Fig. 6, 58 robots; ``circles`` = those plus two evenly spaced
@@ -263,12 +271,11 @@ class PPOConfig:
         from drl_maca.sim.scenarios import STAGE2_MIXES
 
         need(self.stage2_mix in STAGE2_MIXES, "stage2_mix", f"must be one of {tuple(STAGE2_MIXES)}")
-        from drl_maca.sim import SimConfig
-
-        try:  # the simulator's own rules (SimConfig.w_proximity / proximity_margin / frames / laser_offset)
+        try:  # the simulator's own rules (SimConfig's fields of the same names)
             self.sim_config()
         except ValueError as exc:
-            raise ConfigError(f"proximity_weight / proximity_margin / frames / laser_offset: {exc}") from None
+            raise ConfigError(f"proximity_weight / proximity_margin / frames / laser_offset / "
+                              f"scan_noise / scan_dropout: {exc}") from None
         need(math.isfinite(self.laser_offset_jitter) and 0 <= self.laser_offset_jitter <= self.laser_offset,
              "laser_offset_jitter", "must be in [0, laser_offset] m (0 = a fixed mount)")
         need(0 < self.init_std_scale <= 10, "init_std_scale", "must be in (0, 10] (1 = keep)")
@@ -284,7 +291,8 @@ class PPOConfig:
 
         return SimConfig(w_proximity=self.proximity_weight,
                          proximity_margin=self.proximity_margin, frames=self.frames,
-                         laser_offset=self.laser_offset)
+                         laser_offset=self.laser_offset, scan_noise=self.scan_noise,
+                         scan_dropout=self.scan_dropout)
 
     @classmethod
     def for_stage(cls, stage: int) -> "PPOConfig":

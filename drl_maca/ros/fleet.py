@@ -42,7 +42,7 @@ STOP_GRACE = (10.0, 5.0)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from drl_maca.eval.policies import add_scanner_arguments
+    from drl_maca.eval.policies import add_scan_error_arguments, add_scanner_arguments
 
     ap = argparse.ArgumentParser(
         prog="drl-maca fleet",
@@ -69,6 +69,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--log-dir", default=None, help="where the nodes' logs go (default: a temporary directory)")
     add_scanner_arguments(ap, "each policy_node re-projects its scans to the model's laser origin "
                               "(scanner_x)")
+    add_scan_error_arguments(ap)  # sim_node scan_noise / scan_dropout, policy_node fill_gaps
     ap.add_argument("--json", action="store_true", help="also print the metrics as one JSON line")
     return ap
 
@@ -128,6 +129,9 @@ def sim_command(args, num_robots: int, laser_offset: Optional[float] = None) -> 
                 "-p", f"laser_beams:={kw['num_beams']}"]
     elif laser_offset is not None:  # the robots' lasers where the model says its laser sits
         cmd += ["-p", f"laser_offset:={float(laser_offset)!r}"]
+    for key in ("scan_noise", "scan_dropout"):  # the scanner's errors
+        if getattr(args, key, 0.0):
+            cmd += ["-p", f"{key}:={float(getattr(args, key))!r}"]
     return cmd
 
 
@@ -158,6 +162,8 @@ def policy_command(args, i: int, model_dir: Optional[str]) -> list:
         cmd += ["-p", f"model:={model_dir}"]
     if getattr(args, "scanner_offset", None) is not None:  # re-project to the model's laser
         cmd += ["-p", f"scanner_x:={float(args.scanner_offset)!r}"]
+    if getattr(args, "fill_gaps", 0):
+        cmd += ["-p", f"fill_gaps:={int(args.fill_gaps)}"]
     return cmd
 
 
@@ -279,10 +285,11 @@ def main(argv: Optional[list] = None) -> int:
     if args.robots is not None and args.robots < 1:
         print("drl-maca fleet: --robots must be >= 1", file=sys.stderr)
         return 2
-    from drl_maca.eval.policies import scanner_from_args
+    from drl_maca.eval.policies import scan_errors_from_args, scanner_from_args
 
     try:
         scanner_from_args(args)
+        scan_errors_from_args(args)
     except ValueError as exc:
         print(f"drl-maca fleet: {exc}", file=sys.stderr)
         return 2

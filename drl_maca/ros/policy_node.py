@@ -147,6 +147,18 @@ class PolicyNode(Node):
                                    "heading [rad], counter-clockwise")
         self.mount = self._scanner_mount()
         self.resampler = ScanResampler(self.spec, mount=self.mount)
+        p["fill_gaps"] = declare(self, "fill_gaps", 0,
+                                 "close gaps of up to this many beams without a return in a "
+                                 "surface (a real scanner's missing returns) before the policy "
+                                 "sees the scan (beams; 0: off; drl_maca.sim.scan_gaps)")
+        g = p["fill_gaps"]
+        if isinstance(g, bool) or not isinstance(g, int) or g < 0:
+            raise ValueError(f"parameter fill_gaps must be an integer >= 0 beams, got {g!r}")
+        self._fill = None
+        if g:  # imported only when used (drl_maca.sim loads numba)
+            from drl_maca.sim.scan_gaps import fill_scan_gaps
+
+            self._fill = fill_scan_gaps
         self.frames = int(getattr(self.controller, "frames", 3))
         self.aliases = {a.strip() for a in p["goal_frame_aliases"].split(",") if a.strip()}
 
@@ -189,6 +201,7 @@ class PolicyNode(Node):
             + ("" if self.resampler.reprojector is None else
                f" (scanner at x {self.mount.x:g} m, y {self.mount.y:g} m, yaw {self.mount.yaw:g} rad: "
                f"scans re-projected)")
+            + (f", gaps of up to {p['fill_gaps']} beams filled" if p["fill_gaps"] else "")
             + f", max_v {self.max_v:g} m/s, max_w {self.max_w:g} rad/s")
 
     # ------------------------------------------------------------------ set-up
@@ -317,6 +330,9 @@ class PolicyNode(Node):
             return
         self._scan_rx = now
         self._last_scan_key = key
+        if self._fill is not None:
+            ranges = self._fill(ranges, self.spec.angle_min, self.spec.angle_increment,
+                                self.spec.range_max, self._params["fill_gaps"])
         push_scan(self._stack, ranges, self._stack_fresh)
         self._stack_fresh = False
         self._publish(*self._decide(now))

@@ -221,6 +221,12 @@ class SimNode(Node):
                                  "trainer_node needs the model's)")
         p["laser_beams"] = declare(self, "laser_beams", SimConfig().num_beams,
                                    "beams per scan (count; the policy's: 512)")
+        p["scan_noise"] = declare(self, "scan_noise", 0.0,
+                                  "std of Gaussian range noise on every laser return [m] "
+                                  "(0: exact ranges; SimConfig.scan_noise)")
+        p["scan_dropout"] = declare(self, "scan_dropout", 0.0,
+                                    "probability that a beam reports no return (reads range_max) "
+                                    "in [0, 1) (0: none; SimConfig.scan_dropout)")
         p["jitter"] = declare(self, "jitter", -1.0,
                               "start-pose noise std [m] (negative: the scenario's default)")
         p["mode"] = declare(self, "mode", "realtime", "realtime (timer at rate_hz) or lockstep")
@@ -269,7 +275,8 @@ class SimNode(Node):
         gen = resolve_scenario(p["scenario"], p["num_robots"] or None, **kw)
         gens = [gen] * int(p["groups"])
         sim_cfg = SimConfig(laser_offset=float(p["laser_offset"]), fov=float(p["laser_fov"]),
-                            num_beams=int(p["laser_beams"]))
+                            num_beams=int(p["laser_beams"]), scan_noise=float(p["scan_noise"]),
+                            scan_dropout=float(p["scan_dropout"]))
         if self.train:
             self.sim = TrainModeSim(gens, seed=int(p["seed"]), config=sim_cfg)
         else:
@@ -378,6 +385,12 @@ class SimNode(Node):
         if not (isinstance(p["laser_beams"], int) and not isinstance(p["laser_beams"], bool)
                 and p["laser_beams"] >= 2):
             raise ValueError(f"parameter laser_beams must be an integer >= 2, got {p['laser_beams']!r}")
+        v = p["scan_noise"]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
+            raise ValueError(f"parameter scan_noise must be a std >= 0 m, got {v!r}")
+        v = p["scan_dropout"]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0 <= v < 1):
+            raise ValueError(f"parameter scan_dropout must be a probability in [0, 1), got {v!r}")
         for key in ("num_robots", "episodes", "trail_length"):
             if not (isinstance(p[key], int) and p[key] >= 0):
                 raise ValueError(f"parameter {key} must be an integer >= 0, got {p[key]!r}")
@@ -412,7 +425,8 @@ class SimNode(Node):
             "dt": self.dt, "v_max": float(cfg.v_max), "w_max": float(cfg.w_max),
             "frames": int(cfg.frames),
             "laser": {"beams": int(cfg.num_beams), "fov_rad": float(cfg.fov),
-                      "range_max": float(cfg.range_max), "offset": float(cfg.laser_offset)},
+                      "range_max": float(cfg.range_max), "offset": float(cfg.laser_offset),
+                      "scan_noise": float(cfg.scan_noise), "scan_dropout": float(cfg.scan_dropout)},
         }
 
     def _publish_train_step(self) -> None:

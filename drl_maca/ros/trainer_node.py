@@ -41,6 +41,21 @@ from . import EXECUTORS, declare, exit_now, make_executor
 from .topic_rollout import COMPAT_KEYS, SimLink, TopicCollector, normalize_namespace
 
 
+def check_topic_config(cfg) -> None:
+    """Raise ValueError for a PPOConfig the topic trainer cannot run: its simulator is sim_node,
+    which renders the paper's observation and reward and its own scanner."""
+    from drl_maca.sim import SimConfig
+
+    if cfg.frames != SimConfig().frames or cfg.proximity_weight != 0:
+        raise ValueError("the topic trainer runs the paper's observation and reward "
+                         "(PPOConfig.frames 3, proximity_weight 0): train other "
+                         "settings with `drl-maca train`")
+    if cfg.scan_noise != 0 or cfg.scan_dropout != 0:
+        raise ValueError("the topic trainer's scans come from sim_node: set its "
+                         "scan_noise / scan_dropout parameters instead of PPOConfig's "
+                         "(or train with `drl-maca train`)")
+
+
 def _topic_trainer_class():
     import torch
 
@@ -62,12 +77,8 @@ def _topic_trainer_class():
             from drl_maca.rl.network import PolicyNet, ValueNet
             from drl_maca.rl.normalizer import ObsNormalizer
             from drl_maca.rl.ppo import PPOLearner
-            from drl_maca.sim import SimConfig
 
-            if cfg.frames != SimConfig().frames or cfg.proximity_weight != 0:
-                raise ValueError("the topic trainer runs the paper's observation and reward "
-                                 "(PPOConfig.frames 3, proximity_weight 0): train other "
-                                 "settings with `drl-maca train`")
+            check_topic_config(cfg)
             self.out, self.ckpt_path, saved = open_run_dir(
                 out_dir, stage, resume, stage_opt="stage", out_opt="out",
                 resume_how="set resume:=true")
@@ -228,7 +239,9 @@ class TrainerNode(Node):
         # simulator-side choices of the in-process trainer that sim_node does not make: off, so
         # that the run's recorded config says what happened
         extras = {k: v for k, v in (("respawn", False), ("curriculum_side", 0.0)) if hasattr(cfg, k)}
-        return cfg.replace(**extras)
+        cfg = cfg.replace(**extras)
+        check_topic_config(cfg)  # before waiting for the simulators
+        return cfg
 
     def _discover(self) -> list:
         """Spin until every simulator's sim_info came (or the discovery time-out)."""

@@ -32,6 +32,16 @@ class SimConfig:
     neighbour 0.3 m to the side, shoulder to shoulder, falls on 23 of the 512 beams (45 at
     0.04 m, 67 at the centre; README, "Session 11"). A model records its mount
     (``laser.offset``) and the evaluation simulates its laser there."""
+    scan_noise: float = 0.0
+    """Std [m] of zero-mean Gaussian noise added to every return of a scan (a beam that hit
+    something; a beam without a hit still reads ``range_max``), the result clipped to
+    [0, range_max]. 0 = exact ranges (the paper). Not in the paper: a real scanner's range noise
+    (of the order of 1-3 cm), for training with it and for measuring a model under it."""
+    scan_dropout: float = 0.0
+    """Probability [0, 1) that a beam of a scan reports no return (reads ``range_max``), each beam
+    of each scan drawn independently, after ``scan_noise``. 0 = every return is reported (the
+    paper). Not in the paper: a real scanner misses returns on dark, glossy or grazing
+    surfaces."""
     frames: int = 3
     """Consecutive scans stacked in an observation (paper: 3)."""
     arrival_radius: float = 0.1
@@ -67,6 +77,10 @@ class SimConfig:
         need(self.range_max > 0, "range_max", "must be > 0 m")
         need(math.isfinite(self.laser_offset) and self.laser_offset >= 0, "laser_offset",
              "must be a finite distance >= 0 m ahead of the robot centre (0 = at the centre)")
+        need(math.isfinite(self.scan_noise) and 0 <= self.scan_noise < self.range_max, "scan_noise",
+             "must be a std in [0, range_max) m (0 = exact ranges)")
+        need(math.isfinite(self.scan_dropout) and 0 <= self.scan_dropout < 1, "scan_dropout",
+             "must be a probability in [0, 1) (0 = every return reported)")
         need(isinstance(self.frames, int) and self.frames >= 1, "frames", "must be an integer >= 1")
         need(self.arrival_radius > 0, "arrival_radius", "must be > 0 m")
         need(self.w_threshold >= 0, "w_threshold", "must be >= 0 rad/s")

@@ -247,3 +247,38 @@ def reproject_scan_reference(ranges, src_angles, mount_xy_yaw, model_offset, mod
                 best = min(best, t)
         out[j] = best
     return out
+
+
+def fill_scan_gaps_reference(scan, angle_min, angle_increment, range_max, max_gap,
+                             join_gap=0.1, join_factor=3.0):
+    """One scan (K,), beam by beam: every run of at most ``max_gap`` beams without a return
+    between two returns whose points are within max(join_gap, join_factor * larger range *
+    (run + 1) * |increment|) reads where each beam's ray crosses the segment between them
+    (reference of :func:`drl_maca.sim.scan_gaps.fill_scan_gaps`)."""
+    out = [float(x) for x in scan]
+    k = len(out)
+    free = [x >= range_max * (1.0 - 1e-6) for x in out]
+    i = 1
+    while i < k:
+        if not free[i] or free[i - 1]:
+            i += 1
+            continue
+        j = i
+        while j < k and free[j]:
+            j += 1
+        run, left, right = j - i, i - 1, j
+        if j < k and run <= max_gap:
+            a_l = angle_min + left * angle_increment
+            a_r = angle_min + right * angle_increment
+            p = (out[left] * math.cos(a_l), out[left] * math.sin(a_l))
+            q = (out[right] * math.cos(a_r), out[right] * math.sin(a_r))
+            far = max(out[left], out[right])
+            if math.dist(p, q) <= max(join_gap, join_factor * far * (run + 1) * abs(angle_increment)):
+                for m in range(i, j):
+                    a = angle_min + m * angle_increment
+                    ux, uy = math.cos(a), math.sin(a)
+                    dx, dy = q[0] - p[0], q[1] - p[1]
+                    t = (p[0] * dy - p[1] * dx) / (ux * dy - uy * dx)
+                    out[m] = min(t, range_max * (1.0 - 1e-6))
+        i = j
+    return np.array(out, dtype=np.float32)

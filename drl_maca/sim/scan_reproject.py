@@ -44,13 +44,12 @@ import numba as nb
 import numpy as np
 
 from .kernels import _beam_range, _ray_segment
+# the defaults of joining neighbouring returns into a surface (JOIN_GAP [m], JOIN_FACTOR beam
+# spacings at range), shared with the gap filter of drl_maca.sim.scan_gaps
+from .scan_gaps import JOIN_FACTOR, JOIN_GAP
 
 _TWO_PI = 2.0 * math.pi
 
-#: Default smallest gap [m] below which neighbouring returns are joined into a surface.
-JOIN_GAP = 0.1
-#: Default multiple of the beam spacing at the larger range that is still joined.
-JOIN_FACTOR = 3.0
 
 
 @dataclass(frozen=True)

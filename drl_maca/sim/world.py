@@ -36,6 +36,26 @@ OUTCOME_NAMES = ("none", "arrived", "robot_collision", "obstacle_collision", "ti
 REWARD_TERMS = ("arrival", "progress", "collision", "rotation", "proximity")
 
 
+def _noise_rng(seed) -> np.random.Generator:
+    """The scan-noise stream of simulator seed ``seed`` (independent of the scenario stream)."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(0x5CA7,)))
+
+
+def corrupt_scans(ranges: np.ndarray, noise: float, dropout: float, range_max: float,
+                  rng: np.random.Generator) -> np.ndarray:
+    """A scanner's errors on exact ranges (M, beams) [m] (``SimConfig.scan_noise`` and
+    ``scan_dropout``): every return (a range below ``range_max``) gets N(0, noise^2), clipped to
+    [0, range_max]; then every beam reads ``range_max`` (no return) with probability
+    ``dropout``. Returns a new array; ``ranges`` is not changed."""
+    out = np.array(ranges, dtype=np.float64)
+    if noise > 0:
+        hit = out < range_max
+        out[hit] = np.clip(out[hit] + rng.normal(0.0, noise, int(hit.sum())), 0.0, range_max)
+    if dropout > 0:
+        out[rng.random(out.shape) < dropout] = range_max
+    return out
+
+
 class Observation(NamedTuple):
     """Per-robot observation of the paper (Sec. IV-A), robots on the leading axis."""
 
@@ -95,8 +115,10 @@ class MultiRobotSim:
         scenarios: one entry per group: a fixed :class:`Scenario` or a generator
             ``rng -> Scenario`` (re-drawn at every group reset). A generator must always return
             the same number of robots.
-        seed: seed of the simulator's random generator (scenario draws). Same seed, same
-            trajectory, bit for bit.
+        seed: seed of the simulator's random generators (scenario draws; the scan noise of
+            ``SimConfig.scan_noise`` / ``scan_dropout`` has its own stream from the same seed, so
+            that noise never changes the scenarios drawn). Same seed, same trajectory, bit for
+            bit.
         mode: ``"train"`` (auto-reset finished groups) or ``"eval"`` (freeze ended robots).
         config: robot, laser and reward constants.
         respawn: train mode only: re-draw single robots of groups whose generator supports it
@@ -119,6 +141,8 @@ class MultiRobotSim:
         self.mode = mode
         self._sources = scenarios
         self.rng = np.random.default_rng(seed)
+        self.noise_rng = _noise_rng(seed)
+        """Generator of the scan noise (``SimConfig.scan_noise`` / ``scan_dropout``)."""
         self.beam_angles = self.config.beam_angles()
         self._beam_cos, self._beam_sin = np.cos(self.beam_angles), np.sin(self.beam_angles)
         # Draw once to learn the sizes.
@@ -237,6 +261,7 @@ class MultiRobotSim:
         """Start a new episode in every group; returns the first observation."""
         if seed is not None:
             self.rng = np.random.default_rng(seed)
+            self.noise_rng = _noise_rng(seed)
             self._pending = None
         draws = self._pending if self._pending is not None else [self._draw(g) for g in range(self.num_groups)]
         self._pending = None
@@ -366,6 +391,9 @@ class MultiRobotSim:
                         st.polyw, st.nverts, self.group, self.grp_start, st.segments, st.seg_start,
                         st.circles, st.circ_start, self.beam_angles[0], cfg.angle_increment,
                         cfg.range_max, self._scan_new)
+        if cfg.scan_noise > 0 or cfg.scan_dropout > 0:
+            self._scan_new[rows] = corrupt_scans(self._scan_new[rows], cfg.scan_noise,
+                                                 cfg.scan_dropout, cfg.range_max, self.noise_rng)
         n = self.num_robots
         old = self._obs
         if old is None:
