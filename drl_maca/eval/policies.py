@@ -261,31 +261,38 @@ class LearnedController(Controller):
         if not self.deterministic:
             self.policy.reseed(seed)
 
+    def _to_model(self, frames: np.ndarray) -> np.ndarray:
+        """Scanner frames (..., K) -> what the policy sees (..., model beams): re-projected to
+        the model's origin (a scanner elsewhere), then with their gaps filled (``fill_gaps``)."""
+        if self.reprojector is not None:
+            frames = self.reprojector(frames, -0.5 * self._src.fov, self._src.angle_increment)
+        if self.fill_gaps:
+            from drl_maca.sim.scan_gaps import fill_scan_gaps
+
+            beams, fov, rmax = self._model_laser
+            frames = fill_scan_gaps(frames, -0.5 * fov, fov / (beams - 1), rmax, self.fill_gaps)
+        return frames
+
     def _model_scans(self, raw: np.ndarray) -> np.ndarray:
-        """(N, frames, K) scans of the scanner -> (N, frames, model beams) at the model's
-        origin. A robot's older frames are the last step's frames shifted, so only its newest
-        frame is re-projected when they are."""
-        rp, a0, inc = self.reprojector, -0.5 * self._src.fov, self._src.angle_increment
+        """(N, frames, K) scans of the scanner -> (N, frames, model beams) by :meth:`_to_model`.
+        A robot's older frames are the last step's frames shifted, so only its newest frame is
+        converted when they are."""
         n, f, _ = raw.shape
-        out = np.empty((n, f, rp.num_beams), dtype=np.float32)
+        out = np.empty((n, f, self._model_laser[0]), dtype=np.float32)
         same = np.zeros(n, dtype=bool)
         if self._prev is not None and f > 1 and self._prev[0].shape == raw.shape:
             same = np.all(raw[:, :-1] == self._prev[0][:, 1:], axis=(1, 2))
         if same.any():
             out[same, :-1] = self._prev[1][same, 1:]
-            out[same, -1] = rp(raw[same, -1], a0, inc)
+            out[same, -1] = self._to_model(raw[same, -1])
         if not same.all():
-            out[~same] = rp(raw[~same], a0, inc)
+            out[~same] = self._to_model(raw[~same])
         self._prev = (raw.copy(), out)
         return out
 
     def act(self, obs, state: GroundTruth) -> np.ndarray:
-        scans = obs.scans if self.reprojector is None else self._model_scans(obs.scans)
-        if self.fill_gaps:
-            from drl_maca.sim.scan_gaps import fill_scan_gaps
-
-            beams, fov, rmax = self._model_laser
-            scans = fill_scan_gaps(scans, -0.5 * fov, fov / (beams - 1), rmax, self.fill_gaps)
+        convert = self.reprojector is not None or self.fill_gaps
+        scans = self._model_scans(obs.scans) if convert else obs.scans
         act = np.asarray(self.policy.act(scans, obs.goal, obs.vel), dtype=np.float64)
         act[~(state.active & state.controlled)] = 0.0
         return act
