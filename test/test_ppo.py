@@ -234,6 +234,37 @@ def test_preact_penalty_pulls_a_saturated_sigmoid_back():
         PPOConfig(preact_penalty=-1.0)
 
 
+def test_anchor_kl_holds_the_policy_near_its_anchor():
+    """anchor_kl: the same learnable batch, the same seeds; the KL from the anchor (the starting
+    policy) after the update is reported, equals the KL computed from the nets, and is smaller
+    the larger the weight. A weight of 0 ignores the anchor (no anchor_kl reported)."""
+    b = make_batch(128)
+    kls = {}
+    for w in (0.0, 3.0, 30.0):
+        pol, val = nets()
+        anchor = copy.deepcopy(pol)
+        cfg = PPOConfig(mode="fast", minibatch_size=32, epochs_policy=4, epochs_value=1,
+                        lr_policy=3e-3, fast_kl_stop=10.0, anchor_kl=w)
+        st = PPOLearner(pol, val, cfg, anchor=anchor).update(b, np.random.default_rng(0))
+        with torch.no_grad():
+            kl = float(gaussian_kl(anchor(b.scans, b.goal, b.vel), anchor.log_std, pol(b.scans, b.goal, b.vel),
+                                   pol.log_std).mean())
+        if w == 0:
+            assert "anchor_kl" not in st
+        else:
+            assert st["anchor_kl"] == pytest.approx(kl, rel=1e-5, abs=1e-9)
+        kls[w] = kl
+    assert kls[0.0] > 0.0
+    assert kls[30.0] < kls[3.0] < kls[0.0]
+    # an anchor is needed, and only fast mode has the term
+    with pytest.raises(ValueError, match="anchor"):
+        PPOLearner(*nets(), PPOConfig(mode="fast", anchor_kl=1.0))
+    with pytest.raises(ConfigError, match="anchor_kl"):
+        PPOConfig(mode="paper", anchor_kl=1.0).validate()
+    with pytest.raises(ConfigError, match="anchor_kl"):
+        PPOConfig(mode="fast", anchor_kl=-0.1).validate()
+
+
 def test_preactivation_penalty_hand_computed():
     """relu(|x| - m)^2 summed over the two heads, averaged over rows; m = 0 is x^2."""
     pre = torch.tensor([[4.0, -1.0], [2.0, -3.5]])

@@ -103,16 +103,23 @@ def _assert_same_run(a: Trainer, b: Trainer):
     np.testing.assert_array_equal(a.normalizer.mean("scan"), b.normalizer.mean("scan"))
 
 
-@pytest.mark.parametrize("errors", [{}, {"scan_noise": 0.02, "scan_dropout": 0.05}],
-                         ids=["exact_scans", "scan_noise"])
+@pytest.mark.parametrize("errors", [{}, {"scan_noise": 0.02, "scan_dropout": 0.05}, {"anchor_kl": 0.5}],
+                         ids=["exact_scans", "scan_noise", "anchor"])
 def test_resumed_run_equals_uninterrupted_run(tmp_path, errors):
-    """Also with a noisy scanner, whose random stream is part of the simulator snapshot."""
+    """Also with a noisy scanner, whose random stream is part of the simulator snapshot, and with
+    an anchor (PPOConfig.anchor_kl: the --init policy, kept in the checkpoint; the resumed run
+    is not given --init again)."""
     gens = [open_area(2), open_area(3)]
+    init = None
+    if "anchor_kl" in errors:
+        Trainer(_small_cfg(), 1, tmp_path / "init", generators=gens, tensorboard=False,
+                stream=None).train(1)
+        init = tmp_path / "init" / "model"
     full = Trainer(_small_cfg(**errors), 1, tmp_path / "full", generators=gens, tensorboard=False,
-                   stream=None)
+                   stream=None, init_model=init)
     full.train(4)
     part = Trainer(_small_cfg(**errors), 1, tmp_path / "part", generators=gens, tensorboard=False,
-                   stream=None)
+                   stream=None, init_model=init)
     part.train(2)
     del part
     resumed = Trainer(_small_cfg(**errors), 1, tmp_path / "part", generators=gens, resume=True,
@@ -120,6 +127,10 @@ def test_resumed_run_equals_uninterrupted_run(tmp_path, errors):
     assert resumed.iteration == 2 and resumed.resumed_exactly
     resumed.train(4)
     _assert_same_run(full, resumed)
+    assert (resumed.anchor is None) == ("anchor_kl" not in errors)
+    if resumed.anchor is not None:
+        for name, w in full.anchor.state_dict().items():
+            assert torch.equal(resumed.anchor.state_dict()[name], w), name
     for r_full, r_res in zip(full.history[2:], resumed.history):
         for k in r_full:
             if k not in TIMING:

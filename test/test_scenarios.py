@@ -151,7 +151,11 @@ def test_stage2_mixes():
     assert [(g.name, g.num_robots) for g in converge] == [(g.name, g.num_robots) for g in arrival] + [
         ("train_converge", 12), ("train_converge", 12)]
     assert sum(g(rng(0)).num_robots for g in converge) == 132
-    with pytest.raises(ValueError, match="unknown stage-2 mix 'dense'; valid: paper, circles, circles_corridor, circles_dense, circles_arrival, circles_dense_arrival, circles_arrival_converge"):
+    arr_corr = S.stage2_generators("circles_arrival_corridor")
+    assert [(g.name, g.num_robots) for g in arr_corr] == [(g.name, g.num_robots) for g in arrival] + [
+        ("train_blocked_corridor", 6), ("train_blocked_corridor", 6)]
+    assert sum(g(rng(0)).num_robots for g in arr_corr) == 120
+    with pytest.raises(ValueError, match="unknown stage-2 mix 'dense'; valid: paper, circles, circles_corridor, circles_dense, circles_arrival, circles_dense_arrival, circles_arrival_converge, circles_arrival_corridor"):
         S.stage2_generators("dense")
 
 # --------------------------------------------------------------------------- every generator

@@ -115,7 +115,7 @@ def test_shipped_configs_load_and_stage_files_are_table_one():
     # stage 2q (session 10): the same on "circles_arrival_converge"
     q = PPOConfig().with_yaml(str(train_cli.resolve_config_path("fast_stage2q")))
     assert dataclasses.replace(q, stage2_mix="circles_arrival", value_warmup=30) == m
-    with pytest.raises(ConfigError, match="stage2_mix: must be one of \\('paper', 'circles', 'circles_corridor', 'circles_dense', 'circles_arrival', 'circles_dense_arrival', 'circles_arrival_converge'\\)"):
+    with pytest.raises(ConfigError, match="stage2_mix: must be one of \\('paper', 'circles', 'circles_corridor', 'circles_dense', 'circles_arrival', 'circles_dense_arrival', 'circles_arrival_converge', 'circles_arrival_corridor'\\)"):
         PPOConfig(stage2_mix="dense")
 
 def test_config_errors_name_the_key(tmp_path):
@@ -354,6 +354,41 @@ def test_stage2_init_from_stage1_model(tmp_path):
                 generators=[open_area(2)], sim_config=SimConfig(), tensorboard=False, stream=None)
     with pytest.raises(ConfigError, match="proximity_weight"):
         PPOConfig(proximity_weight=1.0)
+
+
+def test_anchor_kl_anchors_to_the_init_policy_and_resumes_with_it(tmp_path):
+    """PPOConfig.anchor_kl: the anchor is the --init policy (frozen), the log carries the KL
+    from it, and a resumed run (even one resumed without --init) keeps the same anchor; a run
+    without --init, or a run started without an anchor resumed with one, is refused."""
+    from drl_maca.rl.model_io import load_model
+
+    s1 = Trainer(PPOConfig(**{**SMALL_FAST, "t_max": 200, "epochs_policy": 1, "epochs_value": 1}),
+                 1, tmp_path / "s1", generators=[open_area(2)] * 2, tensorboard=False, stream=None)
+    s1.train(1)
+    init = load_model(tmp_path / "s1" / "model").policy.state_dict()
+    cfg = PPOConfig(**{**SMALL_FAST, "t_max": 200, "epochs_policy": 2, "epochs_value": 1,
+                       "lr_policy": 1e-3, "anchor_kl": 1.0})
+    with pytest.raises(ValueError, match="--init"):
+        Trainer(cfg, 1, tmp_path / "no_init", generators=[open_area(2)], tensorboard=False, stream=None)
+    t = Trainer(cfg, 1, tmp_path / "a", generators=[open_area(2)], init_model=tmp_path / "s1" / "model",
+                tensorboard=False, stream=None)
+    rows = t.train(2)
+    assert all(r["anchor_kl"] > 0 for r in rows)
+    for name, w in init.items():  # the anchor stays the init policy; the policy moved
+        assert torch.equal(t.anchor.state_dict()[name], w), name
+    assert not all(torch.equal(t.policy.state_dict()[k], w) for k, w in init.items())
+    assert not any(p.requires_grad for p in t.anchor.parameters())
+    back = Trainer(cfg, 1, tmp_path / "a", generators=[open_area(2)], resume=True, tensorboard=False,
+                   stream=None)
+    for name, w in init.items():
+        assert torch.equal(back.anchor.state_dict()[name], w), name
+    assert back.iterate()["anchor_kl"] > 0
+    plain = Trainer(dataclasses.replace(cfg, anchor_kl=0.0), 1, tmp_path / "p", generators=[open_area(2)],
+                    init_model=tmp_path / "s1" / "model", tensorboard=False, stream=None)
+    assert plain.anchor is None and "anchor_kl" not in plain.iterate()
+    with pytest.raises(ValueError, match="without anchor_kl"):
+        Trainer(cfg, 1, tmp_path / "p", generators=[open_area(2)], resume=True, tensorboard=False,
+                stream=None)
 
 
 def test_init_model_widened_to_more_frames_trains_saves_and_evaluates(tmp_path):

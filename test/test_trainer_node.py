@@ -285,6 +285,12 @@ def test_trainer_node_refuses_what_sim_node_decides_before_waiting_for_it(tmp_pa
                         "-p", "discovery_timeout:=300.0"], tmp_path / "t.log", limit=120)
     assert node.proc.wait(120) == 2, node.text()
     assert "invalid configuration" in node.text() and "scan_noise / scan_dropout parameters" in node.text()
+    from drl_maca.rl.config import PPOConfig
+    from drl_maca.ros.trainer_node import check_topic_config
+
+    check_topic_config(PPOConfig(mode="fast"))  # the paper's observation: accepted
+    with pytest.raises(ValueError, match="anchor_kl"):  # no --init model to anchor to
+        check_topic_config(PPOConfig(mode="fast", anchor_kl=1.0))
 
 
 def test_trainer_node_sigkill_then_resume(tmp_path):

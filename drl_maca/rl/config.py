@@ -129,6 +129,13 @@ class PPOConfig:
     deterministic cruise speed of models/stage2 (first release) at ~0.74 m/s; a margin of 3
     leaves ``v`` free up to sigmoid(3) = 0.95 v_max and ``w`` up to tanh(3) = 0.995 w_max while
     still stopping saturation (slope of sigmoid at 3: 0.045, at 8: 3e-4). Not in the paper."""
+    anchor_kl: float = 0.0
+    """Fast mode, a run started with ``--init``: weight of ``KL[pi_init | pi]``, the KL divergence
+    from the policy the run started from (kept frozen, saved in the checkpoint) to the current
+    one, averaged over the minibatch and added to the policy loss (0 = off). Every run continued
+    from a shipped model since session 6 lost on some scenarios within 25 iterations while it
+    learnt others; the anchor keeps the policy near its start wherever the new batches give no
+    consistent gain (the reference-policy KL of fine-tuning). Not in the paper."""
     value_warmup: int = 0
     """Iterations at the start of a run (not of a ``--resume``, which continues the count)
     that update the value network only, leaving the policy untouched. For ``--init`` from a
@@ -185,8 +192,9 @@ class PPOConfig:
     corridors with blocks (``train_blocked_corridor``, 6 robots each), 100 robots;
     ``circles_dense`` = the 7 plus evenly spaced circles of 20 and 30 robots, 108 robots;
     ``circles_arrival`` = ``circles`` plus two groups of 10 robots that start 0.3-1.5 m from
-    their goals among obstacles (``train_arrival``: the last metre of a trip), 108 robots. Only
-    ``paper`` is in the paper."""
+    their goals among obstacles (``train_arrival``: the last metre of a trip), 108 robots;
+    ``circles_arrival_corridor`` = ``circles_arrival`` plus the two blocked corridors, 120
+    robots (the others: ``STAGE2_MIXES``). Only ``paper`` is in the paper."""
     respawn: bool = True
     """Re-draw each robot of the stage-1 ``random_open`` scenario on its own as soon as it ends
     (new start and goal; :class:`~drl_maca.sim.MultiRobotSim` ``respawn``), instead of waiting
@@ -279,6 +287,9 @@ class PPOConfig:
         need(math.isfinite(self.laser_offset_jitter) and 0 <= self.laser_offset_jitter <= self.laser_offset,
              "laser_offset_jitter", "must be in [0, laser_offset] m (0 = a fixed mount)")
         need(0 < self.init_std_scale <= 10, "init_std_scale", "must be in (0, 10] (1 = keep)")
+        need(math.isfinite(self.anchor_kl) and self.anchor_kl >= 0, "anchor_kl", "must be >= 0 (0 = off)")
+        need(self.anchor_kl == 0 or self.mode == "fast", "anchor_kl",
+             "is a term of the fast mode's loss: set mode: fast, or anchor_kl: 0")
         need(self.value_warmup >= 0, "value_warmup", "must be >= 0 iterations (0 = off)")
         need(self.seed >= 0, "seed", "must be >= 0")
         need(self.threads >= 1, "threads", "must be >= 1")

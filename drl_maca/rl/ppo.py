@@ -131,11 +131,16 @@ class PPOLearner:
         value: a ``ValueNet`` (``forward(...) -> (M,)``).
         cfg: hyper-parameters.
         stage: curriculum stage (1 or 2); selects lr_theta.
+        anchor: a frozen ``PolicyNet`` for ``PPOConfig.anchor_kl`` (the run's ``--init``
+            policy); required when ``anchor_kl`` > 0, ignored otherwise.
     """
 
-    def __init__(self, policy, value, cfg: PPOConfig, stage: int = 1):
+    def __init__(self, policy, value, cfg: PPOConfig, stage: int = 1, anchor=None):
+        if cfg.anchor_kl > 0 and anchor is None:
+            raise ValueError("PPOConfig.anchor_kl > 0 needs the anchor policy (the run's --init model)")
         self.policy = policy
         self.value = value
+        self.anchor = anchor if cfg.anchor_kl > 0 else None
         self.cfg = cfg
         self.stage = int(stage)
         self.opt_policy = torch.optim.Adam(policy.parameters(), lr=cfg.policy_lr(stage))
@@ -160,11 +165,12 @@ class PPOLearner:
             g["lr"] = self.cfg.lr_value
 
     # ------------------------------------------------------------------ helpers
-    def _means(self, batch: Batch, idx: Optional[slice] = None) -> torch.Tensor:
-        """Policy means (fp32) of a slice of the batch, through the configured precision."""
+    def _means(self, batch: Batch, idx: Optional[slice] = None, net=None) -> torch.Tensor:
+        """Means (fp32) of the policy (or ``net``) on a slice of the batch, through the
+        configured precision."""
         s = slice(None) if idx is None else idx
         with _autocast(self.cfg.bf16):
-            m = self.policy(batch.scans[s], batch.goal[s], batch.vel[s])
+            m = (net or self.policy)(batch.scans[s], batch.goal[s], batch.vel[s])
         return m.float()
 
     def _values(self, batch: Batch, idx) -> torch.Tensor:
@@ -177,8 +183,8 @@ class PPOLearner:
         return [slice(s, min(s + c, n)) for s in range(0, n, c)]
 
     @torch.no_grad()
-    def _all_means(self, batch: Batch) -> torch.Tensor:
-        return torch.cat([self._means(batch, s) for s in self._chunks(len(batch))])
+    def _all_means(self, batch: Batch, net=None) -> torch.Tensor:
+        return torch.cat([self._means(batch, s, net) for s in self._chunks(len(batch))])
 
     @torch.no_grad()
     def _all_values(self, batch: Batch) -> torch.Tensor:
@@ -197,7 +203,8 @@ class PPOLearner:
 
         Keys: policy_loss, value_loss, kl, beta (after the rule), entropy, std_v, std_w,
         explained_variance, policy_epochs, value_epochs, clip_fraction, early_stop (0/1),
-        samples.
+        samples; with ``PPOConfig.anchor_kl``, anchor_kl (the mean KL from the anchor to the
+        updated policy on the batch).
         """
         if len(batch) < 2:
             raise ValueError(f"a PPO update needs at least 2 samples, got {len(batch)}")
@@ -211,13 +218,16 @@ class PPOLearner:
         old_log_std = self.policy.log_std.detach().clone()
         old_logp = gaussian_log_prob(batch.actions, old_mean, old_log_std)
         ev = explained_variance(batch.values.numpy(), batch.returns.numpy())
+        anchor = None
+        if self.anchor is not None and update_policy:  # (mean, log_std) of the anchor here
+            anchor = (self._all_means(batch, self.anchor), self.anchor.log_std.detach())
         if not update_policy:
             stats = {"policy_loss": float("nan"), "surrogate": float("nan"),
                      "policy_epochs": 0.0, "early_stop": 0.0}
         elif cfg.mode == "paper":
             stats = self._policy_paper(batch, adv, old_mean, old_log_std, old_logp)
         else:
-            stats = self._policy_fast(batch, adv, old_mean, old_log_std, old_logp, rng)
+            stats = self._policy_fast(batch, adv, old_mean, old_log_std, old_logp, rng, anchor)
         stats.update(self._value_epochs(batch, rng, full_batch=cfg.mode == "paper"
                                         or cfg.minibatch_size == 0))
         # KL of the final policy, for the beta rule (lines 23-28) and the log.
@@ -228,6 +238,8 @@ class PPOLearner:
             logp = gaussian_log_prob(batch.actions, new_mean, log_std)
             ratio = torch.exp(logp - old_logp)
             clip_frac = float(((ratio - 1.0).abs() > cfg.clip_range).float().mean())
+            if anchor is not None:
+                stats["anchor_kl"] = float(gaussian_kl(anchor[0], anchor[1], new_mean, log_std).mean())
         if cfg.mode == "paper" and update_policy:
             self.beta = update_beta(self.beta, kl, cfg)
         std = torch.exp(self.policy.log_std.detach())
@@ -288,9 +300,11 @@ class PPOLearner:
         return {"policy_loss": loss_val, "surrogate": surr_val, "policy_epochs": float(epochs),
                 "early_stop": float(early)}
 
-    def _policy_fast(self, batch, adv, old_mean, old_log_std, old_logp, rng) -> Dict[str, float]:
+    def _policy_fast(self, batch, adv, old_mean, old_log_std, old_logp, rng,
+                     anchor=None) -> Dict[str, float]:
         """PPO-clip minibatch epochs; stops (before stepping) on the first minibatch whose
-        KL[pi_old | pi] exceeds ``fast_kl_stop`` (a per-step trust region, as SB3's target_kl)."""
+        KL[pi_old | pi] exceeds ``fast_kl_stop`` (a per-step trust region, as SB3's target_kl).
+        ``anchor``: (means, log_std) of the anchor policy on the batch (``PPOConfig.anchor_kl``)."""
         cfg = self.cfg
         n = len(batch)
         mb = cfg.minibatch_size if cfg.minibatch_size > 0 else n
@@ -325,6 +339,9 @@ class PPOLearner:
                 if cfg.preact_penalty > 0:
                     loss = loss + cfg.preact_penalty * preactivation_penalty(pre.float(),
                                                                              cfg.preact_margin)
+                if anchor is not None:
+                    loss = loss + cfg.anchor_kl * gaussian_kl(anchor[0][idx], anchor[1], mean,
+                                                              log_std).mean()
                 self.opt_policy.zero_grad(set_to_none=True)
                 loss.backward()
                 self._clip_grad(params)

@@ -87,6 +87,16 @@ def machine() -> dict:
                 "torch": torch.__version__}
 
 
+def _frozen_copy(net):
+    """A copy of ``net`` in eval mode with no gradients (PPOConfig.anchor_kl's anchor)."""
+    import copy
+
+    a = copy.deepcopy(net).eval()
+    for p in a.parameters():
+        p.requires_grad_(False)
+    return a
+
+
 def _seeds(seed: int) -> dict:
     ss = np.random.SeedSequence(int(seed))
     words = ss.generate_state(3, dtype=np.uint32)
@@ -152,7 +162,7 @@ class Trainer:
                  snapshot_every: int = 0, init_value=None):
         from drl_maca.rl.network import PolicyNet, ValueNet, widen_frames
         from drl_maca.rl.normalizer import ObsNormalizer
-        from drl_maca.sim import MultiRobotSim, SimConfig
+        from drl_maca.sim import MultiRobotSim
 
         if int(snapshot_every) < 0:
             raise ValueError(f"snapshot_every must be >= 0 iterations (0 = off), "
@@ -197,6 +207,11 @@ class Trainer:
         self.init_value = str(init_value) if init_value else None
         if init_value and not init_model:
             raise ValueError("--init-value needs --init (it replaces the --init model's critic)")
+        if cfg.anchor_kl > 0 and not init_model and saved is None:
+            raise ValueError("PPOConfig.anchor_kl keeps the policy near the one the run starts from: "
+                             "give that model with --init (or set anchor_kl 0)")
+        #: the frozen policy of PPOConfig.anchor_kl (the --init policy), else None
+        self.anchor = None
         if init_model and saved is None:
             from drl_maca.rl.model_io import load_model
 
@@ -216,6 +231,8 @@ class Trainer:
                 raise ValueError(f"--init model {init_model} has action bounds "
                                  f"({pol.v_max}, {pol.w_max}), the simulator ({sc.v_max}, "
                                  f"{sc.w_max})")
+            if cfg.anchor_kl > 0:
+                self.anchor = _frozen_copy(pol)
             self.policy = pol.train()
             for p in self.policy.parameters():
                 p.requires_grad_(True)
@@ -249,7 +266,13 @@ class Trainer:
         self.mount_rng = np.random.default_rng([int(cfg.seed), 0x1A5E])
         self.collector = RolloutCollector(self.sim, self.policy, self.normalizer, self.action_rng,
                                           backend=cfg.rollout_backend, threads=cfg.threads)
-        self.learner = PPOLearner(self.policy, self.value, cfg, stage=self.stage)
+        if saved is not None and cfg.anchor_kl > 0:
+            if saved.get("anchor") is None:
+                raise ValueError(f"{self.ckpt_path}: the run was started without anchor_kl (its "
+                                 "checkpoint holds no anchor policy); resume it with anchor_kl 0")
+            self.anchor = _frozen_copy(self.policy)
+            self.anchor.load_state_dict(saved["anchor"])
+        self.learner = PPOLearner(self.policy, self.value, cfg, stage=self.stage, anchor=self.anchor)
         self.iteration = 0
         self.robot_steps = 0
         self.wall_time_s = 0.0
@@ -320,6 +343,7 @@ class Trainer:
             "collector": ckpt.encode(self.collector.state_dict(), "collector"),
             "sim": sim_state,
             "torch_rng": torch.get_rng_state(),
+            "anchor": None if self.anchor is None else self.anchor.state_dict(),
         }
 
     def save_checkpoint(self) -> None:
@@ -501,6 +525,8 @@ class Trainer:
                   "explained_variance", "policy_epochs", "value_epochs", "clip_fraction",
                   "early_stop"):
             row[k] = float(stats[k])
+        if self.anchor is not None:  # (absent in the value warm-up's rows)
+            row["anchor_kl"] = float(stats.get("anchor_kl", float("nan")))
         names = list(self.sim.group_names)
         for name in dict.fromkeys(names):
             gs = [g for g, n in enumerate(names) if n == name]

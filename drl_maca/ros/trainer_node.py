@@ -54,6 +54,10 @@ def check_topic_config(cfg) -> None:
         raise ValueError("the topic trainer's scans come from sim_node: set its "
                          "scan_noise / scan_dropout parameters instead of PPOConfig's "
                          "(or train with `drl-maca train`)")
+    if cfg.anchor_kl != 0:
+        raise ValueError("the topic trainer starts from scratch (no --init model), so it has no "
+                         "anchor for PPOConfig.anchor_kl: set it to 0 (or train with `drl-maca "
+                         "train --init`)")
 
 
 def _topic_trainer_class():
@@ -92,6 +96,7 @@ def _topic_trainer_class():
             self.generators = []
             self.init_model = None
             self.init_meta = None
+            self.anchor = None  # (PPOConfig.anchor_kl is refused: no --init model)
             self.policy = PolicyNet(sc.num_beams, sc.frames, sc.v_max, sc.w_max,
                                     seed=seeds["policy"])
             self.value = ValueNet(sc.num_beams, sc.frames, seed=seeds["value"])

@@ -968,7 +968,9 @@ STAGE2 = [
 #: two groups of 10 robots that start 0.3-1.5 m from their goals (:func:`make_train_arrival`)
 #: to ``circles``, 108 robots; ``circles_dense_arrival`` adds the same two groups to
 #: ``circles_dense``, 128 robots; ``circles_arrival_converge`` adds two converging flows of 12
-#: robots (:func:`make_train_converge`) to ``circles_arrival``, 132 robots.
+#: robots (:func:`make_train_converge`) to ``circles_arrival``, 132 robots;
+#: ``circles_arrival_corridor`` adds the two blocked corridors of ``circles_corridor`` to
+#: ``circles_arrival``, 120 robots.
 _EVEN_CIRCLES = [("train_circle_even", 10), ("train_circle_even", 20)]
 STAGE2_MIXES: dict = {
     "paper": STAGE2,
@@ -980,6 +982,8 @@ STAGE2_MIXES: dict = {
     + [("train_arrival", 10)] * 2,
     "circles_arrival_converge": STAGE2 + _EVEN_CIRCLES + [("train_arrival", 10)] * 2
     + [("train_converge", 12)] * 2,
+    "circles_arrival_corridor": STAGE2 + _EVEN_CIRCLES + [("train_arrival", 10)] * 2
+    + [("train_blocked_corridor", 6)] * 2,
 }
 
 #: The fixed layouts shipped as ``config/scenarios/<file>.yaml``: (file stem, name, kwargs).
