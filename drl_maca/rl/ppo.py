@@ -170,7 +170,7 @@ class PPOLearner:
         configured precision."""
         s = slice(None) if idx is None else idx
         with _autocast(self.cfg.bf16):
-            m = (net or self.policy)(batch.scans[s], batch.goal[s], batch.vel[s])
+            m = (self.policy if net is None else net)(batch.scans[s], batch.goal[s], batch.vel[s])
         return m.float()
 
     def _values(self, batch: Batch, idx) -> torch.Tensor:
