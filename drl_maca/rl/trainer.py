@@ -24,6 +24,7 @@ nothing in training draws from it.
 """
 from __future__ import annotations
 
+import copy
 import csv
 import dataclasses
 import json
@@ -89,8 +90,6 @@ def machine() -> dict:
 
 def _frozen_copy(net):
     """A copy of ``net`` in eval mode with no gradients (PPOConfig.anchor_kl's anchor)."""
-    import copy
-
     a = copy.deepcopy(net).eval()
     for p in a.parameters():
         p.requires_grad_(False)

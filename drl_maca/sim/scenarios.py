@@ -972,18 +972,18 @@ STAGE2 = [
 #: ``circles_arrival_corridor`` adds the two blocked corridors of ``circles_corridor`` to
 #: ``circles_arrival``, 120 robots.
 _EVEN_CIRCLES = [("train_circle_even", 10), ("train_circle_even", 20)]
+_ARRIVAL = [("train_arrival", 10)] * 2
+_BLOCKED_CORRIDORS = [("train_blocked_corridor", 6)] * 2
+_DENSE_CIRCLES = [("train_circle_even", 20), ("train_circle_even", 30)]
 STAGE2_MIXES: dict = {
     "paper": STAGE2,
     "circles": STAGE2 + _EVEN_CIRCLES,
-    "circles_corridor": STAGE2 + _EVEN_CIRCLES + [("train_blocked_corridor", 6)] * 2,
-    "circles_dense": STAGE2 + [("train_circle_even", 20), ("train_circle_even", 30)],
-    "circles_arrival": STAGE2 + _EVEN_CIRCLES + [("train_arrival", 10)] * 2,
-    "circles_dense_arrival": STAGE2 + [("train_circle_even", 20), ("train_circle_even", 30)]
-    + [("train_arrival", 10)] * 2,
-    "circles_arrival_converge": STAGE2 + _EVEN_CIRCLES + [("train_arrival", 10)] * 2
-    + [("train_converge", 12)] * 2,
-    "circles_arrival_corridor": STAGE2 + _EVEN_CIRCLES + [("train_arrival", 10)] * 2
-    + [("train_blocked_corridor", 6)] * 2,
+    "circles_corridor": STAGE2 + _EVEN_CIRCLES + _BLOCKED_CORRIDORS,
+    "circles_dense": STAGE2 + _DENSE_CIRCLES,
+    "circles_arrival": STAGE2 + _EVEN_CIRCLES + _ARRIVAL,
+    "circles_dense_arrival": STAGE2 + _DENSE_CIRCLES + _ARRIVAL,
+    "circles_arrival_converge": STAGE2 + _EVEN_CIRCLES + _ARRIVAL + [("train_converge", 12)] * 2,
+    "circles_arrival_corridor": STAGE2 + _EVEN_CIRCLES + _ARRIVAL + _BLOCKED_CORRIDORS,
 }
 
 #: The fixed layouts shipped as ``config/scenarios/<file>.yaml``: (file stem, name, kwargs).
