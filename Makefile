@@ -79,9 +79,10 @@ bench: $(STAMP)
 # The shipped models' recipe: stage 1 from scratch, stage 2 from stage 1's model, then five
 # continuations of stage 2 (the pre-activation margin; half the step; the "circles" mix, from
 # the shipped copy of 2c as the third release was made; half the step again; the
-# "circles_arrival" mix, from the shipped copy of 2e) (README, "The shipped models"). The
-# fifth release is the fourth's policy with its laser moved from 0.08 m to 0.04 m ahead of the
-# centre (--laser-offset 0.04; README, "Session 11").
+# "circles_arrival" mix, from the shipped copy of 2e; the speed gain with an anchor, from the
+# shipped fifth release) (README, "The shipped models"). The fifth release is the fourth's
+# policy with its laser moved from 0.08 m to 0.04 m ahead of the centre (--laser-offset 0.04;
+# README, "Session 11"); the sixth (models/stage2) is 2x (README, "Session 15").
 # Resumable: re-running continues every run from its checkpoint. The deployable copies land
 # in runs/shipped/ (copy them to models/ to ship them).
 STAGE1_ITERATIONS ?= 450
@@ -91,6 +92,7 @@ STAGE2C_ITERATIONS ?= 600
 STAGE2D_ITERATIONS ?= 450
 STAGE2E_ITERATIONS ?= 350
 STAGE2M_ITERATIONS ?= 250
+STAGE2X_ITERATIONS ?= 50
 # Extra `drl-maca train` arguments of every run. By default `--set bf16=false` on a CPU without
 # bfloat16 hardware (neither amx_bf16 nor avx512_bf16 in /proc/cpuinfo), where the bf16 update
 # of the configs that ask for it is emulated, 11-13x slower than fp32 (README, "Benchmarks");
@@ -114,9 +116,12 @@ reproduce: $(STAMP)
 	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/shipped/stage2e --out runs/stage2m \
 	  --config fast_stage2m --seed 13 --iterations $(STAGE2M_ITERATIONS) --resume $(TRAIN_ARGS)
 	"$(VENV)/bin/drl-maca" ship-model runs/stage1 runs/shipped/stage1
-	"$(VENV)/bin/drl-maca" ship-model runs/stage2m runs/shipped/stage2 --keep-value --laser-offset 0.04
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2m runs/shipped/stage2m --keep-value --laser-offset 0.04    # = the fifth release
+	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/shipped/stage2m --out runs/stage2x \
+	  --config fast_stage2x --seed 24 --iterations $(STAGE2X_ITERATIONS) --resume $(TRAIN_ARGS)
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2x runs/shipped/stage2 --keep-value
 	cp config/ppo_fast.yaml runs/shipped/stage1/config.yaml
-	cp config/ppo_fast_stage2m.yaml runs/shipped/stage2/config.yaml
+	cp config/ppo_fast_stage2x.yaml runs/shipped/stage2/config.yaml
 	@echo "trained; to ship: cp -r runs/shipped/stage1 runs/shipped/stage2 models/"
 
 clean:

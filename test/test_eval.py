@@ -307,3 +307,12 @@ def test_results_page_states_where_the_laser_is_and_where_it_was_trained():
     assert _laser_text({"offset": 0.0}, {}) == (
         " Its laser is simulated 0 m ahead of the robot centre (model.json `laser.offset`).")
     assert _laser_text({}, moved) == "" and _laser_text(None, {}) == ""
+
+
+def test_results_page_states_a_speed_gain_other_than_one():
+    from drl_maca.eval.results import _v_gain_text
+
+    assert _v_gain_text({"v_gain": 1.05}) == (
+        " Its mean speed is sigmoid(x) × 1.05 × v_max, clipped to v_max (model.json "
+        "`architecture.v_gain`; the paper: sigmoid(x) × v_max).")
+    assert _v_gain_text({"v_gain": 1.0}) == "" and _v_gain_text({}) == "" and _v_gain_text(None) == ""

@@ -581,3 +581,38 @@ def test_ship_model_moves_the_laser_and_reships_a_shipped_model_with_its_lineage
     assert again.meta["laser_moved"] == {"trained_offset": 0.08, "offset": 0.02}
     assert (moved / "progress.csv").is_file()
     assert ship.main([str(shipped), str(tmp_path / "bad"), "--laser-offset", "-0.1"]) == 2
+
+
+def test_ship_model_v_gain_sets_the_architecture_and_records_the_trained_gain(tmp_path):
+    """``--v-gain`` changes only PolicyNet.v_gain (weights byte for byte), records the gain it
+    was trained with in v_gain_changed (kept when shipped again); a model.json written before
+    v_gain existed loads with gain 1; a bad gain is a clear error (exit 2)."""
+    from drl_maca.rl import ship
+
+    policy, value, norm = _parts()
+    save_model(tmp_path / "run" / "model", policy, value, norm,
+               {"stage": 1, "iterations": 10, "robot_steps": 100, "wall_time_s": 1.5})
+    jpath = tmp_path / "run" / "model" / JSON_FILE
+    info = json.loads(jpath.read_text())
+    assert info["architecture"]["v_gain"] == 1.0
+    del info["architecture"]["v_gain"]  # as saved by drl_maca before v_gain
+    jpath.write_text(json.dumps(info))
+    assert load_model(tmp_path / "run" / "model").policy.v_gain == 1.0
+    out = tmp_path / "g"
+    assert ship.main([str(tmp_path / "run"), str(out), "--v-gain", "1.05"]) == 0
+    m = load_model(out)
+    assert m.policy.v_gain == 1.05 and m.info["architecture"]["v_gain"] == 1.05
+    assert m.meta["v_gain_changed"] == {"trained_v_gain": 1.0, "v_gain": 1.05}
+    for k, t in policy.state_dict().items():
+        assert torch.equal(m.policy.state_dict()[k], t), k
+    assert ship.main([str(out), str(out), "--v-gain", "1.1"]) == 0  # in place, again
+    again = load_model(out)
+    assert again.policy.v_gain == 1.1
+    assert again.meta["v_gain_changed"] == {"trained_v_gain": 1.0, "v_gain": 1.1}
+    assert ship.main([str(out), str(tmp_path / "bad"), "--v-gain", "3"]) == 2
+    assert not (tmp_path / "bad").exists()
+    info = json.loads((out / JSON_FILE).read_text())
+    info["architecture"]["v_gain"] = -1
+    (out / JSON_FILE).write_text(json.dumps(info))
+    with pytest.raises(ModelFormatError, match="v_gain"):
+        load_model(out)

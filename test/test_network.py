@@ -100,6 +100,32 @@ def test_mean_bounds_for_extreme_inputs():
     assert m[:, 0].max() > 0.4 and m[:, 1].abs().max() > 0.2  # saturated towards the bounds
 
 
+def test_v_gain_scales_the_v_mean_only_and_is_validated():
+    """mean v = sigmoid(x) * v_gain * v_max with the same weights (w unchanged); the gain is
+    part of the architecture (model.json) and kept by widen_frames."""
+    from drl_maca.rl.network import check_v_gain, widen_frames
+
+    base = PolicyNet(v_max=0.8, seed=0)
+    fast = PolicyNet(v_max=0.8, seed=0, v_gain=1.05)
+    x = _inputs(16, seed=5, scale=3.0)
+    with torch.no_grad():
+        (mb, pb), (mf, pf) = base.mean_and_preactivation(*x), fast.mean_and_preactivation(*x)
+    assert torch.equal(pb, pf) and torch.equal(mb[:, 1], mf[:, 1])
+    torch.testing.assert_close(mf[:, 0], torch.sigmoid(pf[:, 0]) * 0.84, rtol=1e-6, atol=0)
+    torch.testing.assert_close(mf[:, 0], 1.05 * mb[:, 0], rtol=1e-6, atol=0)
+    assert base.architecture()["v_gain"] == 1.0 and fast.architecture()["v_gain"] == 1.05
+    assert widen_frames(fast, 4).v_gain == 1.05
+    with torch.no_grad():  # saturated: the mean passes v_max (the executor clips it)
+        fast.head.bias[0] = 20.0
+    assert fast(*x)[:, 0].min() > 0.8
+    for bad in (0.4, 2.5, float("nan"), float("inf"), True, "1.05", None):
+        with pytest.raises(ValueError, match="v_gain must be a number in"):
+            PolicyNet(v_gain=bad, _skip_init=True)
+        with pytest.raises(ValueError, match="v_gain"):
+            check_v_gain(bad)
+    assert check_v_gain(1) == 1.0 and isinstance(check_v_gain(1), float)
+
+
 def test_initial_mean_is_half_speed_straight_and_seeded_init_is_reproducible():
     a, b, c = PolicyNet(seed=7), PolicyNet(seed=7), PolicyNet(seed=8)
     for (k, x), y in zip(a.state_dict().items(), b.state_dict().values()):

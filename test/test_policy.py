@@ -66,6 +66,63 @@ def test_deterministic_act_equals_clipped_mean_of_normalised_inputs(model_dir, b
     assert pol.v_max == 0.8 and pol.w_max == 0.9 and pol.laser == LASER
 
 
+@pytest.mark.parametrize("gain", [0.7, 1.3])
+def test_every_backend_applies_the_v_gain_and_clips_at_v_max(tmp_path, gain):
+    """A model saved with PolicyNet.v_gain: torch, torchscript and ONNX give the clipped mean
+    sigmoid(x) * v_gain * v_max of the reference; with gain 1.3 some rows pass v_max (the
+    graph's final Min clips them) and reach exactly v_max."""
+    rng = np.random.default_rng(2)
+    policy = PolicyNet(v_max=0.8, w_max=0.9, seed=3, v_gain=gain)
+    torch.nn.init.orthogonal_(policy.head.weight, gain=3.0,
+                              generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        policy.head.bias[0] = 2.0  # sigmoid(x) > 1 / 1.3 for many rows
+    norm = ObsNormalizer()
+    norm.update(*_obs(rng, 64))
+    d = tmp_path / "model"
+    save_model(d, policy, None, norm, {"iterations": 1}, laser=LASER)
+    assert json.loads((d / "model.json").read_text())["architecture"]["v_gain"] == gain
+    scans, goal, vel = _obs(rng, 40)
+    ref = _reference(d, scans, goal, vel)
+    for backend in ("torch", "torchscript", "onnx"):
+        a = LearnedPolicy(d, backend=backend).act(scans, goal, vel)
+        np.testing.assert_allclose(a, ref, rtol=0, atol=1e-5, err_msg=backend)
+        assert a[:, 0].max() <= 0.8 and a[:, 0].min() >= 0
+    at_max = (ref[:, 0] == np.float32(0.8)).sum()
+    assert (5 <= at_max < 40) if gain > 1 else at_max == 0
+    base = PolicyNet(v_max=0.8, w_max=0.9, _skip_init=True)
+    base.load_state_dict(policy.state_dict())
+    ns, ng, nv = norm.normalize(scans, goal, vel)
+    with torch.no_grad():
+        mean = base(torch.from_numpy(ns), torch.from_numpy(ng), torch.from_numpy(nv)).numpy()
+    np.testing.assert_allclose(ref[:, 0], np.minimum(gain * mean[:, 0], 0.8), rtol=1e-6, atol=1e-7)
+
+
+def test_training_samples_around_the_unclipped_mean_on_every_backend():
+    """The rollout's ONNX graph gives PolicyNet's own mean (no clip: above v_max where v_gain
+    > 1), as the torch backend and the PPO update do, so the stored log-probabilities are those
+    of the Gaussian the update evaluates."""
+    from drl_maca.rl.rollout import PolicySampler
+
+    rng = np.random.default_rng(3)
+    policy = PolicyNet(v_max=0.8, w_max=0.9, seed=3, v_gain=1.3)
+    torch.nn.init.orthogonal_(policy.head.weight, gain=3.0,
+                              generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        policy.head.bias[0] = 2.0
+    norm = ObsNormalizer()
+    norm.update(*_obs(rng, 64))
+    obs = _obs(rng, 40)
+    means = {}
+    for backend in ("onnx", "torch"):
+        sampler = PolicySampler(policy, norm, np.random.default_rng(0), backend=backend)
+        sampler._prepare_actor()
+        assert sampler.backend_used == backend
+        means[backend] = sampler._policy_mean(*obs)
+    np.testing.assert_allclose(means["onnx"], means["torch"], rtol=0, atol=1e-5)
+    assert (means["onnx"][:, 0] > 0.81).sum() >= 5  # past v_max, not clipped
+
+
 def test_auto_backend_is_onnx_and_verified(model_dir):
     pol = LearnedPolicy(model_dir)
     assert pol.backend == "onnx"

@@ -3,6 +3,7 @@ iteration, and a real small learning run whose success rate rises from ~0 to >= 
 import copy
 import dataclasses
 import csv
+import io
 import json
 import math
 import time
@@ -115,6 +116,11 @@ def test_shipped_configs_load_and_stage_files_are_table_one():
     # stage 2q (session 10): the same on "circles_arrival_converge"
     q = PPOConfig().with_yaml(str(train_cli.resolve_config_path("fast_stage2q")))
     assert dataclasses.replace(q, stage2_mix="circles_arrival", value_warmup=30) == m
+    # stage 2x (the sixth release): 2m's settings with the speed gain and an anchor, from the
+    # shipped 2m (the fifth release) with its critic and laser mount
+    x = PPOConfig().with_yaml(str(train_cli.resolve_config_path("fast_stage2x")))
+    assert dataclasses.replace(x, value_warmup=30, laser_offset=0.08, anchor_kl=0.0, v_gain=1.0) == m
+    assert (x.v_gain, x.anchor_kl, x.laser_offset, x.value_warmup) == (1.05, 1.0, 0.04, 0)
     with pytest.raises(ConfigError, match="stage2_mix: must be one of \\('paper', 'circles', 'circles_corridor', 'circles_dense', 'circles_arrival', 'circles_dense_arrival', 'circles_arrival_converge', 'circles_arrival_corridor'\\)"):
         PPOConfig(stage2_mix="dense")
 
@@ -389,6 +395,34 @@ def test_anchor_kl_anchors_to_the_init_policy_and_resumes_with_it(tmp_path):
     with pytest.raises(ValueError, match="without anchor_kl"):
         Trainer(cfg, 1, tmp_path / "p", generators=[open_area(2)], resume=True, tensorboard=False,
                 stream=None)
+
+
+def test_v_gain_trains_the_init_model_with_the_run_gain_and_resumes_with_it(tmp_path):
+    """PPOConfig.v_gain: a run from scratch builds its policy with it; a run with --init trains
+    the model with the run's gain (also its anchor), saves it in the model and keeps it when
+    resumed without --init; paper mode refuses a gain."""
+    from drl_maca.rl.model_io import load_model
+
+    small = {**SMALL_FAST, "t_max": 200, "epochs_policy": 1, "epochs_value": 1}
+    s1 = Trainer(PPOConfig(**{**small, "v_gain": 0.9}), 1, tmp_path / "s1", generators=[open_area(2)],
+                 tensorboard=False, stream=None)
+    assert s1.policy.v_gain == 0.9
+    s1.train(1)
+    assert load_model(tmp_path / "s1" / "model").policy.v_gain == 0.9
+    cfg = PPOConfig(**{**small, "v_gain": 1.05, "anchor_kl": 1.0})
+    out = io.StringIO()
+    t = Trainer(cfg, 1, tmp_path / "g", generators=[open_area(2)], init_model=tmp_path / "s1" / "model",
+                tensorboard=False, stream=out)
+    assert "has v_gain 0.9; this run trains it with PPOConfig.v_gain 1.05" in out.getvalue()
+    assert t.policy.v_gain == 1.05 and t.anchor.v_gain == 1.05
+    t.train(1)
+    assert load_model(tmp_path / "g" / "model").policy.v_gain == 1.05
+    back = Trainer(cfg, 1, tmp_path / "g", generators=[open_area(2)], resume=True, tensorboard=False,
+                   stream=None)
+    assert back.policy.v_gain == 1.05 and back.anchor.v_gain == 1.05
+    for bad, match in (({"v_gain": 3.0}, "v_gain"), ({"v_gain": 1.05, "mode": "paper"}, "mode: fast")):
+        with pytest.raises(ConfigError, match=match):
+            PPOConfig(**{**small, **bad}).validate()
 
 
 def test_init_model_widened_to_more_frames_trains_saves_and_evaluates(tmp_path):

@@ -108,10 +108,10 @@ def run(args) -> Path:
     figs = out / "figures"
     figs.mkdir(exist_ok=True)
     chosen = args.suite or [s for s, _, _ in SUITES]
-    meta, laser = {}, {}
+    meta, laser, arch = {}, {}, {}
     try:
         info = json.loads((Path(model) / "model.json").read_text(encoding="utf-8"))
-        meta, laser = info.get("training", {}), info.get("laser") or {}
+        meta, laser, arch = info.get("training", {}), info.get("laser") or {}, info.get("architecture") or {}
     except (OSError, ValueError, AttributeError):
         pass
     sections = []
@@ -181,7 +181,8 @@ def run(args) -> Path:
         "",
         f"Model: `{model}`: stage {meta.get('stage')}, {meta.get('iterations')} iterations, "
         f"{meta.get('robot_steps')} robot-steps, {meta.get('wall_time_s')} s of training "
-        f"(from its model.json)" + _lineage_text(meta) + "." + _laser_text(laser, meta),
+        f"(from its model.json)" + _lineage_text(meta) + "." + _laser_text(laser, meta)
+        + _v_gain_text(arch),
         "",
     ]
     page = "\n".join(head) + "\n" + "\n".join(sections)
@@ -210,6 +211,15 @@ def _laser_text(laser: dict, meta: dict) -> str:
     if isinstance(moved, dict) and moved.get("trained_offset") is not None:
         text += f"; trained with it {float(moved['trained_offset']):g} m ahead, `training.laser_moved`"
     return text + ")."
+
+
+def _v_gain_text(arch: dict) -> str:
+    """' Its mean speed is sigmoid(x) x G x v_max (...)' for a v_gain G other than 1, else ''."""
+    gain = arch.get("v_gain") if isinstance(arch, dict) else None
+    if not isinstance(gain, (int, float)) or gain == 1:
+        return ""
+    return (f" Its mean speed is sigmoid(x) × {float(gain):g} × v_max, clipped to v_max "
+            "(model.json `architecture.v_gain`; the paper: sigmoid(x) × v_max).")
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:

@@ -129,6 +129,12 @@ class PPOConfig:
     deterministic cruise speed of models/stage2 (first release) at ~0.74 m/s; a margin of 3
     leaves ``v`` free up to sigmoid(3) = 0.95 v_max and ``w`` up to tanh(3) = 0.995 w_max while
     still stopping saturation (slope of sigmoid at 3: 0.045, at 8: 3e-4). Not in the paper."""
+    v_gain: float = 1.0
+    """Fast mode: ``PolicyNet.v_gain``, the mean of v is ``sigmoid(x) * v_gain * v_max`` (1 = the
+    paper), clipped to v_max where it is executed. With ``preact_margin`` 3 the deterministic
+    cruise speed is capped at sigmoid(3) = 0.95 v_max; 1.05 lets it reach v_max at x = 3. A run
+    with ``--init`` trains the model with this gain whatever gain the model was saved with.
+    Not in the paper."""
     anchor_kl: float = 0.0
     """Fast mode, a run started with ``--init``: weight of ``KL[pi_init | pi]``, the KL divergence
     from the policy the run started from (kept frozen, saved in the checkpoint) to the current
@@ -163,8 +169,8 @@ class PPOConfig:
     paper."""
     laser_offset: float = 0.04
     """``SimConfig.laser_offset`` of the training simulator [m]: the laser's mount ahead of the
-    robot centre along its heading (default 0.04 m, the simulator's, where the fifth release of
-    models/stage2 drives). The configs of models/stage1 and of every stage-2 run so far set
+    robot centre along its heading (default 0.04 m, the simulator's, where the fifth and sixth
+    releases of models/stage2 drive). The configs of models/stage1 and of the stage-2 runs up to 2m set
     0.08 m, our first reading of the paper's "mounted on the forepart": there a neighbour 0.3 m
     to the side, shoulder to shoulder, falls on 23 of the 512 beams (45 at 0.04 m, 67 at the
     centre). Saved in the model (``laser.offset``); the evaluation simulates the laser where
@@ -290,6 +296,11 @@ class PPOConfig:
         need(math.isfinite(self.anchor_kl) and self.anchor_kl >= 0, "anchor_kl", "must be >= 0 (0 = off)")
         need(self.anchor_kl == 0 or self.mode == "fast", "anchor_kl",
              "is a term of the fast mode's loss: set mode: fast, or anchor_kl: 0")
+        need(isinstance(self.v_gain, (int, float)) and not isinstance(self.v_gain, bool)
+             and math.isfinite(self.v_gain) and 0.5 <= self.v_gain <= 2, "v_gain",
+             "must be in [0.5, 2] (1 = the paper's mean sigmoid(x) * v_max)")
+        need(self.v_gain == 1 or self.mode == "fast", "v_gain",
+             "changes the fast mode's policy: set mode: fast, or v_gain: 1")
         need(self.value_warmup >= 0, "value_warmup", "must be >= 0 iterations (0 = off)")
         need(self.seed >= 0, "seed", "must be >= 0")
         need(self.threads >= 1, "threads", "must be >= 1")

@@ -7,9 +7,10 @@ exporter dependency). Inputs are the *raw* observations, the saved normaliser is
     s = Clip((scans - scan_mean) / scan_std, -clip, clip)      (same for goal, vel)
     Unsqueeze Conv(1x5,s2) Relu Conv(1x3,s2) Relu Flatten Gemm(256) Relu
     Concat(normalised goal, vel) Gemm(128) Relu Gemm(2)
-    -> Tanh -> * [v_max/2, w_max] + [v_max/2, 0]
-        (= [sigmoid * v_max, tanh * w_max] with the first head row halved; always inside
-        [0, v_max] x [-w_max, w_max], so it is the clipped action mean)
+    -> Tanh -> * [g v_max/2, w_max] + [g v_max/2, 0]
+        (= [sigmoid * g v_max, tanh * w_max] with the first head row halved, g the policy's
+        ``v_gain``; for g <= 1 always inside [0, v_max] x [-w_max, w_max], so it is the clipped
+        action mean; for g > 1 a final Min with [v_max, w_max] clips v)
     output : action float32 [N, 2]
 
 Non-finite input rows are *not* handled inside the graph (a NaN row gives a NaN action);
@@ -32,12 +33,15 @@ IR_VERSION = 8
 VERIFY_ATOL = 1e-5
 
 
-def build_onnx(policy, normalizer):
+def build_onnx(policy, normalizer, clip_mean: bool = True):
     """``onnx.ModelProto`` of the deterministic actor of ``policy`` with ``normalizer`` folded in.
 
     Args:
         policy: a :class:`~drl_maca.rl.network.PolicyNet`.
         normalizer: its :class:`~drl_maca.rl.normalizer.ObsNormalizer`.
+        clip_mean: clip the mean to the action bounds (the deterministic action). False gives
+            ``policy``'s own mean, which passes v_max where ``v_gain`` > 1: the mean of the
+            Gaussian that training samples from (:mod:`drl_maca.rl.rollout`).
     """
     import onnx
     from onnx import TensorProto, helper, numpy_helper
@@ -48,7 +52,8 @@ def build_onnx(policy, normalizer):
     # sigmoid(x) = (1 + tanh(x / 2)) / 2, so one Tanh gives both means:
     # mean = tanh(head(h) * [1/2, 1]) * [v_max/2, w_max] + [v_max/2, 0]. The first head row is
     # halved (exact in binary), and c * t + c with |t| <= 1 stays inside [0, 2c] in float32,
-    # so the mean is inside the action bounds without a separate clip.
+    # so the mean is inside the action bounds without a separate clip (v_gain <= 1).
+    half_v = 0.5 * policy.v_gain * policy.v_max
     head_w, head_b = sd["head.weight"].copy(), sd["head.bias"].copy()
     head_w[0] *= 0.5
     head_b[0] *= 0.5
@@ -63,9 +68,12 @@ def build_onnx(policy, normalizer):
         "fc1_w": sd["fc1.weight"], "fc1_b": sd["fc1.bias"],
         "fc2_w": sd["fc2.weight"], "fc2_b": sd["fc2.bias"],
         "head_w": head_w, "head_b": head_b,
-        "mean_scale": np.array([0.5 * policy.v_max, policy.w_max], f32),
-        "mean_offset": np.array([0.5 * policy.v_max, 0.0], f32),
+        "mean_scale": np.array([half_v, policy.w_max], f32),
+        "mean_offset": np.array([half_v, 0.0], f32),
     }
+    clip_v = clip_mean and policy.v_gain > 1  # the mean reaches past v_max: clip it
+    if clip_v:
+        inits["act_hi"] = np.array([policy.v_max, policy.w_max], f32)
     n = helper.make_node
     nodes = [
         n("Sub", ["scans", "scan_mean"], ["scan_c"]),
@@ -91,8 +99,10 @@ def build_onnx(policy, normalizer):
         n("Gemm", ["r4", "head_w", "head_b"], ["out"], transB=1),
         n("Tanh", ["out"], ["t"]),
         n("Mul", ["t", "mean_scale"], ["ts"]),
-        n("Add", ["ts", "mean_offset"], ["action"]),
+        n("Add", ["ts", "mean_offset"], ["mean" if clip_v else "action"]),
     ]
+    if clip_v:
+        nodes.append(n("Min", ["mean", "act_hi"], ["action"]))
     inputs = [
         helper.make_tensor_value_info("scans", TensorProto.FLOAT,
                                       ["N", policy.frames, policy.num_beams]),

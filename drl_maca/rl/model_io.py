@@ -350,7 +350,8 @@ def load_model(directory, map_location="cpu") -> LoadedModel:
     w_max = _arch_float(arch, "w_max", jpath)
     try:
         policy = PolicyNet(num_beams=num_beams, frames=frames, v_max=v_max, w_max=w_max,
-                           init_log_std=arch.get("init_log_std", 0.0), _skip_init=True)
+                           init_log_std=arch.get("init_log_std", 0.0),
+                           v_gain=arch.get("v_gain", 1.0), _skip_init=True)
     except ValueError as e:
         raise ModelFormatError(f"{jpath}: invalid architecture: {e}") from e
     for key in ("fc1", "fc2", "flatten"):

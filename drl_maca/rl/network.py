@@ -119,14 +119,28 @@ def _generator(seed: Optional[int]) -> Optional[torch.Generator]:
     return g
 
 
+def check_v_gain(v_gain) -> float:
+    """``v_gain`` as a float; ValueError unless a number in [0.5, 2] (:class:`PolicyNet`)."""
+    if (isinstance(v_gain, bool) or not isinstance(v_gain, (int, float))
+            or not (math.isfinite(v_gain) and 0.5 <= v_gain <= 2)):
+        raise ValueError(f"v_gain must be a number in [0.5, 2] (1 = the paper's mean "
+                         f"sigmoid(.) * v_max), got {v_gain!r}")
+    return float(v_gain)
+
+
 class PolicyNet(_Trunk):
     """Gaussian policy of the paper: mean from the network, state-independent log std.
 
     Args:
         num_beams: laser beams per frame (512).
         frames: consecutive scan frames stacked as input channels (3).
-        v_max: translational speed bound [m/s]; mean v = sigmoid(.) * v_max in (0, v_max).
+        v_max: translational speed bound [m/s]; mean v = sigmoid(.) * v_gain * v_max.
         w_max: rotational speed bound [rad/s]; mean w = tanh(.) * w_max in (-w_max, w_max).
+        v_gain: scale of the v mean (1 = the paper, mean v in (0, v_max)). Above 1 the mean
+            reaches v_max before the sigmoid saturates (1.05: at sigmoid(x) = 0.952, x = 3,
+            where ``PPOConfig.preact_margin`` 3 stops it); whatever executes the action clips
+            it to [0, v_max] (the simulator, :class:`~drl_maca.rl.policy.LearnedPolicy`).
+            Not in the paper.
         init_log_std: initial log std, a float (both dims) or a pair (v, w); default log(0.5).
         seed: if given, parameters are initialised from a private ``torch.Generator`` seeded
             with it (reproducible without touching torch's global RNG); otherwise from the
@@ -136,10 +150,11 @@ class PolicyNet(_Trunk):
     def __init__(self, num_beams: int = 512, frames: int = 3, v_max: float = 1.0,
                  w_max: float = 1.0,
                  init_log_std: Union[float, Sequence[float]] = DEFAULT_INIT_LOG_STD,
-                 seed: Optional[int] = None, *, _skip_init: bool = False):
+                 seed: Optional[int] = None, *, v_gain: float = 1.0, _skip_init: bool = False):
         super().__init__(num_beams, frames)
         if not (math.isfinite(v_max) and v_max > 0):
             raise ValueError(f"v_max must be a finite positive speed [m/s], got {v_max!r}")
+        check_v_gain(v_gain)
         if not (math.isfinite(w_max) and w_max > 0):
             raise ValueError(f"w_max must be a finite positive rate [rad/s], got {w_max!r}")
         ls = torch.as_tensor(init_log_std, dtype=torch.float32).flatten()
@@ -150,6 +165,7 @@ class PolicyNet(_Trunk):
                 f"init_log_std must be a finite float or a pair (v, w), got {init_log_std!r}")
         self.v_max = float(v_max)
         self.w_max = float(w_max)
+        self.v_gain = float(v_gain)
         self.init_log_std = [float(x) for x in ls]
         self.head = nn.Linear(FC2_UNITS, ACTION_DIM)
         self.log_std = nn.Parameter(ls.clone())
@@ -169,7 +185,7 @@ class PolicyNet(_Trunk):
         """(mean (B, 2), pre-activation (B, 2)): the head's outputs before sigmoid / tanh (the
         trainer's ``preact_penalty`` keeps them out of saturation)."""
         out = self.head(self.features(scans, goal, vel))
-        v = torch.sigmoid(out[:, 0:1]) * self.v_max
+        v = torch.sigmoid(out[:, 0:1]) * (self.v_gain * self.v_max)
         w = torch.tanh(out[:, 1:2]) * self.w_max
         return torch.cat((v, w), dim=1), out
 
@@ -184,7 +200,8 @@ class PolicyNet(_Trunk):
         """JSON-serialisable description used by :mod:`drl_maca.rl.model_io`."""
         arch = self._trunk_architecture()
         arch.update({"action_dim": ACTION_DIM, "v_max": self.v_max, "w_max": self.w_max,
-                     "mean_activation": ["sigmoid*v_max", "tanh*w_max"],
+                     "v_gain": self.v_gain,
+                     "mean_activation": ["sigmoid*v_gain*v_max", "tanh*w_max"],
                      "log_std": "state-independent parameter (2,)",
                      "init_log_std": list(self.init_log_std)})
         return arch
@@ -240,7 +257,7 @@ def widen_frames(net: _Trunk, frames: int) -> _Trunk:
                          f"train a new one instead")
     if isinstance(net, PolicyNet):
         wide = PolicyNet(net.num_beams, frames, net.v_max, net.w_max, net.init_log_std,
-                         _skip_init=True)
+                         v_gain=net.v_gain, _skip_init=True)
     else:
         wide = ValueNet(net.num_beams, frames, _skip_init=True)
     state = {k: v.detach().clone() for k, v in net.state_dict().items()}

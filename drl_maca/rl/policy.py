@@ -54,6 +54,7 @@ class DeterministicActor(nn.Module):
         self.clip = float(normalizer.clip)
         self.v_max = float(policy.v_max)
         self.w_max = float(policy.w_max)
+        self.v_scale = float(policy.v_gain) * self.v_max  # mean v = sigmoid(.) * v_scale
         p = normalizer.transform_params()
         for g in ("scan", "goal", "vel"):
             self.register_buffer(f"{g}_mean", torch.from_numpy(p[g][0].copy()))
@@ -80,7 +81,7 @@ class DeterministicActor(nn.Module):
         x = torch.relu(torch.addmm(self.fc1_b, x.flatten(1), self.fc1_wt))
         x = torch.relu(torch.addmm(self.fc2_b, torch.cat((x, g, v), dim=1), self.fc2_wt))
         out = torch.addmm(self.head_b, x, self.head_wt)
-        mean = torch.cat((torch.sigmoid(out[:, 0:1]) * self.v_max,
+        mean = torch.cat((torch.sigmoid(out[:, 0:1]) * self.v_scale,
                           torch.tanh(out[:, 1:2]) * self.w_max), dim=1)
         return torch.maximum(torch.minimum(mean, self.act_hi), self.act_lo)
 
@@ -153,7 +154,7 @@ class LearnedPolicy:
                                  if k != "granularity"})
         state.load_state_dict(normalizer.state_dict())
         pol = PolicyNet(policy.num_beams, policy.frames, policy.v_max, policy.w_max,
-                        init_log_std=policy.init_log_std, _skip_init=True)
+                        init_log_std=policy.init_log_std, v_gain=policy.v_gain, _skip_init=True)
         pol.load_state_dict(policy.state_dict())
         self._init(pol.eval(), state, laser or {}, meta or {}, deterministic, seed, backend,
                    threads, spin)

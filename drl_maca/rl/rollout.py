@@ -173,7 +173,8 @@ class PolicySampler:
 
                 from drl_maca.rl.export import build_onnx
 
-                model = build_onnx(self.policy, self.normalizer).SerializeToString()
+                # the unclipped mean, as PolicyNet gives it (above v_max where v_gain > 1)
+                model = build_onnx(self.policy, self.normalizer, clip_mean=False).SerializeToString()
                 so = ort.SessionOptions()
                 so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
                 so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL

@@ -29,11 +29,17 @@ with instead of a fresh one (not with ``--average``: the mean policy has no crit
 ``--laser-offset M`` ships the policy for a laser mounted ``M`` m ahead of the robot centre
 (``laser.offset`` of model.json, where the evaluation and ``drl-maca fleet`` put the simulated
 laser) instead of where it was trained; ``laser_moved`` records both, the training config
-keeps the training value. The fifth release of models/stage2 is the fourth's policy with its
+keeps the training value. The fifth release of models/stage2 was the fourth's policy with its
 laser moved from 0.08 m to 0.04 m ahead of the centre (README, "Session 11")::
 
     drl-maca ship-model runs/stage2m runs/shipped/stage2 --keep-value --laser-offset 0.04
     drl-maca ship-model models/stage2 models/stage2 --keep-value --laser-offset 0.04  # in place
+
+``--v-gain G`` ships the policy with ``PolicyNet.v_gain`` G (its mean v is
+``sigmoid(x) * G * v_max``, clipped to v_max) instead of the gain it was trained with;
+``v_gain_changed`` records both (``PPOConfig.v_gain`` trains with a gain)::
+
+    drl-maca ship-model models/stage2 runs/shipped/stage2_g1.05 --keep-value --v-gain 1.05
 
 RUN_DIR may also be a shipped model (a directory holding model.json itself, like
 models/stage2): it is shipped again with the lineage, totals and curves it records.
@@ -105,8 +111,9 @@ def average_policies(policy, others: Sequence) -> None:
 
 
 def ship(run_dir, dest, average: Sequence = (), keep_value: bool = False,
-         laser_offset: Optional[float] = None) -> Path:
+         laser_offset: Optional[float] = None, v_gain: Optional[float] = None) -> Path:
     from drl_maca.rl.model_io import load_model, save_model
+    from drl_maca.rl.network import check_v_gain
     from drl_maca.sim import SimConfig
 
     run_dir, dest = Path(run_dir), Path(dest)
@@ -120,6 +127,11 @@ def ship(run_dir, dest, average: Sequence = (), keep_value: bool = False,
             SimConfig(laser_offset=float(laser_offset))
         except ValueError as exc:
             raise ValueError(f"--laser-offset: {exc}") from None
+    if v_gain is not None:
+        try:
+            v_gain = check_v_gain(v_gain)
+        except ValueError as exc:
+            raise ValueError(f"--v-gain: {exc}") from None
     if shipped:
         src, run = run_dir, run_dir
     else:
@@ -151,6 +163,10 @@ def ship(run_dir, dest, average: Sequence = (), keep_value: bool = False,
         moved = meta.get("laser_moved") or {"trained_offset": laser.get("offset")}
         meta["laser_moved"] = {**moved, "offset": float(laser_offset)}
         laser["offset"] = float(laser_offset)
+    if v_gain is not None:
+        changed = meta.get("v_gain_changed") or {"trained_v_gain": m.policy.v_gain}
+        meta["v_gain_changed"] = {**changed, "v_gain": v_gain}
+        m.policy.v_gain = v_gain
     if not reship:
         meta["lineage"], meta["lineage_total"] = lineage(meta)
     save_model(dest, m.policy, m.value if keep_value else None, m.normalizer, meta, laser=laser)
@@ -207,12 +223,15 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--laser-offset", type=float, default=None, metavar="M",
                     help="ship the policy for a laser M m ahead of the robot centre (model.json "
                          "laser.offset) instead of where it was trained (0: at the centre)")
+    ap.add_argument("--v-gain", type=float, default=None, metavar="G",
+                    help="ship the policy with mean v = sigmoid(x) * G * v_max (clipped to "
+                         "v_max) instead of the gain it was trained with (1 = the paper)")
     args = ap.parse_args(list(argv) if argv is not None else None)
     from drl_maca.rl.model_io import ModelFormatError
 
     try:
         dest = ship(args.run_dir, args.dest, average=args.average, keep_value=args.keep_value,
-                    laser_offset=args.laser_offset)
+                    laser_offset=args.laser_offset, v_gain=args.v_gain)
     except (ModelFormatError, ValueError, FileNotFoundError) as exc:
         print(f"drl-maca ship-model: error: {exc}", file=sys.stderr)
         return 2
@@ -220,6 +239,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             else "policy + value network" if args.keep_value else "policy")
     if args.laser_offset is not None:
         what += f", laser {args.laser_offset:g} m ahead of the centre"
+    if args.v_gain is not None:
+        what += f", v_gain {args.v_gain:g}"
     print(f"wrote {dest} ({what} + normaliser, {sum(p.stat().st_size for p in dest.iterdir())} bytes)")
     return 0
 

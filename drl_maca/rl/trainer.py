@@ -230,7 +230,11 @@ class Trainer:
                 raise ValueError(f"--init model {init_model} has action bounds "
                                  f"({pol.v_max}, {pol.w_max}), the simulator ({sc.v_max}, "
                                  f"{sc.w_max})")
-            if cfg.anchor_kl > 0:
+            if pol.v_gain != cfg.v_gain:
+                self._say(f"--init model {init_model} has v_gain {pol.v_gain:g}; this run trains "
+                          f"it with PPOConfig.v_gain {cfg.v_gain:g}")
+                pol.v_gain = float(cfg.v_gain)
+            if cfg.anchor_kl > 0:  # the --init policy, with this run's v_gain
                 self.anchor = _frozen_copy(pol)
             self.policy = pol.train()
             for p in self.policy.parameters():
@@ -255,7 +259,7 @@ class Trainer:
             self.init_meta = loaded.meta
         else:
             self.policy = PolicyNet(sc.num_beams, sc.frames, sc.v_max, sc.w_max,
-                                    seed=seeds["policy"])
+                                    seed=seeds["policy"], v_gain=cfg.v_gain)
             self.value = ValueNet(sc.num_beams, sc.frames, seed=seeds["value"])
             self.normalizer = ObsNormalizer(sc.num_beams, sc.frames)
             self.init_meta = None

@@ -98,7 +98,7 @@ def _topic_trainer_class():
             self.init_meta = None
             self.anchor = None  # (PPOConfig.anchor_kl is refused: no --init model)
             self.policy = PolicyNet(sc.num_beams, sc.frames, sc.v_max, sc.w_max,
-                                    seed=seeds["policy"])
+                                    seed=seeds["policy"], v_gain=cfg.v_gain)
             self.value = ValueNet(sc.num_beams, sc.frames, seed=seeds["value"])
             self.normalizer = ObsNormalizer(sc.num_beams, sc.frames)
             self.action_rng = np.random.default_rng(seeds["actions"])

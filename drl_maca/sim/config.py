@@ -27,7 +27,7 @@ class SimConfig:
     laser_offset: float = 0.04
     """Laser mount position ahead of the robot centre along its heading [m] (the paper: 'mounted
     on the forepart of the robot instead of the center'). 0.04 m, a third of the default 0.12 m
-    radius, is where the shipped models/stage2 (fifth release) drives; models/stage1 and the
+    radius, is where the shipped models/stage2 (fifth and sixth releases) drives; models/stage1 and the
     first four releases of models/stage2 were trained with 0.08 m (two thirds), where a
     neighbour 0.3 m to the side, shoulder to shoulder, falls on 23 of the 512 beams (45 at
     0.04 m, 67 at the centre; README, "Session 11"). A model records its mount

@@ -1,13 +1,10 @@
-# Fast mode, stage 2 with the "circles_arrival" mix and stage 2e's step ("stage 2m"; the mix is
-# not in the paper), continued from the shipped third release (models/stage2, no value
-# network: 30 iterations fit a fresh critic first):
-#   cp -r models/stage2 runs/stage2e_shipped
-#   drl-maca train --stage 2 --init runs/stage2e_shipped --out runs/stage2m --config fast_stage2m
-# Every timeout of the deterministic models/stage2 on validation A (20 of its 202 failures, all
-# in the random layouts) is a robot circling its goal at 0.15-0.4 m, turning at the full
-# 1 rad/s without stopping; two groups of 10 robots that start 0.3-1.5 m from their goals
-# (train_arrival) make that last metre frequent in training. bf16 off (this CPU has no AMX)
-# and 2 value epochs as in 2k / 2l.
+# Fast mode, stage 2 "2x" (the sixth release's run; session 15): stage 2m's settings with the
+# speed gain v_gain 1.05 (the deterministic cruise was capped at sigmoid(3) = 0.95 v_max by the
+# pre-activation margin) and an anchor to the policy it starts from (anchor_kl 1.0: every run
+# continued from a shipped model without one lost the crowds within 25-50 iterations),
+# continued from the fifth release with its value network (no warm-up) and its laser 0.04 m
+# ahead of the centre (not in the paper: the mix, the gain, the anchor):
+#   drl-maca train --stage 2 --init runs/shipped/stage2 --out runs/stage2x --config fast_stage2x --iterations 50
 mode: fast
 t_max: 8000
 epochs_policy: 4
@@ -29,5 +26,7 @@ checkpoint_every: 10
 preact_penalty: 3.0e-3
 preact_margin: 3.0
 stage2_mix: circles_arrival
-value_warmup: 30
-laser_offset: 0.08       # the laser 0.08 m ahead of the centre, as this run was trained (the default is now 0.04)
+value_warmup: 0
+laser_offset: 0.04
+anchor_kl: 1.0
+v_gain: 1.05
