@@ -296,9 +296,12 @@ class PPOConfig:
         need(math.isfinite(self.anchor_kl) and self.anchor_kl >= 0, "anchor_kl", "must be >= 0 (0 = off)")
         need(self.anchor_kl == 0 or self.mode == "fast", "anchor_kl",
              "is a term of the fast mode's loss: set mode: fast, or anchor_kl: 0")
-        need(isinstance(self.v_gain, (int, float)) and not isinstance(self.v_gain, bool)
-             and math.isfinite(self.v_gain) and 0.5 <= self.v_gain <= 2, "v_gain",
-             "must be in [0.5, 2] (1 = the paper's mean sigmoid(x) * v_max)")
+        from drl_maca.rl.network import check_v_gain
+
+        try:  # PolicyNet's rule
+            check_v_gain(self.v_gain)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
         need(self.v_gain == 1 or self.mode == "fast", "v_gain",
              "changes the fast mode's policy: set mode: fast, or v_gain: 1")
         need(self.value_warmup >= 0, "value_warmup", "must be >= 0 iterations (0 = off)")
