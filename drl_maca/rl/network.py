@@ -154,7 +154,7 @@ class PolicyNet(_Trunk):
         super().__init__(num_beams, frames)
         if not (math.isfinite(v_max) and v_max > 0):
             raise ValueError(f"v_max must be a finite positive speed [m/s], got {v_max!r}")
-        check_v_gain(v_gain)
+        v_gain = check_v_gain(v_gain)
         if not (math.isfinite(w_max) and w_max > 0):
             raise ValueError(f"w_max must be a finite positive rate [rad/s], got {w_max!r}")
         ls = torch.as_tensor(init_log_std, dtype=torch.float32).flatten()
@@ -165,7 +165,7 @@ class PolicyNet(_Trunk):
                 f"init_log_std must be a finite float or a pair (v, w), got {init_log_std!r}")
         self.v_max = float(v_max)
         self.w_max = float(w_max)
-        self.v_gain = float(v_gain)
+        self.v_gain = v_gain
         self.init_log_std = [float(x) for x in ls]
         self.head = nn.Linear(FC2_UNITS, ACTION_DIM)
         self.log_std = nn.Parameter(ls.clone())
