@@ -51,6 +51,15 @@ def test_every_method_sees_the_same_starts_and_path_lengths_are_consistent():
         assert np.all(ep.travel_time <= ep.steps * 0.1 + 1e-9)
     # going straight at each other: everyone collides in the middle, nobody is dropped
     assert a.metrics["robot_collisions"] == 6 and a.metrics["success_rate"] == 0.0
+    # ... at full speed, every impact listed: six robots driving radially inwards touch their
+    # neighbours on the circle first, 60 degrees apart, so each hits one at (180 - 60) / 2 = 60
+    # degrees to its left or right. They meet 0.24 m from the centre, where the start jitter
+    # (0.01 m, 0.01 rad: up to ~4 cm after 3.8 m) turns that by up to ~10 degrees; straight
+    # ahead (0) or beside (90) would be a wrong bearing.
+    hits = a.metrics["impacts"]
+    assert len(hits) == 6 and all(h["kind"] == "robot" for h in hits)
+    assert all(h["speed"] == pytest.approx(1.0) for h in hits)
+    np.testing.assert_allclose([abs(h["bearing_deg"]) for h in hits], 60.0, atol=12.0)
 
 
 def test_noncooperative_robots_are_not_counted_and_not_driven():

@@ -4,7 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from drl_maca.eval.metrics import aggregate, episode_metrics, path_lengths
+from drl_maca.eval.metrics import (aggregate, collision_impact, episode_metrics, impact_summary,
+                                   nearest_obstacle_point, path_lengths)
 
 
 def test_path_lengths_of_a_hand_made_trajectory():
@@ -78,3 +79,48 @@ def test_bad_inputs_are_rejected_with_a_message():
         episode_metrics([1, 1], [1.0], [1.0, 1.0], [[0, 0]] * 2, [[1, 0]] * 2)
     with pytest.raises(ValueError, match="no episodes"):
         aggregate([])
+
+
+def test_nearest_obstacle_point_hand_computed():
+    walls = [[0.0, 1.0, 4.0, 1.0]]          # y = 1 from x = 0 to 4
+    discs = [[3.0, -2.0, 0.5]]              # centre (3, -2), radius 0.5
+    np.testing.assert_allclose(nearest_obstacle_point([2.0, 0.0], walls, discs), [2.0, 1.0])
+    np.testing.assert_allclose(nearest_obstacle_point([-1.0, 1.0], walls, discs), [0.0, 1.0])  # the end
+    np.testing.assert_allclose(nearest_obstacle_point([3.0, -0.8], walls, discs), [3.0, -1.5])
+    assert nearest_obstacle_point([0.0, 0.0], np.zeros((0, 4)), np.zeros((0, 3))) is None
+
+
+def test_collision_impact_hand_computed():
+    pos = np.array([[0.0, 0.0], [0.0, 0.25], [5.0, 0.0]])
+    radius = np.array([0.12, 0.12, 0.12])
+    # robot 0 heads east (theta 0); robot 1 touches it on its left: bearing +90
+    hit = collision_impact(0, "robot", pos, [0.0, 0.0, 0.0], radius, 0.8)
+    assert hit == {"kind": "robot", "speed": 0.8, "bearing_deg": pytest.approx(90.0)}
+    # heading north, the same neighbour is straight ahead; heading south, behind (wrapped to 180)
+    assert collision_impact(0, "robot", pos, [np.pi / 2, 0, 0], radius, 0.0)["bearing_deg"] == pytest.approx(0.0)
+    assert collision_impact(0, "robot", pos, [-np.pi / 2, 0, 0], radius, 0.0)["bearing_deg"] == pytest.approx(180.0)
+    # a wall 0.12 m below robot 2 heading east: on its right, -90
+    wall = collision_impact(2, "obstacle", pos, [0.0, 0.0, 0.0], radius, 0.05, [[4.0, -0.12, 6.0, -0.12]], [])
+    assert wall["kind"] == "obstacle" and wall["bearing_deg"] == pytest.approx(-90.0)
+    with pytest.raises(ValueError, match="kind must be 'robot' or 'obstacle'"):
+        collision_impact(0, "wall", pos, [0.0] * 3, radius, 0.0)
+
+
+def test_impact_summary_and_aggregate_hand_computed():
+    impacts = [{"kind": "robot", "speed": 1.0, "bearing_deg": 90.0},      # beside
+               {"kind": "robot", "speed": 0.05, "bearing_deg": -10.0},    # ahead, creeping
+               {"kind": "obstacle", "speed": 0.6, "bearing_deg": 45.0},   # ahead (45 is the edge)
+               {"kind": "robot", "speed": 0.2, "bearing_deg": -170.0}]    # behind
+    s = impact_summary(impacts)
+    assert (s["impacts_front"], s["impacts_side"], s["impacts_rear"], s["impacts_slow"]) == (2, 1, 1, 1)
+    assert s["impact_speed_mean"] == pytest.approx(1.85 / 4)
+    assert s["impact_speed_median"] == pytest.approx(0.4)
+    none = impact_summary([])
+    assert none["impacts_front"] == 0 and math.isnan(none["impact_speed_median"])
+    e1 = episode_metrics([2, 2], [1.0, 1.0], [1.0, 1.0], [[0, 0], [0, 0]], [[4, 0], [0, 4]])
+    e2 = episode_metrics([1, 3], [5.0, 1.0], [4.0, 1.0], [[0, 0], [0, 0]], [[4, 0], [0, 4]])
+    assert "impacts_front" not in aggregate([e1, e2])  # episodes that do not list their impacts
+    e1["impacts"], e2["impacts"] = impacts[:2], impacts[2:3]
+    agg = aggregate([e1, e2])
+    assert (agg["impacts_front"], agg["impacts_side"], agg["impacts_slow"]) == (2, 1, 1)
+    assert agg["impact_speed_median"] == pytest.approx(0.6)

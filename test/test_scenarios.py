@@ -155,7 +155,11 @@ def test_stage2_mixes():
     assert [(g.name, g.num_robots) for g in arr_corr] == [(g.name, g.num_robots) for g in arrival] + [
         ("train_blocked_corridor", 6), ("train_blocked_corridor", 6)]
     assert sum(g(rng(0)).num_robots for g in arr_corr) == 120
-    with pytest.raises(ValueError, match="unknown stage-2 mix 'dense'; valid: paper, circles, circles_corridor, circles_dense, circles_arrival, circles_dense_arrival, circles_arrival_converge, circles_arrival_corridor"):
+    arr_obst = S.stage2_generators("circles_arrival_obstacles")
+    assert [(g.name, g.num_robots) for g in arr_obst] == [(g.name, g.num_robots) for g in arrival] + [
+        ("train_wall_gap", 8), ("train_cluttered", 8), ("train_narrow_room", 6)]
+    assert sum(g(rng(0)).num_robots for g in arr_obst) == 130
+    with pytest.raises(ValueError, match="unknown stage-2 mix 'dense'; valid: paper, circles, circles_corridor, circles_dense, circles_arrival, circles_dense_arrival, circles_arrival_converge, circles_arrival_corridor, circles_arrival_obstacles"):
         S.stage2_generators("dense")
 
 # --------------------------------------------------------------------------- every generator

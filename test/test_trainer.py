@@ -121,7 +121,7 @@ def test_shipped_configs_load_and_stage_files_are_table_one():
     x = PPOConfig().with_yaml(str(train_cli.resolve_config_path("fast_stage2x")))
     assert dataclasses.replace(x, value_warmup=30, laser_offset=0.08, anchor_kl=0.0, v_gain=1.0) == m
     assert (x.v_gain, x.anchor_kl, x.laser_offset, x.value_warmup) == (1.05, 1.0, 0.04, 0)
-    with pytest.raises(ConfigError, match="stage2_mix: must be one of \\('paper', 'circles', 'circles_corridor', 'circles_dense', 'circles_arrival', 'circles_dense_arrival', 'circles_arrival_converge', 'circles_arrival_corridor'\\)"):
+    with pytest.raises(ConfigError, match="stage2_mix: must be one of \\('paper', 'circles', 'circles_corridor', 'circles_dense', 'circles_arrival', 'circles_dense_arrival', 'circles_arrival_converge', 'circles_arrival_corridor', 'circles_arrival_obstacles'\\)"):
         PPOConfig(stage2_mix="dense")
 
 def test_config_errors_name_the_key(tmp_path):

@@ -182,6 +182,7 @@ def run(args) -> dict:
     from drl_maca.sim import SimConfig
     from drl_maca.sim.scenarios import DEFAULT_JITTER
 
+    from .metrics import IMPACT_KEYS
     from .policies import make_controller, scan_errors_from_args, scanner_from_args
     from .runner import ControllerSpec, evaluate, make_pool
 
@@ -251,6 +252,7 @@ def run(args) -> dict:
                     "obstacle_collisions": agg["obstacle_collisions"],
                     "timeouts": agg["timeouts"],
                     "repeats_with_success": agg["repeats_with_success"],
+                    **{k: agg[k] for k in IMPACT_KEYS if k in agg},
                     "seeds": res["seeds"],
                     "episodes": res["episodes"],
                     "elapsed_s": time.time() - t0,

@@ -114,7 +114,8 @@ def aggregate(episodes: Sequence[Mapping]) -> dict:
     Returns ``{metric}_mean``, ``{metric}_std`` for every metric (NaN-valued episodes left out;
     NaN if none remain), ``success_rate`` (= its mean), the summed counts under the names of
     :data:`COUNTS` (``collisions`` = robot + obstacle collisions), ``repeats`` and
-    ``repeats_with_success``.
+    ``repeats_with_success``; where the episodes list their collisions (``impacts``, as
+    :func:`~drl_maca.eval.runner.run_episode` does), also :func:`impact_summary` of all of them.
     """
     episodes = list(episodes)
     if not episodes:
@@ -130,6 +131,84 @@ def aggregate(episodes: Sequence[Mapping]) -> dict:
     for c in COUNTS:
         out[c] = int(sum(int(e[c]) for e in episodes))
     out["collisions"] = out["robot_collisions"] + out["obstacle_collisions"]
+    if any("impacts" in e for e in episodes):
+        out.update(impact_summary([m for e in episodes for m in e.get("impacts", ())]))
+    return out
+
+
+#: Sectors of a collision's contact bearing (:func:`collision_impact`), as upper bounds of
+#: ``|bearing|`` [deg]: ahead of the robot, beside it (the edges of a 180-degree scan), behind it.
+IMPACT_SECTORS = (("front", 45.0), ("side", 135.0), ("rear", 180.0))
+#: An impact below this speed [m/s] counts as ``slow`` (a robot creeping into contact).
+IMPACT_SLOW_SPEED = 0.1
+#: The keys of :func:`impact_summary`.
+IMPACT_KEYS = tuple(f"impacts_{name}" for name, _ in IMPACT_SECTORS) + (
+    "impacts_slow", "impact_speed_mean", "impact_speed_median")
+
+
+def nearest_obstacle_point(p, segments, circles):
+    """The point of the static obstacles nearest to ``p`` (2,): wall segments (M, 4) ``x0, y0,
+    x1, y1`` (polygon edges included) and circles (K, 3) ``x, y, r``; None if there are none."""
+    p = np.asarray(p, dtype=np.float64).reshape(2)
+    segments = np.asarray(segments, dtype=np.float64).reshape(-1, 4)
+    circles = np.asarray(circles, dtype=np.float64).reshape(-1, 3)
+    cands = []
+    if len(segments):
+        a, ab = segments[:, :2], segments[:, 2:] - segments[:, :2]
+        denom = np.einsum("ij,ij->i", ab, ab)
+        t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.where(denom > 0, denom, 1.0), 0.0, 1.0)
+        cands.append(a + t[:, None] * ab)
+    if len(circles):
+        c, r = circles[:, :2], circles[:, 2]
+        d = p - c
+        norm = np.hypot(d[:, 0], d[:, 1])
+        unit = np.where(norm[:, None] > 0, d / np.where(norm > 0, norm, 1.0)[:, None], [1.0, 0.0])
+        cands.append(c + r[:, None] * unit)
+    if not cands:
+        return None
+    q = np.concatenate(cands, axis=0)
+    return q[int(np.argmin(np.hypot(q[:, 0] - p[0], q[:, 1] - p[1])))]
+
+
+def collision_impact(i: int, kind: str, pos, theta, radius, speed: float, segments=(), circles=()) -> dict:
+    """How robot ``i`` collided: ``{"kind", "speed", "bearing_deg"}``.
+
+    ``kind`` is ``"robot"`` or ``"obstacle"``; ``speed`` [m/s] is the forward speed it was
+    commanded in the step of the contact; ``bearing_deg`` is the direction of what it hit in its
+    own frame (0 = straight ahead, left positive, in (-180, 180]): the centre of the robot
+    nearest to its footprint (``pos`` (N, 2), ``radius`` (N,): centre distance minus both radii)
+    or the nearest point of the obstacles (:func:`nearest_obstacle_point`)."""
+    pos = np.asarray(pos, dtype=np.float64).reshape(-1, 2)
+    p = pos[i]
+    if kind == "robot":
+        gap = np.hypot(*(pos - p).T) - np.asarray(radius, dtype=np.float64) - float(radius[i])
+        gap[i] = np.inf
+        q = pos[int(np.argmin(gap))] if len(pos) > 1 else None
+    elif kind == "obstacle":
+        q = nearest_obstacle_point(p, segments, circles)
+    else:
+        raise ValueError(f"collision_impact: kind must be 'robot' or 'obstacle', got {kind!r}")
+    bearing = float("nan")
+    if q is not None:
+        b = math.degrees(math.atan2(q[1] - p[1], q[0] - p[0]) - float(theta[i]))
+        bearing = -((-b + 180.0) % 360.0 - 180.0)  # wrapped to (-180, 180]
+    return {"kind": kind, "speed": float(speed), "bearing_deg": bearing}
+
+
+def impact_summary(impacts: Sequence[Mapping]) -> dict:
+    """Counts of collision impacts (:func:`collision_impact`) by sector of the bearing
+    (``impacts_front`` / ``impacts_side`` / ``impacts_rear``, :data:`IMPACT_SECTORS`), the slow
+    ones (speed < :data:`IMPACT_SLOW_SPEED`: ``impacts_slow``) and the mean and median
+    speed (``impact_speed_mean`` / ``impact_speed_median``, NaN without impacts)."""
+    speeds = np.array([float(m["speed"]) for m in impacts], dtype=np.float64)
+    bear = np.abs(np.array([float(m["bearing_deg"]) for m in impacts], dtype=np.float64))
+    out, lo = {}, -1.0
+    for name, hi in IMPACT_SECTORS:
+        out[f"impacts_{name}"] = int(np.sum((bear > lo) & (bear <= hi)))
+        lo = hi
+    out["impacts_slow"] = int(np.sum(speeds < IMPACT_SLOW_SPEED))
+    out["impact_speed_mean"] = float(speeds.mean()) if len(speeds) else float("nan")
+    out["impact_speed_median"] = float(np.median(speeds)) if len(speeds) else float("nan")
     return out
 
 

@@ -13,7 +13,8 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from .metrics import aggregate, episode_metrics
+from .metrics import (OUTCOME_OBSTACLE_COLLISION, OUTCOME_ROBOT_COLLISION, aggregate, collision_impact,
+                      episode_metrics)
 
 
 def repeat_seed(seed: int, k: int) -> int:
@@ -83,7 +84,9 @@ class EpisodeResult:
     seed: int
     """Seed of the episode (simulator and controller)."""
     metrics: dict
-    """:func:`~drl_maca.eval.metrics.episode_metrics` of the policy-driven robots."""
+    """:func:`~drl_maca.eval.metrics.episode_metrics` of the policy-driven robots, plus
+    ``impacts``: :func:`~drl_maca.eval.metrics.collision_impact` of each of them that collided,
+    in the order they did."""
     outcome: np.ndarray
     """(N,) outcome code of every robot (non-cooperative robots included)."""
     controlled: np.ndarray
@@ -127,12 +130,21 @@ def run_episode(controller, generator, seed: int, config=None, record: bool = Tr
     poses = [np.concatenate([st.pos, st.theta[:, None]], axis=1)] if record else None
     limit = int(sim.group_limit.max()) + 2
     steps = 0
+    impacts = []
+    layout = sim.scenarios[0]
+    walls, discs = layout.all_segments(), layout.circles
     while not sim.all_done:
         if steps >= limit:  # cannot happen with a correct simulator; never loop forever
             raise RuntimeError(f"episode of {sim.group_names[0]} did not end after {steps} steps")
         actions = controller.act(obs, GroundTruth.from_sim(sim))
-        obs, _, _, _, _ = sim.step(actions)
+        obs, _, _, _, info = sim.step(actions)
         steps += 1
+        hit = np.flatnonzero(sim.controlled & np.isin(info["outcome"], (OUTCOME_ROBOT_COLLISION,
+                                                                         OUTCOME_OBSTACLE_COLLISION)))
+        for i in hit.tolist():
+            kind = "robot" if info["outcome"][i] == OUTCOME_ROBOT_COLLISION else "obstacle"
+            impacts.append(collision_impact(i, kind, st.pos, st.theta, st.radius, st.vel_cmd[i, 0],
+                                            walls, discs))
         if record:
             poses.append(np.concatenate([st.pos, st.theta[:, None]], axis=1))
     cfg = sim.config
@@ -141,6 +153,7 @@ def run_episode(controller, generator, seed: int, config=None, record: bool = Tr
     length = st.path_length.copy()
     m = episode_metrics(sim.outcome[ctl], travel[ctl], length[ctl], st.start[ctl, :2], st.goal[ctl],
                         v_max=cfg.v_max, arrival_radius=cfg.arrival_radius)
+    m["impacts"] = impacts
     return EpisodeResult(
         scenario_name=sim.group_names[0], seed=int(seed), metrics=m, outcome=sim.outcome.copy(),
         controlled=ctl, travel_time=travel, path_length=length, steps=steps,

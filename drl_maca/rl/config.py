@@ -200,7 +200,9 @@ class PPOConfig:
     ``circles_arrival`` = ``circles`` plus two groups of 10 robots that start 0.3-1.5 m from
     their goals among obstacles (``train_arrival``: the last metre of a trip), 108 robots;
     ``circles_arrival_corridor`` = ``circles_arrival`` plus the two blocked corridors, 120
-    robots (the others: ``STAGE2_MIXES``). Only ``paper`` is in the paper."""
+    robots; ``circles_arrival_obstacles`` = ``circles_arrival`` plus a second copy of
+    ``train_wall_gap``, ``train_cluttered`` and ``train_narrow_room``, 130 robots (the others:
+    ``STAGE2_MIXES``). Only ``paper`` is in the paper."""
     respawn: bool = True
     """Re-draw each robot of the stage-1 ``random_open`` scenario on its own as soon as it ends
     (new start and goal; :class:`~drl_maca.sim.MultiRobotSim` ``respawn``), instead of waiting

@@ -970,7 +970,9 @@ STAGE2 = [
 #: ``circles_dense``, 128 robots; ``circles_arrival_converge`` adds two converging flows of 12
 #: robots (:func:`make_train_converge`) to ``circles_arrival``, 132 robots;
 #: ``circles_arrival_corridor`` adds the two blocked corridors of ``circles_corridor`` to
-#: ``circles_arrival``, 120 robots.
+#: ``circles_arrival``, 120 robots; ``circles_arrival_obstacles`` adds a second copy of the three
+#: static-obstacle scenarios the policy fails most (``train_wall_gap`` 8, ``train_cluttered`` 8,
+#: ``train_narrow_room`` 6) to ``circles_arrival``, 130 robots.
 _EVEN_CIRCLES = [("train_circle_even", 10), ("train_circle_even", 20)]
 _ARRIVAL = [("train_arrival", 10)] * 2
 _BLOCKED_CORRIDORS = [("train_blocked_corridor", 6)] * 2
@@ -984,6 +986,8 @@ STAGE2_MIXES: dict = {
     "circles_dense_arrival": STAGE2 + _DENSE_CIRCLES + _ARRIVAL,
     "circles_arrival_converge": STAGE2 + _EVEN_CIRCLES + _ARRIVAL + [("train_converge", 12)] * 2,
     "circles_arrival_corridor": STAGE2 + _EVEN_CIRCLES + _ARRIVAL + _BLOCKED_CORRIDORS,
+    "circles_arrival_obstacles": STAGE2 + _EVEN_CIRCLES + _ARRIVAL + [
+        ("train_wall_gap", 8), ("train_cluttered", 8), ("train_narrow_room", 6)],
 }
 
 #: The fixed layouts shipped as ``config/scenarios/<file>.yaml``: (file stem, name, kwargs).
