@@ -34,6 +34,8 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from drl_maca.sim.scenario import nearest_points_on_segments
+
 OUTCOME_ARRIVED = 1
 OUTCOME_ROBOT_COLLISION = 2
 OUTCOME_OBSTACLE_COLLISION = 3
@@ -154,10 +156,7 @@ def nearest_obstacle_point(p, segments, circles):
     circles = np.asarray(circles, dtype=np.float64).reshape(-1, 3)
     cands = []
     if len(segments):
-        a, ab = segments[:, :2], segments[:, 2:] - segments[:, :2]
-        denom = np.einsum("ij,ij->i", ab, ab)
-        t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.where(denom > 0, denom, 1.0), 0.0, 1.0)
-        cands.append(a + t[:, None] * ab)
+        cands.append(nearest_points_on_segments(p, segments))
     if len(circles):
         c, r = circles[:, :2], circles[:, 2]
         d = p - c
@@ -189,9 +188,10 @@ def collision_impact(i: int, kind: str, pos, theta, radius, speed: float, segmen
     else:
         raise ValueError(f"collision_impact: kind must be 'robot' or 'obstacle', got {kind!r}")
     bearing = float("nan")
-    if q is not None:
-        b = math.degrees(math.atan2(q[1] - p[1], q[0] - p[0]) - float(theta[i]))
-        bearing = -((-b + 180.0) % 360.0 - 180.0)  # wrapped to (-180, 180]
+    if q is not None:  # the direction of q - p rotated into the robot's frame
+        c, s = math.cos(float(theta[i])), math.sin(float(theta[i]))
+        dx, dy = q[0] - p[0], q[1] - p[1]
+        bearing = math.degrees(math.atan2(c * dy - s * dx, c * dx + s * dy))
     return {"kind": kind, "speed": float(speed), "bearing_deg": bearing}
 
 

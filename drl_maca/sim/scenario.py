@@ -289,6 +289,15 @@ def validate_scenario(sc: Scenario) -> None:
                 raise ScenarioError(f"robots[{i}].goal: lies inside or touching obstacles.circles[{int(np.argmax(bad_g[i]))}]")
 
 
+def nearest_points_on_segments(p, segs: np.ndarray) -> np.ndarray:
+    """(M, 2) the point of each segment (M, 4) ``x0, y0, x1, y1`` nearest to the point ``p`` (2,)."""
+    p = np.asarray(p, dtype=np.float64).reshape(2)
+    a, ab = segs[:, :2], segs[:, 2:] - segs[:, :2]
+    denom = np.einsum("ij,ij->i", ab, ab)
+    t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.where(denom > 0, denom, 1.0), 0.0, 1.0)
+    return a + t[:, None] * ab
+
+
 def _points_segments_distance(points: np.ndarray, segs: np.ndarray) -> np.ndarray:
     """(P, S) distances from each point to each segment."""
     a, b = segs[None, :, :2], segs[None, :, 2:]

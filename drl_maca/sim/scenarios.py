@@ -41,7 +41,7 @@ from typing import Callable, Optional, Sequence
 import numpy as np
 
 from drl_maca.sim.scenario import (DEFAULT_RADIUS, RobotSpec, Scenario, ScenarioError, ScenarioGenerator,
-                                   _point_in_polygon)
+                                   _point_in_polygon, nearest_points_on_segments)
 
 __all__ = [
     "SCENARIOS",
@@ -178,11 +178,7 @@ class _Obstacles:
         p = np.asarray(p, dtype=np.float64)
         best = math.inf
         if len(self._all):
-            a, b = self._all[:, :2], self._all[:, 2:]
-            ab = b - a
-            denom = np.einsum("ij,ij->i", ab, ab)
-            t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.where(denom > 0, denom, 1.0), 0.0, 1.0)
-            q = a + t[:, None] * ab
+            q = nearest_points_on_segments(p, self._all)
             best = float(np.min(np.hypot(q[:, 0] - p[0], q[:, 1] - p[1])))
         if len(self.circles):
             best = min(best, float(np.min(np.hypot(self.circles[:, 0] - p[0], self.circles[:, 1] - p[1]) - self.circles[:, 2])))
