@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drl_maca.eval.metrics import path_lengths
+from drl_maca.eval.metrics import aggregate, path_lengths
 from drl_maca.eval.policies import NHORCAController, StraightController, make_controller
 from drl_maca.eval.runner import ControllerSpec, ScenarioSpec, evaluate, repeat_seed, run_episode
 from drl_maca.sim.scenario import RobotSpec, Scenario
@@ -60,6 +60,10 @@ def test_every_method_sees_the_same_starts_and_path_lengths_are_consistent():
     assert len(hits) == 6 and all(h["kind"] == "robot" for h in hits)
     assert all(h["speed"] == pytest.approx(1.0) for h in hits)
     np.testing.assert_allclose([abs(h["bearing_deg"]) for h in hits], 60.0, atol=12.0)
+    # ... and each hit a neighbour heading 60 degrees off its own (radially inwards from 60
+    # degrees further round the circle): none of them "along" (within 45 degrees)
+    np.testing.assert_allclose([abs(h["heading_deg"]) for h in hits], 60.0, atol=3.0)
+    assert aggregate([a.metrics])["impacts_along"] == 0
 
 
 def test_noncooperative_robots_are_not_counted_and_not_driven():

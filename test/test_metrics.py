@@ -95,24 +95,31 @@ def test_collision_impact_hand_computed():
     radius = np.array([0.12, 0.12, 0.12])
     # robot 0 heads east (theta 0); robot 1 touches it on its left: bearing +90
     hit = collision_impact(0, "robot", pos, [0.0, 0.0, 0.0], radius, 0.8)
-    assert hit == {"kind": "robot", "speed": 0.8, "bearing_deg": pytest.approx(90.0)}
+    assert hit == {"kind": "robot", "speed": 0.8, "bearing_deg": pytest.approx(90.0), "heading_deg": 0.0}
+    # the neighbour heading north-west, robot 0 east: +135; robot 0 north-east (45) and the
+    # neighbour at -157.5: -202.5, wrapped to +157.5
+    assert collision_impact(0, "robot", pos, [0.0, 0.75 * np.pi, 0], radius, 0.8)["heading_deg"] == pytest.approx(135.0)
+    assert collision_impact(0, "robot", pos, [0.25 * np.pi, -0.875 * np.pi, 0], radius,
+                            0.8)["heading_deg"] == pytest.approx(157.5)
     # heading north, the same neighbour is straight ahead; heading south, behind (wrapped to 180)
     assert collision_impact(0, "robot", pos, [np.pi / 2, 0, 0], radius, 0.0)["bearing_deg"] == pytest.approx(0.0)
     assert collision_impact(0, "robot", pos, [-np.pi / 2, 0, 0], radius, 0.0)["bearing_deg"] == pytest.approx(180.0)
     # a wall 0.12 m below robot 2 heading east: on its right, -90
     wall = collision_impact(2, "obstacle", pos, [0.0, 0.0, 0.0], radius, 0.05, [[4.0, -0.12, 6.0, -0.12]], [])
     assert wall["kind"] == "obstacle" and wall["bearing_deg"] == pytest.approx(-90.0)
+    assert math.isnan(wall["heading_deg"])  # an obstacle has no heading
     with pytest.raises(ValueError, match="kind must be 'robot' or 'obstacle'"):
         collision_impact(0, "wall", pos, [0.0] * 3, radius, 0.0)
 
 
 def test_impact_summary_and_aggregate_hand_computed():
-    impacts = [{"kind": "robot", "speed": 1.0, "bearing_deg": 90.0},      # beside
-               {"kind": "robot", "speed": 0.05, "bearing_deg": -10.0},    # ahead, creeping
-               {"kind": "obstacle", "speed": 0.6, "bearing_deg": 45.0},   # ahead (45 is the edge)
-               {"kind": "robot", "speed": 0.2, "bearing_deg": -170.0}]    # behind
+    impacts = [{"kind": "robot", "speed": 1.0, "bearing_deg": 90.0, "heading_deg": -45.0},  # beside, along
+               {"kind": "robot", "speed": 0.05, "bearing_deg": -10.0, "heading_deg": 170.0},  # ahead, creeping
+               {"kind": "obstacle", "speed": 0.6, "bearing_deg": 45.0, "heading_deg": math.nan},  # ahead (45 is the edge)
+               {"kind": "robot", "speed": 0.2, "bearing_deg": -170.0}]    # behind (a record without a heading)
     s = impact_summary(impacts)
     assert (s["impacts_front"], s["impacts_side"], s["impacts_rear"], s["impacts_slow"]) == (2, 1, 1, 1)
+    assert s["impacts_along"] == 1
     assert s["impact_speed_mean"] == pytest.approx(1.85 / 4)
     assert s["impact_speed_median"] == pytest.approx(0.4)
     none = impact_summary([])
@@ -122,5 +129,5 @@ def test_impact_summary_and_aggregate_hand_computed():
     assert "impacts_front" not in aggregate([e1, e2])  # episodes that do not list their impacts
     e1["impacts"], e2["impacts"] = impacts[:2], impacts[2:3]
     agg = aggregate([e1, e2])
-    assert (agg["impacts_front"], agg["impacts_side"], agg["impacts_slow"]) == (2, 1, 1)
+    assert (agg["impacts_front"], agg["impacts_side"], agg["impacts_slow"], agg["impacts_along"]) == (2, 1, 1, 1)
     assert agg["impact_speed_median"] == pytest.approx(0.6)

@@ -191,6 +191,14 @@ def test_collision_penalty_robot_and_obstacle():
     assert info["outcome"].tolist() == [OUTCOME_ROBOT_COLLISION, OUTCOME_ROBOT_COLLISION, OUTCOME_OBSTACLE_COLLISION]
     assert info["reward_terms"]["collision"].tolist() == [-15.0, -15.0, -15.0]
     assert r[0] == pytest.approx(-15 + 0.25) and r[2] == pytest.approx(-15 + 0.25)
+    # a training run's own collision penalty (PPOConfig.collision_reward): the same contacts
+    sim, _ = make_sim(robots, segments=[[0.2, 2.5, 0.2, 3.5]], r_collision=-30.0)
+    _, r, *_, info = sim.step(np.array([[1.0, 0.0], [1.0, 0.0], [1.0, 0.0]]))
+    assert info["reward_terms"]["collision"].tolist() == [-30.0, -30.0, -30.0]
+    assert r[0] == pytest.approx(-30 + 0.25)
+    for bad in (0.0, 15.0, float("inf")):
+        with pytest.raises(ValueError, match="r_collision: must be a finite reward < 0"):
+            SimConfig(r_collision=bad)
 
 
 def test_truncation_is_separate_from_termination():

@@ -360,6 +360,19 @@ def test_stage2_init_from_stage1_model(tmp_path):
                 generators=[open_area(2)], sim_config=SimConfig(), tensorboard=False, stream=None)
     with pytest.raises(ConfigError, match="proximity_weight"):
         PPOConfig(proximity_weight=1.0)
+    # collision_reward is the training simulator's r_collision (the paper's -15 by default)
+    assert cfg.sim_config().r_collision == -15.0
+    s7 = Trainer(dataclasses.replace(cfg, t_max=100, collision_reward=-30.0), 2, tmp_path / "s7",
+                 generators=[open_area(2)], tensorboard=False, stream=None)
+    assert s7.sim.config.r_collision == -30.0 and s7.model_meta()["sim_config"]["r_collision"] == -30.0
+    with pytest.raises(ValueError, match="collision_reward is -30.0 .* r_collision=-15.0"):
+        Trainer(dataclasses.replace(cfg, collision_reward=-30.0), 2, tmp_path / "s8",
+                generators=[open_area(2)], sim_config=SimConfig(), tensorboard=False, stream=None)
+    for bad in (0.0, 5.0):
+        with pytest.raises(ConfigError, match="collision_reward .*r_collision: must be a finite reward < 0"):
+            PPOConfig(collision_reward=bad)
+    with pytest.raises(ConfigError, match="collision_reward: must be a finite number"):
+        PPOConfig(collision_reward=float("nan"))
 
 
 def test_anchor_kl_anchors_to_the_init_policy_and_resumes_with_it(tmp_path):

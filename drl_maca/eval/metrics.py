@@ -143,9 +143,12 @@ def aggregate(episodes: Sequence[Mapping]) -> dict:
 IMPACT_SECTORS = (("front", 45.0), ("side", 135.0), ("rear", 180.0))
 #: An impact below this speed [m/s] counts as ``slow`` (a robot creeping into contact).
 IMPACT_SLOW_SPEED = 0.1
+#: A robot that hit another robot heading within this angle [deg] of its own heading counts as
+#: ``along`` (side by side in one flow, not meeting it).
+IMPACT_ALONG_HEADING = 45.0
 #: The keys of :func:`impact_summary`.
 IMPACT_KEYS = tuple(f"impacts_{name}" for name, _ in IMPACT_SECTORS) + (
-    "impacts_slow", "impact_speed_mean", "impact_speed_median")
+    "impacts_slow", "impacts_along", "impact_speed_mean", "impact_speed_median")
 
 
 def nearest_obstacle_point(p, segments, circles):
@@ -170,19 +173,25 @@ def nearest_obstacle_point(p, segments, circles):
 
 
 def collision_impact(i: int, kind: str, pos, theta, radius, speed: float, segments=(), circles=()) -> dict:
-    """How robot ``i`` collided: ``{"kind", "speed", "bearing_deg"}``.
+    """How robot ``i`` collided: ``{"kind", "speed", "bearing_deg", "heading_deg"}``.
 
     ``kind`` is ``"robot"`` or ``"obstacle"``; ``speed`` [m/s] is the forward speed it was
     commanded in the step of the contact; ``bearing_deg`` is the direction of what it hit in its
     own frame (0 = straight ahead, left positive, in (-180, 180]): the centre of the robot
     nearest to its footprint (``pos`` (N, 2), ``radius`` (N,): centre distance minus both radii)
-    or the nearest point of the obstacles (:func:`nearest_obstacle_point`)."""
+    or the nearest point of the obstacles (:func:`nearest_obstacle_point`); ``heading_deg`` is
+    the heading of the robot it hit relative to its own (0 = the same way, 180 = head-on; NaN for
+    an obstacle)."""
     pos = np.asarray(pos, dtype=np.float64).reshape(-1, 2)
     p = pos[i]
+    q, heading = None, float("nan")
     if kind == "robot":
         gap = np.hypot(*(pos - p).T) - np.asarray(radius, dtype=np.float64) - float(radius[i])
         gap[i] = np.inf
-        q = pos[int(np.argmin(gap))] if len(pos) > 1 else None
+        if len(pos) > 1:
+            j = int(np.argmin(gap))
+            q, d = pos[j], float(theta[j]) - float(theta[i])
+            heading = math.degrees(math.atan2(math.sin(d), math.cos(d)))
     elif kind == "obstacle":
         q = nearest_obstacle_point(p, segments, circles)
     else:
@@ -192,14 +201,16 @@ def collision_impact(i: int, kind: str, pos, theta, radius, speed: float, segmen
         c, s = math.cos(float(theta[i])), math.sin(float(theta[i]))
         dx, dy = q[0] - p[0], q[1] - p[1]
         bearing = math.degrees(math.atan2(c * dy - s * dx, c * dx + s * dy))
-    return {"kind": kind, "speed": float(speed), "bearing_deg": bearing}
+    return {"kind": kind, "speed": float(speed), "bearing_deg": bearing, "heading_deg": heading}
 
 
 def impact_summary(impacts: Sequence[Mapping]) -> dict:
     """Counts of collision impacts (:func:`collision_impact`) by sector of the bearing
     (``impacts_front`` / ``impacts_side`` / ``impacts_rear``, :data:`IMPACT_SECTORS`), the slow
-    ones (speed < :data:`IMPACT_SLOW_SPEED`: ``impacts_slow``) and the mean and median
-    speed (``impact_speed_mean`` / ``impact_speed_median``, NaN without impacts)."""
+    ones (speed < :data:`IMPACT_SLOW_SPEED`: ``impacts_slow``), the robots that hit a robot
+    heading their way (``impacts_along``: within :data:`IMPACT_ALONG_HEADING`; impacts without a
+    ``heading_deg`` do not count) and the mean and median speed (``impact_speed_mean`` /
+    ``impact_speed_median``, NaN without impacts)."""
     speeds = np.array([float(m["speed"]) for m in impacts], dtype=np.float64)
     bear = np.abs(np.array([float(m["bearing_deg"]) for m in impacts], dtype=np.float64))
     out, lo = {}, -1.0
@@ -207,6 +218,8 @@ def impact_summary(impacts: Sequence[Mapping]) -> dict:
         out[f"impacts_{name}"] = int(np.sum((bear > lo) & (bear <= hi)))
         lo = hi
     out["impacts_slow"] = int(np.sum(speeds < IMPACT_SLOW_SPEED))
+    heading = np.abs(np.array([float(m.get("heading_deg", math.nan)) for m in impacts], dtype=np.float64))
+    out["impacts_along"] = int(np.sum(heading <= IMPACT_ALONG_HEADING))
     out["impact_speed_mean"] = float(speeds.mean()) if len(speeds) else float("nan")
     out["impact_speed_median"] = float(np.median(speeds)) if len(speeds) else float("nan")
     return out

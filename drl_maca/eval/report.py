@@ -128,11 +128,12 @@ def failures_table(records: Sequence[Mapping], methods: Sequence[str], columns: 
                    column_titles: Sequence[str], column_key: str = "scenario") -> str:
     """Counts of robot collisions, obstacle collisions and timeouts (summed over repeats), and
     how the robots collided (:func:`~drl_maca.eval.metrics.impact_summary`: what they hit ahead /
-    beside / behind them, how many crept into it, their median speed; "-" in records without)."""
+    beside / behind them, how many crept into it, how many hit a robot heading their way, their
+    median speed; "-" in records without)."""
     index = {(r["policy"], r[column_key]): r for r in records}
     lines = ["| Method | Case | Robots x repeats | Arrived | Robot collisions | Obstacle collisions "
-             "| Timeouts | Hit ahead / beside / behind | Hit below 0.1 m/s | Impact speed, median [m/s] "
-             "| Time [s] |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| Timeouts | Hit ahead / beside / behind | Hit below 0.1 m/s | Hit a robot heading the "
+             "same way | Impact speed, median [m/s] | Time [s] |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for m in methods:
         for c, t in zip(columns, column_titles):
             r = index.get((m, c))
@@ -141,11 +142,12 @@ def failures_table(records: Sequence[Mapping], methods: Sequence[str], columns: 
             if "impacts_front" in r:
                 sectors = f"{r['impacts_front']} / {r['impacts_side']} / {r['impacts_rear']}"
                 slow = str(r["impacts_slow"])
+                along = str(r["impacts_along"]) if "impacts_along" in r else "-"
                 speed = f"{r['impact_speed_median']:.2f}" if _finite(r.get("impact_speed_median")) else "-"
             else:
-                sectors = slow = speed = "-"
+                sectors = slow = along = speed = "-"
             lines.append(f"| {m} | {t} | {r['robots']} x {r['repeats']} | {r['arrived']} | {r['robot_collisions']} | "
-                         f"{r['obstacle_collisions']} | {r['timeouts']} | {sectors} | {slow} | {speed} | "
+                         f"{r['obstacle_collisions']} | {r['timeouts']} | {sectors} | {slow} | {along} | {speed} | "
                          f"{r.get('elapsed_s', float('nan')):.1f} |")
     return "\n".join(lines)
 

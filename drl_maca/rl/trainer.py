@@ -184,6 +184,10 @@ class Trainer:
         if sim_config is not None and cfg.proximity_weight != 0:
             raise ValueError("PPOConfig.proximity_weight is set and a sim_config is given: set the "
                              "proximity penalty in one of them (SimConfig.w_proximity)")
+        if sim_config is not None and cfg.collision_reward != sim_config.r_collision:
+            raise ValueError(f"PPOConfig.collision_reward is {cfg.collision_reward} and the given "
+                             f"sim_config has r_collision={sim_config.r_collision}: set the same "
+                             f"reward in both")
         if sim_config is not None and cfg.frames != sim_config.frames:
             raise ValueError(f"PPOConfig.frames is {cfg.frames} and the given sim_config has "
                              f"frames={sim_config.frames}: set the same number in both")

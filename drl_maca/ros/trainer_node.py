@@ -46,9 +46,10 @@ def check_topic_config(cfg) -> None:
     which renders the paper's observation and reward and its own scanner."""
     from drl_maca.sim import SimConfig
 
-    if cfg.frames != SimConfig().frames or cfg.proximity_weight != 0:
+    if (cfg.frames != SimConfig().frames or cfg.proximity_weight != 0
+            or cfg.collision_reward != SimConfig().r_collision):
         raise ValueError("the topic trainer runs the paper's observation and reward "
-                         "(PPOConfig.frames 3, proximity_weight 0): train other "
+                         "(PPOConfig.frames 3, proximity_weight 0, collision_reward -15): train other "
                          "settings with `drl-maca train`")
     if cfg.scan_noise != 0 or cfg.scan_dropout != 0:
         raise ValueError("the topic trainer's scans come from sim_node: set its "

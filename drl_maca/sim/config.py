@@ -83,6 +83,8 @@ class SimConfig:
              "must be a probability in [0, 1) (0 = every return reported)")
         need(isinstance(self.frames, int) and self.frames >= 1, "frames", "must be an integer >= 1")
         need(self.arrival_radius > 0, "arrival_radius", "must be > 0 m")
+        need(math.isfinite(self.r_collision) and self.r_collision < 0, "r_collision",
+             "must be a finite reward < 0 (the paper: -15)")
         need(self.w_threshold >= 0, "w_threshold", "must be >= 0 rad/s")
         need(self.w_proximity <= 0 and math.isfinite(self.w_proximity), "w_proximity",
              "must be a finite number <= 0 per metre (0 = off)")
