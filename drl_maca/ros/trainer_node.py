@@ -46,8 +46,8 @@ def check_topic_config(cfg) -> None:
     which renders the paper's observation and reward and its own scanner."""
     from drl_maca.sim import SimConfig
 
-    if (cfg.frames != SimConfig().frames or cfg.proximity_weight != 0
-            or cfg.collision_reward != SimConfig().r_collision):
+    paper = SimConfig()
+    if cfg.frames != paper.frames or cfg.proximity_weight != 0 or cfg.collision_reward != paper.r_collision:
         raise ValueError("the topic trainer runs the paper's observation and reward "
                          "(PPOConfig.frames 3, proximity_weight 0, collision_reward -15): train other "
                          "settings with `drl-maca train`")
