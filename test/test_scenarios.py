@@ -162,6 +162,33 @@ def test_stage2_mixes():
     with pytest.raises(ValueError, match="unknown stage-2 mix 'dense'; valid: paper, circles, circles_corridor, circles_dense, circles_arrival, circles_dense_arrival, circles_arrival_converge, circles_arrival_corridor, circles_arrival_obstacles"):
         S.stage2_generators("dense")
 
+
+def test_custom_stage2_mix():
+    # "scenario:robots" entries, in order, repeats kept: the groups of the training simulator
+    assert S.stage2_mix_entries("circles") == S.STAGE2_MIXES["circles"]
+    mix = "train_wall_gap:8, train_wall_gap:8,train_blocked_corridor:6,train_circle_even:12"
+    assert S.stage2_mix_entries(mix) == [("train_wall_gap", 8), ("train_wall_gap", 8),
+                                         ("train_blocked_corridor", 6), ("train_circle_even", 12)]
+    gens = S.stage2_generators(mix)
+    assert [(g.name, g.num_robots) for g in gens] == S.stage2_mix_entries(mix)
+    assert [g(rng(3)).num_robots for g in gens] == [8, 8, 6, 12]
+    # a mix name inside a custom mix stands for its groups
+    assert S.stage2_mix_entries("circles_arrival, train_wall_gap:8") == S.STAGE2_MIXES["circles_arrival"] + [
+        ("train_wall_gap", 8)]
+    assert S.stage2_mix_entries("paper,paper") == S.STAGE2 + S.STAGE2
+    for bad, msg in [("corridor:6", "'corridor' is not a training scenario or a mix; valid scenarios: train_"),
+                     ("random_open:20", "'random_open' is not a training scenario"),
+                     ("train_wall_gap", "unknown stage-2 mix 'train_wall_gap'"),
+                     ("train_wall_gap:0", "'train_wall_gap:0' needs a positive robot count, e.g. train_wall_gap:8"),
+                     ("train_wall_gap:8,train_cluttered", "'train_cluttered' needs a positive robot count"),
+                     ("train_wall_gap:2.5", "needs a positive robot count"),
+                     ("train_wall_gap:8,", "'' is not a training scenario"),
+                     ("circles_arrival,dense", "'dense' is not a training scenario or a mix; valid scenarios: train_.*; mixes: paper, ")]:
+        with pytest.raises(ValueError, match=msg):
+            S.stage2_generators(bad)
+    with pytest.raises(ValueError, match="expected a string"):
+        S.stage2_mix_entries(None)
+
 # --------------------------------------------------------------------------- every generator
 @pytest.mark.parametrize("label,gen", all_generators(), ids=[l for l, _ in all_generators()])
 def test_generator_outputs_valid_layouts(label, gen):

@@ -207,7 +207,10 @@ class PPOConfig:
     ``circles_arrival_corridor`` = ``circles_arrival`` plus the two blocked corridors, 120
     robots; ``circles_arrival_obstacles`` = ``circles_arrival`` plus a second copy of
     ``train_wall_gap``, ``train_cluttered`` and ``train_narrow_room``, 130 robots (the others:
-    ``STAGE2_MIXES``). Only ``paper`` is in the paper."""
+    ``STAGE2_MIXES``). A custom mix lists ``scenario:robots`` groups (training scenarios only)
+    and mix names separated by commas (``drl_maca.sim.scenarios.stage2_mix_entries``), e.g.
+    ``circles_arrival,train_wall_gap:8,train_blocked_corridor:6``. Only ``paper`` is in the
+    paper."""
     respawn: bool = True
     """Re-draw each robot of the stage-1 ``random_open`` scenario on its own as soon as it ends
     (new start and goal; :class:`~drl_maca.sim.MultiRobotSim` ``respawn``), instead of waiting
@@ -289,9 +292,12 @@ class PPOConfig:
         need(self.preact_penalty >= 0, "preact_penalty", "must be >= 0 (0 = off)")
         need(self.preact_margin >= 0, "preact_margin",
              "must be >= 0 (0 = penalise the whole pre-activation)")
-        from drl_maca.sim.scenarios import STAGE2_MIXES
+        from drl_maca.sim.scenarios import stage2_generators
 
-        need(self.stage2_mix in STAGE2_MIXES, "stage2_mix", f"must be one of {tuple(STAGE2_MIXES)}")
+        try:  # a named mix or a custom one; the generators check the robot counts
+            stage2_generators(self.stage2_mix)
+        except ValueError as exc:
+            raise ConfigError(f"stage2_mix: {exc}") from None
         try:  # the simulator's own rules (SimConfig's fields of the same names)
             self.sim_config()
         except ValueError as exc:

@@ -55,6 +55,7 @@ __all__ = [
     "get_generator",
     "stage1_generators",
     "stage2_generators",
+    "stage2_mix_entries",
     "time_limit_for",
     "circle_radius",
     "apply_jitter",
@@ -1033,9 +1034,42 @@ def stage1_generators() -> list:
     return [get_generator(name, n) for name, n in STAGE1]
 
 
+def stage2_mix_entries(mix: str = "paper") -> list:
+    """The ``(scenario, robots)`` groups of a stage-2 mix: a name of :data:`STAGE2_MIXES`, or
+    a custom mix of entries separated by commas, each ``scenario:robots`` (training scenarios
+    only, ``train_*``; repeat an entry for a second copy) or the name of a mix (its groups), e.g.
+    ``"circles_arrival,train_wall_gap:8,train_blocked_corridor:6"``; spaces are ignored.
+
+    Raises:
+        ValueError: an unknown mix or scenario, a scenario that is not a training one, or a
+            robot count that is not a positive integer; the message says which and what is valid.
+    """
+    if not isinstance(mix, str):
+        raise ValueError(f"stage-2 mix: expected a string, got {mix!r}")
+    if mix in STAGE2_MIXES:
+        return list(STAGE2_MIXES[mix])
+    if ":" not in mix and "," not in mix:
+        raise ValueError(f"unknown stage-2 mix {mix!r}; valid: {', '.join(STAGE2_MIXES)}, or a custom mix "
+                         "'scenario:robots,scenario:robots,...' of training scenarios and mix names")
+    train = [k for k, kind in SCENARIO_KIND.items() if kind == "train"]
+    entries = []
+    for item in mix.replace(" ", "").split(","):
+        if item in STAGE2_MIXES:
+            entries += STAGE2_MIXES[item]
+            continue
+        name, sep, count = item.partition(":")
+        if name not in train:
+            raise ValueError(f"stage-2 mix {mix!r}: {name!r} is not a training scenario or a mix; valid scenarios: "
+                             f"{', '.join(train)}; mixes: {', '.join(STAGE2_MIXES)}")
+        if not sep or not count.isdigit() or int(count) < 1:
+            raise ValueError(f"stage-2 mix {mix!r}: {item!r} needs a positive robot count, e.g. {name}:"
+                             f"{DEFAULT_NUM_ROBOTS[name]}")
+        entries.append((name, int(count)))
+    return entries
+
+
 def stage2_generators(mix: str = "paper") -> list:
-    """The stage-2 training generators of ``mix`` (:data:`STAGE2_MIXES`; ``paper``: the 7 of
-    :data:`STAGE2` in order, 58 robots)."""
-    if mix not in STAGE2_MIXES:
-        raise ValueError(f"unknown stage-2 mix {mix!r}; valid: {', '.join(STAGE2_MIXES)}")
-    return [get_generator(name, n) for name, n in STAGE2_MIXES[mix]]
+    """The stage-2 training generators of ``mix`` (:func:`stage2_mix_entries`: a name of
+    :data:`STAGE2_MIXES` or a custom ``scenario:robots,...``; ``paper``: the 7 of :data:`STAGE2`
+    in order, 58 robots)."""
+    return [get_generator(name, n) for name, n in stage2_mix_entries(mix)]
