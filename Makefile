@@ -76,13 +76,15 @@ demo: $(STAMP)
 bench: $(STAMP)
 	"$(VENV)/bin/drl-maca" bench sim --robots 58 --json
 
-# The shipped models' recipe: stage 1 from scratch, stage 2 from stage 1's model, then five
+# The shipped models' recipe: stage 1 from scratch, stage 2 from stage 1's model, then six
 # continuations of stage 2 (the pre-activation margin; half the step; the "circles" mix, from
 # the shipped copy of 2c as the third release was made; half the step again; the
 # "circles_arrival" mix, from the shipped copy of 2e; the speed gain with an anchor, from the
-# shipped fifth release) (README, "The shipped models"). The fifth release is the fourth's
-# policy with its laser moved from 0.08 m to 0.04 m ahead of the centre (--laser-offset 0.04;
-# README, "Session 11"); the sixth (models/stage2) is 2x (README, "Session 15").
+# shipped fifth release; the merge scenarios added with four times the step, from the shipped
+# sixth release) (README, "The shipped models"). The fifth release is the fourth's policy with
+# its laser moved from 0.08 m to 0.04 m ahead of the centre (--laser-offset 0.04;
+# docs/experiments.md, "Session 11"); the sixth is 2x ("Session 15"), the seventh
+# (models/stage2) is 2y ("Session 18").
 # Resumable: re-running continues every run from its checkpoint. The deployable copies land
 # in runs/shipped/ (copy them to models/ to ship them).
 STAGE1_ITERATIONS ?= 450
@@ -93,6 +95,7 @@ STAGE2D_ITERATIONS ?= 450
 STAGE2E_ITERATIONS ?= 350
 STAGE2M_ITERATIONS ?= 250
 STAGE2X_ITERATIONS ?= 50
+STAGE2Y_ITERATIONS ?= 50
 # Extra `drl-maca train` arguments of every run. By default `--set bf16=false` on a CPU without
 # bfloat16 hardware (neither amx_bf16 nor avx512_bf16 in /proc/cpuinfo), where the bf16 update
 # of the configs that ask for it is emulated, 11-13x slower than fp32 (README, "Benchmarks");
@@ -119,9 +122,12 @@ reproduce: $(STAMP)
 	"$(VENV)/bin/drl-maca" ship-model runs/stage2m runs/shipped/stage2m --keep-value --laser-offset 0.04    # = the fifth release
 	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/shipped/stage2m --out runs/stage2x \
 	  --config fast_stage2x --seed 24 --iterations $(STAGE2X_ITERATIONS) --resume $(TRAIN_ARGS)
-	"$(VENV)/bin/drl-maca" ship-model runs/stage2x runs/shipped/stage2 --keep-value
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2x runs/shipped/stage2x --keep-value    # = the sixth release
+	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/shipped/stage2x --out runs/stage2y \
+	  --config fast_stage2y --seed 37 --iterations $(STAGE2Y_ITERATIONS) --resume $(TRAIN_ARGS)
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2y runs/shipped/stage2 --keep-value
 	cp config/ppo_fast.yaml runs/shipped/stage1/config.yaml
-	cp config/ppo_fast_stage2x.yaml runs/shipped/stage2/config.yaml
+	cp config/ppo_fast_stage2y.yaml runs/shipped/stage2/config.yaml
 	@echo "trained; to ship: cp -r runs/shipped/stage1 runs/shipped/stage2 models/"
 
 clean:

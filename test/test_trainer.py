@@ -18,6 +18,7 @@ from drl_maca.rl import train_cli
 from drl_maca.rl.config import ConfigError, PPOConfig
 from drl_maca.rl.trainer import Trainer
 from drl_maca.sim import MultiRobotSim, RobotSpec, Scenario, SimConfig
+from drl_maca.sim.scenarios import stage2_mix_entries
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -121,8 +122,24 @@ def test_shipped_configs_load_and_stage_files_are_table_one():
     x = PPOConfig().with_yaml(str(train_cli.resolve_config_path("fast_stage2x")))
     assert dataclasses.replace(x, value_warmup=30, laser_offset=0.08, anchor_kl=0.0, v_gain=1.0) == m
     assert (x.v_gain, x.anchor_kl, x.laser_offset, x.value_warmup) == (1.05, 1.0, 0.04, 0)
-    with pytest.raises(ConfigError, match="stage2_mix: must be one of \\('paper', 'circles', 'circles_corridor', 'circles_dense', 'circles_arrival', 'circles_dense_arrival', 'circles_arrival_converge', 'circles_arrival_corridor', 'circles_arrival_obstacles'\\)"):
+    # stage 2y (the seventh release): 2x with four times the step (2b's), no anchor, and the
+    # merge scenarios added to 2x's mix, from the shipped 2x (the sixth release) with its critic
+    y = PPOConfig().with_yaml(str(train_cli.resolve_config_path("fast_stage2y")))
+    assert dataclasses.replace(y, lr_policy_stage2=2.5e-5, fast_kl_stop=0.0075, anchor_kl=1.0,
+                               stage2_mix="circles_arrival") == x
+    assert (y.lr_policy_stage2, y.fast_kl_stop) == (runs[1].lr_policy_stage2, runs[1].fast_kl_stop)
+    assert stage2_mix_entries(y.stage2_mix) == stage2_mix_entries("circles_arrival") + [
+        ("train_wall_gap", 8), ("train_wall_gap", 8), ("train_blocked_corridor", 6),
+        ("train_blocked_corridor", 6), ("train_swap_corridor", 6)]
+    assert sum(n for _, n in stage2_mix_entries(y.stage2_mix)) == 142
+    with pytest.raises(ConfigError, match="stage2_mix: unknown stage-2 mix 'dense'; valid: paper, circles, circles_corridor, circles_dense, circles_arrival, circles_dense_arrival, circles_arrival_converge, circles_arrival_corridor, circles_arrival_obstacles, or a custom mix 'scenario:robots,"):
         PPOConfig(stage2_mix="dense")
+    # a custom mix is checked at construction, down to the generators' robot counts
+    assert PPOConfig(stage2_mix="train_wall_gap:8, train_wall_gap:8").stage2_mix == "train_wall_gap:8, train_wall_gap:8"
+    with pytest.raises(ConfigError, match="stage2_mix: stage-2 mix 'corridor:6': 'corridor' is not a training scenario"):
+        PPOConfig(stage2_mix="corridor:6")
+    with pytest.raises(ConfigError, match="stage2_mix: .*need >= 0.6 m"):
+        PPOConfig(stage2_mix="train_circle_even:200")
 
 def test_config_errors_name_the_key(tmp_path):
     bad = tmp_path / "bad.yaml"

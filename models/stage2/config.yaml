@@ -1,20 +1,19 @@
-# Fast mode, stage 2 "2x" (the sixth release's run; session 15): stage 2m's settings with the
-# speed gain v_gain 1.05 (the deterministic cruise was capped at sigmoid(3) = 0.95 v_max by the
-# pre-activation margin) and an anchor to the policy it starts from (anchor_kl 1.0: every run
-# continued from a shipped model without one lost the crowds within 25-50 iterations),
-# continued from the fifth release with its value network (no warm-up) and its laser 0.04 m
-# ahead of the centre (not in the paper: the mix, the gain, the anchor):
-#   drl-maca train --stage 2 --init runs/shipped/stage2 --out runs/stage2x --config fast_stage2x --iterations 50
+# Fast mode, stage 2 "2y" (the seventh release's run; session 18): the sixth release (2x)
+# continued with its value network on the `circles_arrival` mix plus a second and third
+# `train_wall_gap`, two blocked corridors and a second `train_swap_corridor` (the scenarios
+# where flows merge; 142 robots), four times 2x's step (lr 1e-4, KL stop 0.03, the step of
+# stage 2b) and no anchor (not in the paper: the mix, the gain, the margin):
+#   drl-maca train --stage 2 --init runs/shipped/stage2x --out runs/stage2y --config fast_stage2y --iterations 50
 mode: fast
 t_max: 8000
 epochs_policy: 4
 epochs_value: 2
 minibatch_size: 256
 lr_policy: 5.0e-4
-lr_policy_stage2: 2.5e-5
+lr_policy_stage2: 1.0e-4
 lr_value: 1.0e-3
 clip_range: 0.2
-fast_kl_stop: 0.0075
+fast_kl_stop: 0.03
 max_grad_norm: 0.5
 value_target: gae
 normalize_advantages: true
@@ -25,8 +24,8 @@ threads: 2
 checkpoint_every: 10
 preact_penalty: 3.0e-3
 preact_margin: 3.0
-stage2_mix: circles_arrival
+stage2_mix: circles_arrival,train_wall_gap:8,train_wall_gap:8,train_blocked_corridor:6,train_blocked_corridor:6,train_swap_corridor:6
 value_warmup: 0
 laser_offset: 0.04
-anchor_kl: 1.0
+anchor_kl: 0.0
 v_gain: 1.05
