@@ -182,6 +182,7 @@ def test_custom_stage2_mix():
                      ("train_wall_gap:0", "'train_wall_gap:0' needs a positive robot count, e.g. train_wall_gap:8"),
                      ("train_wall_gap:8,train_cluttered", "'train_cluttered' needs a positive robot count"),
                      ("train_wall_gap:2.5", "needs a positive robot count"),
+                     ("train_wall_gap:\u00b2", "needs a positive robot count"),  # a digit, not a count
                      ("train_wall_gap:8,", "'' is not a training scenario"),
                      ("circles_arrival,dense", "'dense' is not a training scenario or a mix; valid scenarios: train_.*; mixes: paper, ")]:
         with pytest.raises(ValueError, match=msg):

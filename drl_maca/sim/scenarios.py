@@ -1061,7 +1061,7 @@ def stage2_mix_entries(mix: str = "paper") -> list:
         if name not in train:
             raise ValueError(f"stage-2 mix {mix!r}: {name!r} is not a training scenario or a mix; valid scenarios: "
                              f"{', '.join(train)}; mixes: {', '.join(STAGE2_MIXES)}")
-        if not sep or not count.isdigit() or int(count) < 1:
+        if not sep or not (count.isascii() and count.isdigit()) or int(count) < 1:
             raise ValueError(f"stage-2 mix {mix!r}: {item!r} needs a positive robot count, e.g. {name}:"
                              f"{DEFAULT_NUM_ROBOTS[name]}")
         entries.append((name, int(count)))
