@@ -1046,9 +1046,7 @@ def stage2_mix_entries(mix: str = "paper") -> list:
     """
     if not isinstance(mix, str):
         raise ValueError(f"stage-2 mix: expected a string, got {mix!r}")
-    if mix in STAGE2_MIXES:
-        return list(STAGE2_MIXES[mix])
-    if ":" not in mix and "," not in mix:
+    if mix not in STAGE2_MIXES and ":" not in mix and "," not in mix:
         raise ValueError(f"unknown stage-2 mix {mix!r}; valid: {', '.join(STAGE2_MIXES)}, or a custom mix "
                          "'scenario:robots,scenario:robots,...' of training scenarios and mix names")
     train = [k for k, kind in SCENARIO_KIND.items() if kind == "train"]
