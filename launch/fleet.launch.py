@@ -12,7 +12,8 @@ models/stage1), ``scanner_fov_deg`` and ``scanner_beams`` (empty: the model's 18
 beams; with ``laser_offset`` they give the robots another scanner than the model's laser,
 which every policy node then re-projects to the model's laser origin, as ``drl-maca fleet
 --scanner-offset``), ``scan_noise`` [m] and ``scan_dropout`` (the simulated scanner's range
-noise std and share of missing returns; default 0, exact scans). Every policy node runs with ``use_sim_time`` in namespace
+noise std and share of missing returns; default 0, exact scans), ``shield`` (true | false:
+policy_node's safety shield, default true, with the training robot's 0.12 m disc). Every policy node runs with ``use_sim_time`` in namespace
 ``/robot_<i>``. Without ``ros2 launch`` use ``drl-maca fleet`` (same processes, plus metrics).
 """
 import math
@@ -36,7 +37,10 @@ def _nodes(context):
                   "episodes": episodes}
     fov_deg = LaunchConfiguration("scanner_fov_deg").perform(context).strip()
     beams = LaunchConfiguration("scanner_beams").perform(context).strip()
-    policy_params = {}
+    shield = LaunchConfiguration("shield").perform(context).strip().lower()
+    if shield not in ("true", "false"):
+        raise ValueError(f"shield must be true or false, got {shield!r}")
+    policy_params = {"shield": shield == "true"}
     for key in ("scan_noise", "scan_dropout"):  # the simulated scanner's errors
         sim_params[key] = float(LaunchConfiguration(key).perform(context))
     if laser_offset:
@@ -68,6 +72,8 @@ def generate_launch_description():
         DeclareLaunchArgument("seed", default_value="0", description="simulator seed"),
         DeclareLaunchArgument("model", default_value="", description="model directory (empty: shipped model)"),
         DeclareLaunchArgument("controller", default_value="learned", description="learned or straight"),
+        DeclareLaunchArgument("shield", default_value="true",
+                              description="policy_node's safety shield (true | false)"),
         DeclareLaunchArgument("episodes", default_value="0", description="episodes (0 = forever)"),
         DeclareLaunchArgument("laser_offset", default_value="",
                               description="laser mount ahead of the robot centre [m] (empty: 0.04)"),

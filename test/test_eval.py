@@ -226,7 +226,6 @@ def test_a_scanner_elsewhere_is_simulated_and_reprojected_to_the_models_laser(tm
     from drl_maca.rl.model_io import save_model
     from drl_maca.rl.network import PolicyNet
     from drl_maca.rl.normalizer import ObsNormalizer
-    from drl_maca.sim import SimConfig
 
     model = tmp_path / "m"
     save_model(model, PolicyNet(512, 3, 1.0, 1.0, seed=0), None, ObsNormalizer(512, 3), {"note": "t"},
@@ -265,9 +264,9 @@ def test_a_scanner_elsewhere_is_simulated_and_reprojected_to_the_models_laser(tm
 
 
 def test_results_page_runs_each_method_once_and_reuses_finished_evaluations(tmp_path):
-    """drl-maca results: one page with the model and the baseline on the same seeds; a second
-    run reuses the finished evaluations (same records, no new episodes); a changed model is
-    evaluated again."""
+    """drl-maca results: one page with the model, the model with the safety shield and the
+    baseline on the same seeds; a second run reuses the finished evaluations (same records, no
+    new episodes); a changed model is evaluated again; --no-shield leaves the shield out."""
     import json
 
     from drl_maca.eval import results as results_mod
@@ -288,13 +287,20 @@ def test_results_page_runs_each_method_once_and_reuses_finished_evaluations(tmp_
     assert (out / "figures" / "circle_4__tiny.png").is_file()
     first = json.loads((out / "circle" / "tiny" / "results.json").read_text())
     base = json.loads((out / "circle" / "straight" / "results.json").read_text())
-    assert first["records"][0]["seeds"] == base["records"][0]["seeds"]  # same seeds
+    shielded = json.loads((out / "circle" / "tiny_shield" / "results.json").read_text())
+    assert first["records"][0]["seeds"] == base["records"][0]["seeds"] == shielded["records"][0]["seeds"]
+    assert "| tiny+shield |" in page and "safety shield" in page
+    assert shielded["settings"]["methods"]["tiny+shield"]["shield"]["horizon"] == 0.3
+    assert first["settings"]["methods"]["tiny"]["shield"] is None
     mtime = (out / "circle" / "tiny" / "results.json").stat().st_mtime_ns
     assert results_mod.main(argv) == 0
     assert (out / "circle" / "tiny" / "results.json").stat().st_mtime_ns == mtime  # reused
     save_model(model, PolicyNet(512, 3, 1.0, 1.0, seed=1), None, ObsNormalizer(512, 3), {"note": "b"})
     assert results_mod.main(argv) == 0
     assert (out / "circle" / "tiny" / "results.json").stat().st_mtime_ns != mtime  # re-run
+    assert results_mod.main(argv + ["--out", str(tmp_path / "plain"), "--no-shield"]) == 0
+    assert not (tmp_path / "plain" / "circle" / "tiny_shield").exists()
+    assert "tiny+shield" not in (tmp_path / "plain" / "README.md").read_text()
 
 
 def test_results_page_states_the_from_scratch_training_of_a_continued_model():

@@ -8,6 +8,9 @@ import time
 import uuid
 from pathlib import Path
 
+import numpy as np
+import pytest
+
 from test_ros_support import ROOT, make_test_model, ros_env
 
 
@@ -120,6 +123,27 @@ def test_the_simulator_mounts_the_laser_where_the_model_had_it(tmp_path):
     assert "scan_noise:=0.02" in cmd and "scan_dropout:=0.05" in cmd
     assert "fill_gaps:=3" in fleet.policy_command(noisy, 1, "m")
     assert fleet.main(["--scan-dropout", "1.5", "--no-record"]) == 2
+
+
+def test_each_policy_node_gets_its_robots_footprint_for_the_shield():
+    """The shield is policy_node's default; the fleet passes every robot's footprint (a disc's
+    radius, a rectangle's half sizes); --no-shield turns it off in every node."""
+    from drl_maca.ros import fleet
+    from drl_maca.sim.scenario_io import resolve_scenario
+
+    sc = resolve_scenario("heterogeneous", None)(np.random.default_rng(0))
+    args = fleet.build_parser().parse_args(["--scenario", "heterogeneous"])
+    disc = next(r for r in sc.robots if r.shape == "disc")
+    rect = next(r for r in sc.robots if r.shape == "rect")
+    assert f"robot_radius:={disc.radius!r}" in fleet.policy_command(args, 0, "m", disc)
+    cmd = fleet.policy_command(args, 1, "m", rect)
+    half = sorted([0.5 * float(rect.size[0]), 0.5 * float(rect.size[1])])
+    got = [float(a.split(":=")[1]) for a in cmd if a.startswith(("robot_half_length", "robot_half_width"))]
+    assert "robot_radius:=0.0" in cmd and sorted(got) == pytest.approx(half)
+    assert not any(a.startswith("shield") for a in cmd)
+    off = fleet.build_parser().parse_args(["--no-shield"])
+    cmd = fleet.policy_command(off, 0, "m", disc)
+    assert "shield:=false" in cmd and not any(a.startswith("robot_") for a in cmd)
 
 
 def test_a_fleet_whose_robots_carry_another_scanner_reprojects_it(tmp_path):

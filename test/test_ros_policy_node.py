@@ -366,6 +366,74 @@ def test_fuzz_thousands_of_malformed_messages(rig):
     assert in_bounds(cmds) and cmds[-1][1] > 0, "does not drive again after the fuzzing"
 
 
+def shielded(v, w, ranges, footprint=None):
+    """What the node's shield makes of the policy's (v, w) on the newest scan ``ranges``."""
+    from drl_maca.rl.shield import Footprint, shield_actions
+    from drl_maca.ros.msgs import LaserSpec
+
+    spec = LaserSpec()
+    out, info = shield_actions(np.asarray(ranges, np.float64)[None], np.array([[v, w]]), spec.angles(),
+                               laser_offset=spec.offset, range_max=spec.range_max,
+                               footprint=footprint or Footprint(radius=0.12), dt=0.1, w_max=BOUND_W)
+    return out[0], info
+
+
+def test_the_shield_slows_and_turns_the_policy_near_a_wall(rig, reference):
+    """shield (default true): with a wall 0.12 m ahead of the laser the command is the policy's
+    action through drl_maca.rl.shield (slowed, turned away), not the policy's own; far from
+    everything (the other tests: 2.5 m) the shield leaves it alone."""
+    from drl_maca.ros.msgs import LaserSpec
+
+    assert "safety shield on" in rig.node.text()
+    c = np.cos(LaserSpec().angles())
+    wall = np.where(c > 0.12 / 4.0, 0.12 / np.maximum(c, 1e-9), 4.0).astype(np.float32)
+    rig.set_ranges(wall)
+    rig.pose = (0.0, 0.0, 0.0, 0.4, 0.0)
+    try:
+        rig.goal(3.0, 0.2)
+        cmds = rig.drive(1.0)
+    finally:
+        rig.set_ranges(np.full(512, 2.5, dtype=np.float32))
+    raw = expected(reference, wall, 3.0, 0.2, rig.pose)
+    want, info = shielded(float(raw[0]), float(raw[1]), wall)
+    assert info["slowed"][0], "the test wall must be near enough for the shield to act"
+    assert cmds and cmds[-1][1:] == pytest.approx((float(want[0]), float(want[1])), abs=1e-5)
+    assert cmds[-1][1] < float(raw[0])
+    free, info = shielded(1.0, 0.3, np.full(512, 2.5))
+    assert tuple(free) == (1.0, 0.3) and not info["slowed"][0]
+
+
+def test_shield_off_publishes_the_policy_and_bad_footprints_are_refused(rig, model_dir, reference, tmp_path):
+    """shield:=false: the policy's own command at the same wall; a negative robot_radius stops
+    the node at start-up with a message that names it."""
+    node = NodeProcess("drl_maca.ros.policy_node",
+                       ["-r", "__ns:=/r3", "-p", f"model:={model_dir}", "-p", "shield:=false"],
+                       tmp_path / "r3.log")
+    r3 = Rig(rig.bus, ns="/r3")
+    c = np.cos(r3.spec.angles())
+    wall = np.where(c > 0.12 / 4.0, 0.12 / np.maximum(c, 1e-9), 4.0).astype(np.float32)
+    r3.set_ranges(wall)
+    r3.pose = (0.0, 0.0, 0.0, 0.4, 0.0)
+    try:
+        assert rig.bus.spin_until(lambda: r3.cmds, 90, every=r3.send), f"no answer:\n{node.text()}"
+        r3.goal(3.0, 0.2)
+        cmds = r3.drive(0.8)
+        assert "safety shield off" in node.text()
+    finally:
+        node.stop()
+    want = expected(reference, wall, 3.0, 0.2, r3.pose)
+    assert cmds and cmds[-1][1:] == pytest.approx((float(want[0]), float(want[1])), abs=1e-5)
+    bad = NodeProcess("drl_maca.ros.policy_node",
+                      ["-r", "__ns:=/r4", "-p", f"model:={model_dir}", "-p", "robot_radius:=-0.1"],
+                      tmp_path / "r4.log")
+    try:
+        rig.bus.spin_until(lambda: not bad.alive(), 60)
+        assert not bad.alive() and bad.proc.returncode != 0
+        assert "Footprint.radius" in bad.text(), bad.text()
+    finally:
+        bad.stop()
+
+
 def test_shutdown_publishes_zero_and_exits_cleanly(rig):
     rig.goal(4.0, -0.5)
     assert rig.drive(0.6)[-1][1] > 0

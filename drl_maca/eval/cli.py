@@ -36,7 +36,7 @@ EXIT_USAGE = 2
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .policies import add_scan_error_arguments, add_scanner_arguments
+    from .policies import add_scan_error_arguments, add_scanner_arguments, add_shield_arguments
 
     p = argparse.ArgumentParser(
         prog="drl-maca eval",
@@ -67,6 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
                              "origin, as policy_node does with scanner_x (the baselines use ground "
                              "truth and are unaffected)")
     add_scan_error_arguments(p)
+    add_shield_arguments(p)
     p.add_argument("--no-plots", action="store_true", help="skip the trajectory PNGs")
     p.add_argument("--out", required=True, help="output directory")
     return p
@@ -132,13 +133,16 @@ def _cases(args, robots):
     return cases
 
 
-def _method_names(policies: Sequence[str]) -> List[str]:
+def _method_names(policies: Sequence[str], shielded: bool = False) -> List[str]:
+    """Report names: NH-ORCA / ORCA / Straight, a model by its folder's name (+shield where the
+    learned policies drive through the shield), the full path where two names collide."""
     fixed = {"nh-orca": "NH-ORCA", "orca": "ORCA", "straight": "Straight"}
     names = []
     for p in policies:
-        n = fixed.get(p.lower()) or (Path(p).name or str(p))
+        tail = "" if p.lower() in fixed or not shielded else "+shield"
+        n = fixed.get(p.lower()) or ((Path(p).name or str(p)) + tail)
         if n in names:
-            n = str(p)
+            n = str(p) + tail
         names.append(n)
     return names
 
@@ -183,7 +187,7 @@ def run(args) -> dict:
     from drl_maca.sim.scenarios import DEFAULT_JITTER
 
     from .metrics import IMPACT_KEYS
-    from .policies import make_controller, scan_errors_from_args, scanner_from_args
+    from .policies import make_controller, scan_errors_from_args, scanner_from_args, shield_from_args
     from .runner import ControllerSpec, evaluate, make_pool
 
     robots = _parse_robots(args.robots)
@@ -199,9 +203,10 @@ def run(args) -> dict:
         c.generator()
     scanner = scanner_from_args(args)
     errors = scan_errors_from_args(args)
-    names = _method_names(args.policy)
+    shield = shield_from_args(args)
+    names = _method_names(args.policy, shielded=shield is not None)
     specs = [ControllerSpec(p, deterministic=not args.stochastic, nh_params=nh_params, scanner=scanner,
-                            **errors) for p in args.policy]
+                            shield=shield, **errors) for p in args.policy]
     settings_by_method = {}
     for name, p in zip(names, args.policy):  # fail early on a missing model
         if p.lower() in ("nh-orca", "orca", "straight"):
@@ -215,7 +220,7 @@ def run(args) -> dict:
                     "(it must hold the model.json and weights written by the trainer, e.g. models/stage2)")
             settings_by_method[name] = {"name": name, "model_dir": p, "deterministic": not args.stochastic,
                                         "scanner": None if scanner is None else asdict(scanner),
-                                        **errors}
+                                        **errors, "shield": None if shield is None else shield.to_dict()}
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

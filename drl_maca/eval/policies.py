@@ -166,6 +166,47 @@ def add_scan_error_arguments(parser) -> None:
                              "in a surface, as policy_node's fill_gaps (default 0: off)")
 
 
+def add_shield_arguments(parser) -> None:
+    """``--shield`` and ``--shield-set KEY=VALUE``: the learned policies drive through the safety
+    shield (:mod:`drl_maca.rl.shield`), with these :class:`~drl_maca.rl.shield.ShieldConfig`
+    settings."""
+    parser.add_argument("--shield", action="store_true",
+                        help="the learned policies' actions pass through the safety shield "
+                             "(drl_maca.rl.shield; policy_node's shield parameter): never drive "
+                             "into what the newest scan sees (default: the policy alone, the paper)")
+    parser.add_argument("--shield-set", action="append", default=[], metavar="KEY=VALUE",
+                        help="a ShieldConfig setting (horizon, min_gap, block_ratio, turn_rate, "
+                             "min_closing), e.g. --shield-set horizon=0.5; implies --shield")
+
+
+def shield_from_args(args):
+    """The :class:`~drl_maca.rl.shield.ShieldConfig` of :func:`add_shield_arguments`' options, or
+    None (no ``--shield``); raises ValueError naming the bad option."""
+    from dataclasses import fields
+
+    from drl_maca.rl.shield import ShieldConfig
+
+    items = list(getattr(args, "shield_set", None) or [])
+    if not getattr(args, "shield", False) and not items:
+        return None
+    names = {f.name for f in fields(ShieldConfig)}
+    kw = {}
+    for item in items:
+        key, sep, value = str(item).partition("=")
+        key = key.strip()
+        if not sep or key not in names:
+            raise ValueError(f"--shield-set {item!r}: expected KEY=VALUE with KEY one of "
+                             f"{', '.join(sorted(names))}")
+        try:
+            kw[key] = float(value)
+        except ValueError:
+            raise ValueError(f"--shield-set {item!r}: {value!r} is not a number") from None
+    try:
+        return ShieldConfig(**kw)
+    except ValueError as exc:
+        raise ValueError(f"bad --shield-set: {exc}") from None
+
+
 def scan_errors_from_args(args) -> dict:
     """``{"scan_noise": M, "scan_dropout": P, "fill_gaps": N}`` of
     :func:`add_scan_error_arguments`' options;
@@ -206,11 +247,14 @@ class LearnedController(Controller):
     ``scan_noise`` [m] / ``scan_dropout``: the errors of the robots' scanner
     (``SimConfig.scan_noise`` / ``scan_dropout``; 0 = exact scans). ``fill_gaps``: close gaps of
     up to that many beams without a return in a surface before the policy sees the scan
-    (:func:`drl_maca.sim.scan_gaps.fill_scan_gaps`, as ``policy_node``'s ``fill_gaps``; 0 = off)."""
+    (:func:`drl_maca.sim.scan_gaps.fill_scan_gaps`, as ``policy_node``'s ``fill_gaps``; 0 = off).
+    ``shield``: a :class:`~drl_maca.rl.shield.ShieldConfig` to pass every action through the
+    safety shield (each robot's newest scan and its own footprint, as ``policy_node``'s
+    ``shield``), None = the policy alone (the paper)."""
 
     def __init__(self, model_dir, deterministic: bool = True, seed: int = 0, threads: Optional[int] = None,
                  scanner: Optional[SimulatedScanner] = None, scan_noise: float = 0.0,
-                 scan_dropout: float = 0.0, fill_gaps: int = 0):
+                 scan_dropout: float = 0.0, fill_gaps: int = 0, shield=None):
         from drl_maca.rl.policy import LearnedPolicy
 
         self.model_dir = str(model_dir)
@@ -231,10 +275,20 @@ class LearnedController(Controller):
         if isinstance(fill_gaps, bool) or not isinstance(fill_gaps, (int, np.integer)) or fill_gaps < 0:
             raise ValueError(f"fill_gaps must be an integer >= 0 beams (0 = off), got {fill_gaps!r}")
         self.fill_gaps = int(fill_gaps)
+        from drl_maca.rl.shield import ShieldConfig
+
+        if shield is not None and not isinstance(shield, ShieldConfig):
+            raise ValueError(f"shield must be a ShieldConfig or None, got {shield!r}")
+        self.shield = shield
+        self._footprints = None
         d, laser = SimConfig(), self.policy.laser
         #: the model's laser: beams, field of view [rad], range [m]
         self._model_laser = (int(laser.get("beams", d.num_beams)), float(laser.get("fov_rad", d.fov)),
                              float(laser.get("range_max", d.range_max)))
+        beams, fov, rmax = self._model_laser
+        #: what the shield needs of the model's laser: beam angles [rad], mount [m], range [m]
+        self._shield_laser = (-0.5 * fov + (fov / (beams - 1)) * np.arange(beams),
+                              float(d.laser_offset if off is None else off), rmax)
         self.reprojector = None
         if scanner is not None:
             from drl_maca.sim.scan_reproject import ScannerMount, ScanReprojector
@@ -260,6 +314,9 @@ class LearnedController(Controller):
         self._prev = None
         if not self.deterministic:
             self.policy.reseed(seed)
+        if self.shield is not None:
+            self._footprints = robot_footprints(sim)
+            self._dt, self._w_max = float(sim.config.dt), float(sim.config.w_max)
 
     def _to_model(self, frames: np.ndarray) -> np.ndarray:
         """Scanner frames (..., K) -> what the policy sees (..., model beams): re-projected to
@@ -294,6 +351,13 @@ class LearnedController(Controller):
         convert = self.reprojector is not None or self.fill_gaps
         scans = self._model_scans(obs.scans) if convert else obs.scans
         act = np.asarray(self.policy.act(scans, obs.goal, obs.vel), dtype=np.float64)
+        if self.shield is not None:
+            from drl_maca.rl.shield import shield_actions
+
+            angles, off, rmax = self._shield_laser
+            act, _ = shield_actions(scans[:, -1], act, angles, laser_offset=off, range_max=rmax,
+                                    footprint=self._footprints, dt=self._dt, w_max=self._w_max,
+                                    config=self.shield)
         act[~(state.active & state.controlled)] = 0.0
         return act
 
@@ -303,7 +367,26 @@ class LearnedController(Controller):
                 "laser_offset": self.laser_offset,
                 "scanner": None if self.scanner is None else asdict(self.scanner),
                 "scan_noise": self.scan_noise, "scan_dropout": self.scan_dropout,
-                "fill_gaps": self.fill_gaps}
+                "fill_gaps": self.fill_gaps,
+                "shield": None if self.shield is None else self.shield.to_dict()}
+
+
+def robot_footprints(sim) -> list:
+    """Each robot's :class:`~drl_maca.rl.shield.Footprint` in ``sim``: a disc's radius, a
+    polygon's bounding box around the centre (exact for the centred rectangles of the
+    scenarios, larger for any other polygon)."""
+    from drl_maca.rl.shield import Footprint
+
+    st = sim.state
+    out = []
+    for i in range(len(st.shape)):
+        if int(st.shape[i]) == 0:
+            out.append(Footprint(radius=float(st.radius[i])))
+        else:
+            v = st.poly_local[i, : int(st.nverts[i])]
+            out.append(Footprint(radius=0.0, half_x=float(np.abs(v[:, 0]).max()),
+                                 half_y=float(np.abs(v[:, 1]).max())))
+    return out
 
 
 class NHORCAController(Controller):
@@ -376,10 +459,11 @@ class ORCAController(NHORCAController):
 def make_controller(spec: str, seed: int = 0, deterministic: bool = True, threads: Optional[int] = None,
                     nh_params: Optional[NHORCAParams] = None,
                     scanner: Optional[SimulatedScanner] = None, scan_noise: float = 0.0,
-                    scan_dropout: float = 0.0, fill_gaps: int = 0) -> Controller:
+                    scan_dropout: float = 0.0, fill_gaps: int = 0, shield=None) -> Controller:
     """``nh-orca``, ``orca``, ``straight`` or a model directory -> a controller (``scanner``,
     ``scan_noise``, ``scan_dropout``, ``fill_gaps``: the robots' scanner, its errors and the
-    gap filter, for a learned policy only; see :class:`LearnedController`).
+    gap filter, and ``shield`` the safety shield, for a learned policy only; see
+    :class:`LearnedController`).
 
     Raises FileNotFoundError (with the reason) for a path that is not a model directory."""
     key = str(spec).strip()
@@ -396,4 +480,5 @@ def make_controller(spec: str, seed: int = 0, deterministic: bool = True, thread
             f"--policy {spec!r}: not one of {', '.join(BASELINES)} and not a model directory "
             "(a model directory holds model.json and the weights file written by the trainer, e.g. models/stage2)")
     return LearnedController(key, deterministic=deterministic, seed=seed, threads=threads, scanner=scanner,
-                             scan_noise=scan_noise, scan_dropout=scan_dropout, fill_gaps=fill_gaps)
+                             scan_noise=scan_noise, scan_dropout=scan_dropout, fill_gaps=fill_gaps,
+                             shield=shield)

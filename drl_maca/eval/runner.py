@@ -64,6 +64,9 @@ class ControllerSpec:
     """Learned policy: probability of a missing return (``SimConfig.scan_dropout``)."""
     fill_gaps: int = 0
     """Learned policy: close gaps of up to this many beams in a surface (0 = off)."""
+    shield: Optional[object] = None
+    """Learned policy: a :class:`~drl_maca.rl.shield.ShieldConfig` to pass its actions through
+    the safety shield (None = the policy alone)."""
 
     def __call__(self, seed: int = 0):
         from .policies import BASELINES, make_controller
@@ -72,7 +75,8 @@ class ControllerSpec:
             return make_controller(self.policy, seed=seed, nh_params=self.nh_params)
         return make_controller(self.policy, seed=seed, deterministic=self.deterministic, threads=1,
                                scanner=self.scanner, scan_noise=self.scan_noise,
-                               scan_dropout=self.scan_dropout, fill_gaps=self.fill_gaps)
+                               scan_dropout=self.scan_dropout, fill_gaps=self.fill_gaps,
+                               shield=self.shield)
 
 
 @dataclass

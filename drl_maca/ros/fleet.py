@@ -70,6 +70,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_scanner_arguments(ap, "each policy_node re-projects its scans to the model's laser origin "
                               "(scanner_x)")
     add_scan_error_arguments(ap)  # sim_node scan_noise / scan_dropout, policy_node fill_gaps
+    ap.add_argument("--no-shield", action="store_true",
+                    help="policy_node shield:=false: the policy's own commands, without the safety "
+                         "shield (the paper; default: the shield, each robot with its footprint)")
     ap.add_argument("--json", action="store_true", help="also print the metrics as one JSON line")
     return ap
 
@@ -153,7 +156,22 @@ def recorder_command(args) -> list:
     return [sys.executable, "-m", "drl_maca.ros.recorder", "--ros-args", "-p", f"output:={args.record}"]
 
 
-def policy_command(args, i: int, model_dir: Optional[str]) -> list:
+def footprint_params(robot) -> list:
+    """policy_node ``-p`` arguments of a scenario robot's footprint for the shield: a disc's
+    radius, or the bounding box of a rectangle or polygon around its centre."""
+    import numpy as np
+
+    poly = robot.polygon()
+    if poly is None:
+        return ["-p", f"robot_radius:={float(robot.radius)!r}"]
+    v = np.abs(np.asarray(poly, dtype=np.float64))
+    return ["-p", "robot_radius:=0.0", "-p", f"robot_half_length:={float(v[:, 0].max())!r}",
+            "-p", f"robot_half_width:={float(v[:, 1].max())!r}"]
+
+
+def policy_command(args, i: int, model_dir: Optional[str], robot=None) -> list:
+    """The policy_node command line of robot ``i`` (``robot``: its scenario RobotSpec, for the
+    shield's footprint; None = the node's default disc)."""
     cmd = [sys.executable, "-m", "drl_maca.ros.policy_node", "--ros-args",
            "-r", f"__ns:=/robot_{i}", "-p", "use_sim_time:=true",
            "-p", f"controller:={args.controller}", "-p", f"seed:={args.seed + i}",
@@ -164,6 +182,10 @@ def policy_command(args, i: int, model_dir: Optional[str]) -> list:
         cmd += ["-p", f"scanner_x:={float(args.scanner_offset)!r}"]
     if getattr(args, "fill_gaps", 0):
         cmd += ["-p", f"fill_gaps:={int(args.fill_gaps)}"]
+    if getattr(args, "no_shield", False):
+        cmd += ["-p", "shield:=false"]
+    elif robot is not None:
+        cmd += footprint_params(robot)
     return cmd
 
 
@@ -353,7 +375,7 @@ def main(argv: Optional[list] = None) -> int:
             if not wait_for_log(children, "recorder", want + ["recording /episode_summary "], 30.0, stop):
                 _say("warning: the recorder has not subscribed to every robot topic yet; starting anyway")
         for i in controlled:
-            children.start(f"policy_node_{i}", policy_command(args, i, model_dir), env)
+            children.start(f"policy_node_{i}", policy_command(args, i, model_dir, sc.robots[i]), env)
         # rclpy only after the fork/exec of every child.
         import rclpy
         import rclpy.executors

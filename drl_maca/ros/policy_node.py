@@ -31,7 +31,11 @@ when the last usable scan or odometry is older than its time-out (a watchdog tim
 every ``watchdog_period``; time is the node clock, i.e. simulated time with ``use_sim_time``),
 when a message cannot be used (any malformed field; the reason is logged, throttled), and at
 shutdown. Every command lies in ``[0, max_v] x [-max_w, max_w]`` and these never exceed the
-model's action bounds. The 3-scan stack restarts (filled with the next scan) when a new goal is
+model's action bounds. With ``shield`` (the default) every command of the learned policy passes
+through the safety shield (:mod:`drl_maca.rl.shield`): the robot never drives into what its
+newest scan sees (``robot_radius`` / ``robot_half_length`` / ``robot_half_width`` give its
+footprint) and turns away where that holds it; ``shield:=false`` publishes the policy's own
+actions (the paper). The 3-scan stack restarts (filled with the next scan) when a new goal is
 accepted and after an unusable scan.
 """
 from __future__ import annotations
@@ -56,6 +60,8 @@ from .msgs import (LaserSpec, ScanError, ScanResampler, base_to_odom, goal_from_
 CONTROLLERS = ("learned", "straight")
 #: A stamp further than this ahead of the node clock means mismatched clocks [s].
 FUTURE_STAMP_TOLERANCE = 1.0
+#: Control period the shield assumes for its half-step heading [s] (the model's 10 Hz).
+SHIELD_DT = 0.1
 #: The same kind of warning is logged at most once per this many seconds [s].
 LOG_THROTTLE = 2.0
 
@@ -159,6 +165,7 @@ class PolicyNode(Node):
             from drl_maca.sim.scan_gaps import fill_scan_gaps
 
             self._fill = fill_scan_gaps
+        self.shield = self._make_shield()
         self.frames = int(getattr(self.controller, "frames", 3))
         self.aliases = {a.strip() for a in p["goal_frame_aliases"].split(",") if a.strip()}
 
@@ -179,7 +186,7 @@ class PolicyNode(Node):
         self._warned: dict = {}
         self._reason = "no goal"
         self.stats = {"scans": 0, "commands": 0, "refused_scans": 0, "refused_odom": 0,
-                      "refused_goals": 0, "watchdog_stops": 0}
+                      "refused_goals": 0, "watchdog_stops": 0, "shield_slowed": 0, "shield_turned": 0}
 
         # --- graph
         self._cmd_msg = Twist()
@@ -202,6 +209,8 @@ class PolicyNode(Node):
                f" (scanner at x {self.mount.x:g} m, y {self.mount.y:g} m, yaw {self.mount.yaw:g} rad: "
                f"scans re-projected)")
             + (f", gaps of up to {p['fill_gaps']} beams filled" if p["fill_gaps"] else "")
+            + (f", safety shield on (horizon {self.shield[0].horizon:g} s, min gap "
+               f"{self.shield[0].min_gap:g} m, {self.shield[1]})" if self.shield else ", safety shield off")
             + f", max_v {self.max_v:g} m/s, max_w {self.max_w:g} rad/s")
 
     # ------------------------------------------------------------------ set-up
@@ -248,6 +257,71 @@ class PolicyNode(Node):
         from drl_maca.sim.scan_reproject import ScannerMount
 
         return ScannerMount(x=x, y=y, yaw=yaw)
+
+    def _make_shield(self):
+        """``(ShieldConfig, Footprint)`` of the shield parameters, or None (``shield`` false or
+        the straight controller)."""
+        p = self._params
+        p["shield"] = declare(self, "shield", True,
+                              "pass the learned policy's commands through the safety shield "
+                              "(drl_maca.rl.shield): never drive into what the newest scan sees; "
+                              "false: the policy alone (the paper)")
+        from drl_maca.rl.shield import Footprint, ShieldConfig
+
+        d = ShieldConfig()
+        p["shield_horizon"] = declare(self, "shield_horizon", d.horizon,
+                                      "the robot keeps shield_min_gap to every scan point it drives "
+                                      "towards for this long [s]")
+        p["shield_min_gap"] = declare(self, "shield_min_gap", d.min_gap,
+                                      "smallest gap between the footprint and a scan point [m]")
+        p["shield_block_ratio"] = declare(self, "shield_block_ratio", d.block_ratio,
+                                          "blocked (turn away) where the speed cap is below this "
+                                          "fraction of the policy's v (0..1; 0: never turn)")
+        p["shield_turn_rate"] = declare(self, "shield_turn_rate", d.turn_rate,
+                                        "smallest turning rate away from the blocking point [rad/s]")
+        p["robot_radius"] = declare(self, "robot_radius", 0.12,
+                                    "footprint for the shield: a disc of this radius [m] (the "
+                                    "training robot: 0.12), or the rounding of a box "
+                                    "robot_half_length x robot_half_width")
+        p["robot_half_length"] = declare(self, "robot_half_length", 0.0,
+                                         "footprint: half length of a box body around the centre [m] "
+                                         "(0 with robot_half_width 0: a disc)")
+        p["robot_half_width"] = declare(self, "robot_half_width", 0.0,
+                                        "footprint: half width of a box body around the centre [m]")
+        if not isinstance(p["shield"], bool):
+            raise ValueError(f"parameter shield must be true or false, got {p['shield']!r}")
+        values = {}
+        for key in ("shield_horizon", "shield_min_gap", "shield_block_ratio", "shield_turn_rate",
+                    "robot_radius", "robot_half_length", "robot_half_width"):
+            v = p[key]
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ValueError(f"parameter {key} must be a number, got {v!r}")
+            values[key] = float(v)
+        try:
+            config = ShieldConfig(horizon=values["shield_horizon"], min_gap=values["shield_min_gap"],
+                                  block_ratio=values["shield_block_ratio"],
+                                  turn_rate=values["shield_turn_rate"])
+            footprint = Footprint(radius=values["robot_radius"], half_x=values["robot_half_length"],
+                                  half_y=values["robot_half_width"])
+        except ValueError as exc:
+            raise ValueError(f"shield parameters: {exc}") from None
+        if not p["shield"] or p["controller"] != "learned":
+            return None
+        s = self.spec
+        angles = s.angle_min + s.angle_increment * np.arange(s.num_beams)
+        return config, footprint, angles
+
+    def _shielded(self, v: float, w: float):
+        """The learned policy's (v, w) through the shield (see :meth:`_make_shield`)."""
+        from drl_maca.rl.shield import shield_actions
+
+        config, footprint, angles = self.shield
+        out, info = shield_actions(self._stack[-1:], np.array([[v, w]]), angles,
+                                   laser_offset=self.spec.offset, range_max=self.spec.range_max,
+                                   footprint=footprint, dt=SHIELD_DT, w_max=self.w_bound, config=config)
+        self.stats["shield_slowed"] += int(info["slowed"][0])
+        self.stats["shield_turned"] += int(info["turned"][0])
+        return float(out[0, 0]), float(out[0, 1])
 
     def _bounded(self, key: str, bound: float) -> float:
         v = self._params[key]
@@ -357,7 +431,10 @@ class PolicyNode(Node):
             self.get_logger().info(f"goal ({gx:.3f}, {gy:.3f}) reached ({dist:.3f} m)")
             return 0.0, 0.0, "goal reached"
         action = self.controller.act(self._stack[None], goal[None], vel[None])
-        return float(action[0, 0]), float(action[0, 1]), "driving"
+        v, w = float(action[0, 0]), float(action[0, 1])
+        if self.shield is not None and math.isfinite(v) and math.isfinite(w):
+            v, w = self._shielded(min(max(v, 0.0), self.max_v), w)
+        return v, w, "driving"
 
     def _on_odom(self, msg: Odometry) -> None:
         try:
@@ -457,7 +534,8 @@ class PolicyNode(Node):
         self.get_logger().info(
             f"stopped: {s['scans']} scans, {s['commands']} commands, refused "
             f"{s['refused_scans']} scans / {s['refused_odom']} odometry / {s['refused_goals']} "
-            f"goals, {s['watchdog_stops']} watchdog stops")
+            f"goals, {s['watchdog_stops']} watchdog stops, shield slowed {s['shield_slowed']} / "
+            f"turned {s['shield_turned']} commands")
 
 
 def main(args=None) -> int:
