@@ -254,6 +254,8 @@ def test_bench_policy_reports_every_backend(capsys):
         assert r["median_ms"] > 0 and r["p90_ms"] >= r["median_ms"] * 0.999
         assert r["max_abs_diff_vs_torch"] <= 1e-5
     assert rep["median_ms"] == rep["results"]["onnx"]["median_ms"]
+    assert rep["shield"]["median_ms"] > 0 and rep["shield"]["p90_ms"] >= rep["shield"]["median_ms"] * 0.999
+    assert rep["shield"]["per_robot_us"] == pytest.approx(rep["shield"]["median_ms"] * 1e3 / 3)
     assert "cpu_model" in rep["machine"]
 
 

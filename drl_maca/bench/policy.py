@@ -11,6 +11,11 @@ Weights do not change the speed: without ``--model`` a randomly initialised netw
 non-trivial normaliser is used. The JSON records the 1-minute load average before and after:
 timings are only meaningful on an otherwise idle machine.
 
+The safety shield that ``policy_node`` runs after the policy by default
+(:func:`drl_maca.rl.shield.shield_actions` on the newest frame, the training robot's disc) is
+timed on the same batch (``shield`` in the JSON): add it to a backend's time for a shielded
+command.
+
 The paper reports 3 ms on an i7-7700 CPU for ten robots.
 """
 from __future__ import annotations
@@ -85,6 +90,32 @@ def _percentile(sorted_ms: list, q: float) -> float:
     import numpy as np
 
     return float(np.percentile(np.asarray(sorted_ms), q))
+
+
+def _time_shield(ranges, actions, beams: int, repeats: int, warmup: int) -> dict:
+    """Per-call latency [ms] of the safety shield on ``ranges`` (N, beams) and ``actions``."""
+    import numpy as np
+
+    from drl_maca.rl.shield import Footprint, shield_actions
+
+    # the paper's laser (180 deg, 4 m) 0.04 m ahead of the centre, the training robot's disc
+    angles = -0.5 * np.pi + (np.pi / (beams - 1)) * np.arange(beams)
+    fp = Footprint(radius=0.12)
+
+    def call():
+        shield_actions(ranges, actions, angles, laser_offset=0.04, range_max=4.0, footprint=fp,
+                       dt=0.1, w_max=1.0)
+
+    for _ in range(warmup):
+        call()
+    t = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        call()
+        t.append((time.perf_counter() - t0) * 1e3)
+    t.sort()
+    return {"median_ms": float(np.median(t)), "p90_ms": _percentile(t, 90), "p99_ms": _percentile(t, 99),
+            "min_ms": t[0], "per_robot_us": float(np.median(t)) * 1e3 / len(ranges)}
 
 
 def main(argv: Optional[list] = None) -> int:
@@ -182,6 +213,8 @@ def main(argv: Optional[list] = None) -> int:
         del policies, any_pol  # stop this group's worker threads before the next group
     if not results:
         return 1
+    shield = _time_shield(scans[:, -1], np.stack([rng.uniform(0, 1, n), rng.uniform(-1, 1, n)], 1),
+                          ref.num_beams, args.repeats, args.warmup)
     if "torch" in results:
         base = results["torch"]["median_ms"]
         for r in results.values():
@@ -205,6 +238,7 @@ def main(argv: Optional[list] = None) -> int:
         "median_ms": results[chosen]["median_ms"],
         "p90_ms": results[chosen]["p90_ms"],
         "results": results,
+        "shield": shield,
         "repeats": args.repeats,
         "warmup": args.warmup,
         "threads": args.threads,
@@ -226,6 +260,8 @@ def main(argv: Optional[list] = None) -> int:
         sp = r.get("speedup_vs_torch_eager")
         print(f"{name:<12} {r['median_ms']:>10.3f} {r['p90_ms']:>8.3f} {r['p99_ms']:>8.3f} "
               f"{r['min_ms']:>8.3f} {(f'{sp:.2f}x' if sp else '-'):>9}")
+    print(f"{'shield':<12} {shield['median_ms']:>10.3f} {shield['p90_ms']:>8.3f} {shield['p99_ms']:>8.3f} "
+          f"{shield['min_ms']:>8.3f} {'(after)':>9}")
     lb, la = report["load_avg_1min"]["before"], report["load_avg_1min"]["after"]
     if lb is not None:
         print(f"1-min load average {lb:.2f} -> {la:.2f} on {report['machine'].get('cpu_count')} "
