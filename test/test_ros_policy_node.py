@@ -79,7 +79,7 @@ def rig(model_dir, tmp_path_factory):
                        ["-r", f"__ns:={NS}", "-p", f"model:={model_dir}", "-p", "executor:=events"], log)
     bus = Bus("policy_test")
     r = Rig(bus)
-    r.node = node
+    r.node, r.model_dir = node, model_dir
     ok = bus.spin_until(lambda: r.cmds, 90, every=r.send)
     assert ok, f"policy_node never answered a scan:\n{node.text()}"
     yield r
@@ -103,6 +103,34 @@ def expected(reference, scan_ranges, gx, gy, pose):
     stack = np.repeat(np.asarray(scan_ranges, np.float32)[None, None], 3, axis=1)
     vel = np.array([[min(max(v, 0), BOUND_V), min(max(w, -BOUND_W), BOUND_W)]], np.float32)
     return reference.act(stack, np.array([[d, a]], np.float32), vel)[0]
+
+
+def side_node(rig, tmp_path, ns, params, ranges, pose, goal, seconds=0.8, angle_min=None, inc=None):
+    """A second policy_node in ``ns`` with ``-p`` ``params``, fed ``ranges`` (at ``angle_min`` /
+    ``inc``) and ``pose``, then ``goal``: (its Rig, the commands of the last ``seconds``, its log)."""
+    args = ["-r", f"__ns:={ns}", "-p", f"model:={rig.model_dir}"]
+    for p in params:
+        args += ["-p", p]
+    node = NodeProcess("drl_maca.ros.policy_node", args, tmp_path / f"{ns.strip('/')}.log")
+    side = Rig(rig.bus, ns=ns)
+    side.set_ranges(ranges, angle_min=angle_min, inc=inc)
+    side.pose = pose
+    try:
+        assert rig.bus.spin_until(lambda: side.cmds, 90, every=side.send), f"no answer:\n{node.text()}"
+        side.goal(*goal)
+        cmds = side.drive(seconds)
+        text = node.text()
+    finally:
+        node.stop()
+    return side, cmds, text
+
+
+def wall_ahead(distance):
+    """Model-laser ranges of a wall ``distance`` m ahead of the laser (4 m: no return)."""
+    from drl_maca.ros.msgs import LaserSpec
+
+    c = np.cos(LaserSpec().angles())
+    return np.where(c > distance / 4.0, distance / np.maximum(c, 1e-9), 4.0).astype(np.float32)
 
 
 def in_bounds(cmds):
@@ -249,28 +277,19 @@ def test_360_beam_270_degree_scanner_is_resampled(rig, reference):
     assert cmds[-1][1:] == pytest.approx((float(want[0]), float(want[1])), abs=1e-5)
 
 
-def test_a_scanner_mounted_elsewhere_is_reprojected_by_the_node(rig, model_dir, reference, tmp_path):
+def test_a_scanner_mounted_elsewhere_is_reprojected_by_the_node(rig, reference, tmp_path):
     """scanner_x / scanner_y / scanner_yaw: a 270 deg scanner 0.2 m ahead, 5 cm right, turned
     0.4 rad left; the node's command is the policy's on the scan re-projected to the model's
     laser (drl_maca.sim.scan_reproject), not on the scan as it came."""
     from drl_maca.ros.msgs import LaserSpec, ScanResampler, scan_to_model
     from drl_maca.sim.scan_reproject import ScannerMount
 
-    node = NodeProcess("drl_maca.ros.policy_node",
-                       ["-r", "__ns:=/r1", "-p", f"model:={model_dir}", "-p", "scanner_x:=0.2",
-                        "-p", "scanner_y:=-0.05", "-p", "scanner_yaw:=0.4"], tmp_path / "r1.log")
-    r1 = Rig(rig.bus, ns="/r1")
     r = np.full(360, 3.0, dtype=np.float32)
     r[150:200] = 0.7  # something ahead-left of the scanner
-    r1.set_ranges(r, angle_min=math.radians(-135), inc=math.radians(0.75))
-    r1.pose = (0.0, 0.0, 0.0, 0.3, 0.0)
-    try:
-        assert rig.bus.spin_until(lambda: r1.cmds, 90, every=r1.send), f"no answer:\n{node.text()}"
-        r1.goal(3.0, -0.5)
-        cmds = r1.drive(0.8)
-        assert "scans re-projected" in node.text()
-    finally:
-        node.stop()
+    r1, cmds, text = side_node(rig, tmp_path, "/r1", ["scanner_x:=0.2", "scanner_y:=-0.05", "scanner_yaw:=0.4"],
+                               r, (0.0, 0.0, 0.0, 0.3, 0.0), (3.0, -0.5),
+                               angle_min=math.radians(-135), inc=math.radians(0.75))
+    assert "scans re-projected" in text
     moved = scan_to_model(r1.scan, ScanResampler(LaserSpec(), mount=ScannerMount(0.2, -0.05, 0.4)))
     as_is = scan_to_model(r1.scan, ScanResampler(LaserSpec()))
     assert np.abs(moved - as_is).max() > 0.5
@@ -278,18 +297,13 @@ def test_a_scanner_mounted_elsewhere_is_reprojected_by_the_node(rig, model_dir, 
     assert cmds and cmds[-1][1:] == pytest.approx((float(want[0]), float(want[1])), abs=1e-5)
 
 
-def test_fill_gaps_closes_missing_returns_in_a_surface_before_the_policy(rig, model_dir, reference,
-                                                                         tmp_path):
+def test_fill_gaps_closes_missing_returns_in_a_surface_before_the_policy(rig, reference, tmp_path):
     """fill_gaps:=3: a wall 1.5 m ahead whose scan misses returns (+inf and NaN, 1-3 beams
     wide) reaches the policy closed, as drl_maca.sim.scan_gaps fills it; a 20-beam opening
     stays open."""
     from drl_maca.ros.msgs import LaserSpec, ScanResampler, scan_to_model
     from drl_maca.sim.scan_gaps import fill_scan_gaps
 
-    node = NodeProcess("drl_maca.ros.policy_node",
-                       ["-r", "__ns:=/r2", "-p", f"model:={model_dir}", "-p", "fill_gaps:=3"],
-                       tmp_path / "r2.log")
-    r2 = Rig(rig.bus, ns="/r2")
     spec = LaserSpec()
     wall = (1.5 / np.maximum(np.cos(spec.angles()), 0.3)).astype(np.float32)  # a wall ahead
     r = wall.copy()
@@ -297,15 +311,8 @@ def test_fill_gaps_closes_missing_returns_in_a_surface_before_the_policy(rig, mo
     r[200:202] = np.nan
     r[300:303] = np.inf
     r[400:420] = np.inf  # an opening, not a gap
-    r2.set_ranges(r)
-    r2.pose = (0.0, 0.0, 0.0, 0.3, 0.0)
-    try:
-        assert rig.bus.spin_until(lambda: r2.cmds, 90, every=r2.send), f"no answer:\n{node.text()}"
-        r2.goal(3.0, 0.5)
-        cmds = r2.drive(0.8)
-        assert "gaps of up to 3 beams filled" in node.text()
-    finally:
-        node.stop()
+    r2, cmds, text = side_node(rig, tmp_path, "/r2", ["fill_gaps:=3"], r, (0.0, 0.0, 0.0, 0.3, 0.0), (3.0, 0.5))
+    assert "gaps of up to 3 beams filled" in text
     as_is = scan_to_model(r2.scan, ScanResampler(spec))
     filled = fill_scan_gaps(as_is, spec.angle_min, spec.angle_increment, spec.range_max, 3)
     assert np.all(as_is[[100, 200, 201, 300, 301, 302]] == 4.0)
@@ -382,11 +389,8 @@ def test_the_shield_slows_and_turns_the_policy_near_a_wall(rig, reference):
     """shield (default true): with a wall 0.12 m ahead of the laser the command is the policy's
     action through drl_maca.rl.shield (slowed, turned away), not the policy's own; far from
     everything (the other tests: 2.5 m) the shield leaves it alone."""
-    from drl_maca.ros.msgs import LaserSpec
-
     assert "safety shield on" in rig.node.text()
-    c = np.cos(LaserSpec().angles())
-    wall = np.where(c > 0.12 / 4.0, 0.12 / np.maximum(c, 1e-9), 4.0).astype(np.float32)
+    wall = wall_ahead(0.12)
     rig.set_ranges(wall)
     rig.pose = (0.0, 0.0, 0.0, 0.4, 0.0)
     try:
@@ -406,21 +410,9 @@ def test_the_shield_slows_and_turns_the_policy_near_a_wall(rig, reference):
 def test_shield_off_publishes_the_policy_and_bad_footprints_are_refused(rig, model_dir, reference, tmp_path):
     """shield:=false: the policy's own command at the same wall; a negative robot_radius stops
     the node at start-up with a message that names it."""
-    node = NodeProcess("drl_maca.ros.policy_node",
-                       ["-r", "__ns:=/r3", "-p", f"model:={model_dir}", "-p", "shield:=false"],
-                       tmp_path / "r3.log")
-    r3 = Rig(rig.bus, ns="/r3")
-    c = np.cos(r3.spec.angles())
-    wall = np.where(c > 0.12 / 4.0, 0.12 / np.maximum(c, 1e-9), 4.0).astype(np.float32)
-    r3.set_ranges(wall)
-    r3.pose = (0.0, 0.0, 0.0, 0.4, 0.0)
-    try:
-        assert rig.bus.spin_until(lambda: r3.cmds, 90, every=r3.send), f"no answer:\n{node.text()}"
-        r3.goal(3.0, 0.2)
-        cmds = r3.drive(0.8)
-        assert "safety shield off" in node.text()
-    finally:
-        node.stop()
+    wall = wall_ahead(0.12)
+    r3, cmds, text = side_node(rig, tmp_path, "/r3", ["shield:=false"], wall, (0.0, 0.0, 0.0, 0.4, 0.0), (3.0, 0.2))
+    assert "safety shield off" in text
     want = expected(reference, wall, 3.0, 0.2, r3.pose)
     assert cmds and cmds[-1][1:] == pytest.approx((float(want[0]), float(want[1])), abs=1e-5)
     bad = NodeProcess("drl_maca.ros.policy_node",
