@@ -383,9 +383,7 @@ def robot_footprints(sim) -> list:
         if int(st.shape[i]) == 0:
             out.append(Footprint(radius=float(st.radius[i])))
         else:
-            v = st.poly_local[i, : int(st.nverts[i])]
-            out.append(Footprint(radius=0.0, half_x=float(np.abs(v[:, 0]).max()),
-                                 half_y=float(np.abs(v[:, 1]).max())))
+            out.append(Footprint.of_polygon(st.poly_local[i, : int(st.nverts[i])]))
     return out
 
 

@@ -99,6 +99,13 @@ class Footprint:
             raise ValueError("Footprint: radius, half_x and half_y are all 0 (no body); give the "
                              "robot's radius, or its half length and half width")
 
+    @classmethod
+    def of_polygon(cls, vertices) -> "Footprint":
+        """The box around the centre that bounds a body-frame polygon (V, 2) [m]: exact for a
+        rectangle centred on the robot, larger for any other polygon."""
+        v = np.abs(np.asarray(vertices, dtype=np.float64).reshape(-1, 2))
+        return cls(radius=0.0, half_x=float(v[:, 0].max()), half_y=float(v[:, 1].max()))
+
     @property
     def is_disc(self) -> bool:
         return self.half_x == 0 and self.half_y == 0
@@ -182,7 +189,7 @@ def shield_actions(ranges, actions, beam_angles, *, laser_offset: float, range_m
     near = hit & (np.hypot(px, py) < (outer + cfg.min_gap)[:, None])
     held = (hx + hy > 0) & near.any(axis=1) & (out[:, 1] != 0)
     out[held, 1] = 0.0
-    return out, {"cap": np.where(np.isfinite(cap), cap, np.inf), "slowed": slowed, "turned": turned, "held": held}
+    return out, {"cap": cap, "slowed": slowed, "turned": turned, "held": held}
 
 
 def shield_reference(ranges, actions, beam_angles, *, laser_offset, range_max, footprint, dt, w_max,

@@ -159,14 +159,14 @@ def recorder_command(args) -> list:
 def footprint_params(robot) -> list:
     """policy_node ``-p`` arguments of a scenario robot's footprint for the shield: a disc's
     radius, or the bounding box of a rectangle or polygon around its centre."""
-    import numpy as np
+    from drl_maca.rl.shield import Footprint
 
     poly = robot.polygon()
     if poly is None:
         return ["-p", f"robot_radius:={float(robot.radius)!r}"]
-    v = np.abs(np.asarray(poly, dtype=np.float64))
-    return ["-p", "robot_radius:=0.0", "-p", f"robot_half_length:={float(v[:, 0].max())!r}",
-            "-p", f"robot_half_width:={float(v[:, 1].max())!r}"]
+    fp = Footprint.of_polygon(poly)
+    return ["-p", "robot_radius:=0.0", "-p", f"robot_half_length:={fp.half_x!r}",
+            "-p", f"robot_half_width:={fp.half_y!r}"]
 
 
 def policy_command(args, i: int, model_dir: Optional[str], robot=None) -> list:

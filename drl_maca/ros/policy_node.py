@@ -290,19 +290,11 @@ class PolicyNode(Node):
                                         "footprint: half width of a box body around the centre [m]")
         if not isinstance(p["shield"], bool):
             raise ValueError(f"parameter shield must be true or false, got {p['shield']!r}")
-        values = {}
-        for key in ("shield_horizon", "shield_min_gap", "shield_block_ratio", "shield_turn_rate",
-                    "robot_radius", "robot_half_length", "robot_half_width"):
-            v = p[key]
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise ValueError(f"parameter {key} must be a number, got {v!r}")
-            values[key] = float(v)
-        try:
-            config = ShieldConfig(horizon=values["shield_horizon"], min_gap=values["shield_min_gap"],
-                                  block_ratio=values["shield_block_ratio"],
-                                  turn_rate=values["shield_turn_rate"])
-            footprint = Footprint(radius=values["robot_radius"], half_x=values["robot_half_length"],
-                                  half_y=values["robot_half_width"])
+        try:  # ShieldConfig and Footprint say which value is wrong and why
+            config = ShieldConfig(horizon=p["shield_horizon"], min_gap=p["shield_min_gap"],
+                                  block_ratio=p["shield_block_ratio"], turn_rate=p["shield_turn_rate"])
+            footprint = Footprint(radius=p["robot_radius"], half_x=p["robot_half_length"],
+                                  half_y=p["robot_half_width"])
         except ValueError as exc:
             raise ValueError(f"shield parameters: {exc}") from None
         if not p["shield"] or p["controller"] != "learned":
