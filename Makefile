@@ -96,6 +96,7 @@ STAGE2E_ITERATIONS ?= 350
 STAGE2M_ITERATIONS ?= 250
 STAGE2X_ITERATIONS ?= 50
 STAGE2Y_ITERATIONS ?= 50
+STAGE2Z_ITERATIONS ?= 50
 # Extra `drl-maca train` arguments of every run. By default `--set bf16=false` on a CPU without
 # bfloat16 hardware (neither amx_bf16 nor avx512_bf16 in /proc/cpuinfo), where the bf16 update
 # of the configs that ask for it is emulated, 11-13x slower than fp32 (README, "Benchmarks");
@@ -125,9 +126,12 @@ reproduce: $(STAMP)
 	"$(VENV)/bin/drl-maca" ship-model runs/stage2x runs/shipped/stage2x --keep-value    # = the sixth release
 	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/shipped/stage2x --out runs/stage2y \
 	  --config fast_stage2y --seed 37 --iterations $(STAGE2Y_ITERATIONS) --resume $(TRAIN_ARGS)
-	"$(VENV)/bin/drl-maca" ship-model runs/stage2y runs/shipped/stage2 --keep-value
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2y runs/shipped/stage2y --keep-value    # = the seventh release
+	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/shipped/stage2y --out runs/stage2z \
+	  --config fast_stage2z --seed 48 --iterations $(STAGE2Z_ITERATIONS) --resume $(TRAIN_ARGS)
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2z runs/shipped/stage2 --keep-value
 	cp config/ppo_fast.yaml runs/shipped/stage1/config.yaml
-	cp config/ppo_fast_stage2y.yaml runs/shipped/stage2/config.yaml
+	cp config/ppo_fast_stage2z.yaml runs/shipped/stage2/config.yaml
 	@echo "trained; to ship: cp -r runs/shipped/stage1 runs/shipped/stage2 models/"
 
 clean:

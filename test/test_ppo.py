@@ -265,6 +265,39 @@ def test_anchor_kl_holds_the_policy_near_its_anchor():
         PPOConfig(mode="fast", anchor_kl=-0.1).validate()
 
 
+def test_shield_imitation_pulls_the_masked_means_to_their_targets():
+    """shield_imitation: with no advantage signal, the term moves the action mean of the masked
+    samples towards their targets (in units of the bounds) and leaves the loss of the others
+    alone; the weight 0 ignores the labels; a batch without labels is refused."""
+    b = make_batch(128)
+    b.advantages = torch.zeros(128)
+    pol0, _ = nets()
+    with torch.no_grad():
+        mean0 = pol0(b.scans, b.goal, b.vel)
+    mask = torch.zeros(128)
+    mask[::4] = 1.0
+    b.shield_target = mean0 + torch.tensor([-0.3, 0.5]) * mask[:, None]  # slower, more to the left
+    b.shield_mask = mask
+    errs = {}
+    for w in (0.0, 5.0):
+        pol, val = nets()
+        cfg = PPOConfig(mode="fast", minibatch_size=32, epochs_policy=4, epochs_value=1,
+                        lr_policy=3e-3, fast_kl_stop=10.0, shield_imitation=w)
+        st = PPOLearner(pol, val, cfg).update(b, np.random.default_rng(0))
+        with torch.no_grad():
+            m = pol(b.scans, b.goal, b.vel)
+        errs[w] = float((((m - b.shield_target) / torch.tensor([pol.v_max, pol.w_max])) ** 2).sum(1)[mask > 0].mean())
+        if w:
+            assert st["shield_labelled"] == pytest.approx(0.25)
+            assert st["shield_imitation"] > 0
+        else:
+            assert "shield_labelled" not in st
+    assert errs[5.0] < 0.5 * errs[0.0]
+    plain = make_batch(64)
+    with pytest.raises(ValueError, match="shield_labels=True"):
+        PPOLearner(*nets(), PPOConfig(mode="fast", shield_imitation=1.0)).update(plain, np.random.default_rng(0))
+
+
 def test_preactivation_penalty_hand_computed():
     """relu(|x| - m)^2 summed over the two heads, averaged over rows; m = 0 is x^2."""
     pre = torch.tensor([[4.0, -1.0], [2.0, -3.5]])

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from drl_maca.rl.shield import Footprint, ShieldConfig, shield_actions, shield_reference
+from drl_maca.rl.shield import Footprint, ShieldConfig, imitation_targets, shield_actions, shield_reference
 
 DISC = Footprint(radius=0.12)
 KW = dict(laser_offset=0.04, range_max=4.0, dt=0.1, w_max=1.0)
@@ -90,6 +90,29 @@ def test_a_box_footprint():
     # a disc footprint grown around a box: the gap is the box's minus the radius
     v, _, _ = one(0.3, 0.0, v=1.0, footprint=Footprint(radius=0.05, half_x=0.2, half_y=0.125))
     assert v == pytest.approx((0.14 - 0.05 - 0.02) / 0.3, abs=1e-9)
+
+
+def test_imitation_targets_replace_what_the_shield_corrects():
+    """imitation_targets: a wall 0.2 m ahead -> v is the cap 1/3 m/s and w the right turn -0.5
+    (hand-computed in test_a_point_near_ahead_caps_v_and_turns_right); the mean's v above v_max
+    (v_gain) is executed as v_max; free space -> no label, the target is the mean itself; a
+    radius array is the same as a list of discs."""
+    ranges = np.array([[0.2], [4.0], [0.2]])
+    means = np.array([[1.04, 0.0], [1.04, 0.3], [0.6, 0.25]])
+    tgt, mask = imitation_targets(means, ranges, np.array([0.0]), footprint=np.full(3, 0.12),
+                                  v_max=1.0, **KW)
+    assert mask.tolist() == [True, False, True]
+    assert tgt[0] == pytest.approx([1 / 3, -0.5], abs=1e-9)
+    assert tgt[1].tolist() == [1.04, 0.3]  # untouched: the mean as the network gave it
+    # slowed but not blocked: v is the shield's, w the policy's own
+    assert tgt[2] == pytest.approx([0.1 / (0.3 * math.cos(0.0125)), 0.25], abs=1e-9)
+    same, _ = imitation_targets(means, ranges, np.array([0.0]), footprint=[DISC] * 3, v_max=1.0, **KW)
+    np.testing.assert_array_equal(same, tgt)
+    with pytest.raises(ValueError, match="disc radii"):
+        imitation_targets(means, ranges, np.array([0.0]), footprint=np.array([0.12, -1.0, 0.12]),
+                          v_max=1.0, **KW)
+    with pytest.raises(ValueError, match="means"):
+        imitation_targets(means[:, :1], ranges, np.array([0.0]), footprint=DISC, v_max=1.0, **KW)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])

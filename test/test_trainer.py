@@ -132,6 +132,11 @@ def test_shipped_configs_load_and_stage_files_are_table_one():
         ("train_wall_gap", 8), ("train_wall_gap", 8), ("train_blocked_corridor", 6),
         ("train_blocked_corridor", 6), ("train_swap_corridor", 6)]
     assert sum(n for _, n in stage2_mix_entries(y.stage2_mix)) == 142
+    # stage 2z (the eighth release): 2y with half the exploration noise and the shield's
+    # imitation term, from the shipped 2y (the seventh release) with its critic
+    z = PPOConfig().with_yaml(str(train_cli.resolve_config_path("fast_stage2z")))
+    assert dataclasses.replace(z, init_std_scale=1.0, shield_imitation=0.0) == y
+    assert (z.init_std_scale, z.shield_imitation) == (0.5, 20.0)
     with pytest.raises(ConfigError, match="stage2_mix: unknown stage-2 mix 'dense'; valid: paper, circles, circles_corridor, circles_dense, circles_arrival, circles_dense_arrival, circles_arrival_converge, circles_arrival_corridor, circles_arrival_obstacles, or a custom mix 'scenario:robots,"):
         PPOConfig(stage2_mix="dense")
     # a custom mix is checked at construction, down to the generators' robot counts
@@ -616,3 +621,52 @@ def test_laser_offset_jitter_redraws_the_mount_every_iteration_and_resumes_with_
     for bad in (-0.01, 0.05, float("nan")):
         with pytest.raises(ConfigError, match="laser_offset_jitter"):
             PPOConfig(laser_offset=0.04, laser_offset_jitter=bad).validate()
+
+
+def test_shield_imitation_labels_the_rollout_logs_and_moves_the_policy(tmp_path):
+    """PPOConfig.shield_imitation: the collector labels every sample with the shield's
+    correction of its action mean (recomputed here from the stored observations), the log
+    carries the labelled fraction and the term, labelling draws no random numbers (the first
+    rollout equals one without labels), and the term changes the update. The topic trainer
+    and the paper mode refuse it."""
+    from drl_maca.rl.shield import imitation_targets
+    from drl_maca.ros.trainer_node import check_topic_config
+
+    # robots 0.6 m apart, head-on in a narrow area: the shield acts on some samples
+    gens = [open_area(4, side=3.0, trip=(1.0, 2.0))] * 2
+    base = dict(SMALL_FAST, t_max=400, epochs_policy=2, epochs_value=1, lr_policy=1e-3)
+    rows, firsts = {}, {}
+    for w in (0.0, 50.0):
+        t = Trainer(PPOConfig(**base, shield_imitation=w), 1, tmp_path / f"w{w}", generators=gens,
+                    tensorboard=False, stream=None)
+        ro = t.collector.collect(400)
+        firsts[w] = ro
+        if w:
+            sc = t.sim.config
+            means = t.collector._policy_mean(ro.scans, ro.goal, ro.vel)
+            radius = np.full(len(ro.scans), 0.12)
+            tgt, mask = imitation_targets(means, ro.scans[:, -1], sc.beam_angles(),
+                                          laser_offset=sc.laser_offset, range_max=sc.range_max,
+                                          footprint=radius, dt=sc.dt, v_max=sc.v_max, w_max=sc.w_max)
+            np.testing.assert_array_equal(ro.shield_mask, mask)
+            np.testing.assert_allclose(ro.shield_target, tgt, rtol=0, atol=1e-6)
+            assert 0 < mask.sum() < len(mask)
+        else:
+            assert ro.shield_target is None and ro.shield_mask is None
+        t2 = Trainer(PPOConfig(**base, shield_imitation=w), 1, tmp_path / f"r{w}", generators=gens,
+                     tensorboard=False, stream=None)
+        rows[w] = t2.train(2)
+        with open(tmp_path / f"r{w}" / "progress.csv") as f:
+            header = next(csv.reader(f))
+        assert ("shield_labelled" in header) == (w > 0)
+    np.testing.assert_array_equal(firsts[0.0].actions, firsts[50.0].actions)
+    np.testing.assert_array_equal(firsts[0.0].scans, firsts[50.0].scans)
+    assert all(0 < r["shield_labelled"] < 1 and r["shield_imitation"] > 0 for r in rows[50.0])
+    assert "shield_labelled" not in rows[0.0][0]
+    assert rows[0.0][0]["kl"] != rows[50.0][0]["kl"]  # same data, another loss
+    with pytest.raises(ConfigError, match="shield_imitation"):
+        PPOConfig(mode="paper", shield_imitation=1.0)
+    with pytest.raises(ConfigError, match="shield_imitation"):
+        PPOConfig(mode="fast", shield_imitation=-1.0)
+    with pytest.raises(ValueError, match="shield_imitation"):
+        check_topic_config(PPOConfig(mode="fast", shield_imitation=1.0))

@@ -142,6 +142,16 @@ class PPOConfig:
     from a shipped model since session 6 lost on some scenarios within 25 iterations while it
     learnt others; the anchor keeps the policy near its start wherever the new batches give no
     consistent gain (the reference-policy KL of fine-tuning). Not in the paper."""
+    shield_imitation: float = 0.0
+    """Fast mode: weight of an imitation term towards the safety shield's correction
+    (:func:`drl_maca.rl.shield.imitation_targets`, default ``ShieldConfig``) added to the policy
+    loss, ``shield_imitation * mean(mask * |(mean - target) / (v_max, w_max)|^2)`` over the
+    minibatch, where ``mask`` marks the samples whose action mean the shield would slow or turn
+    (0 = off). The robots still execute the policy's own sampled actions (the shield is not in
+    the loop, so PPO stays on-policy and the policy cannot lean on it); the labels only tell it
+    where the shield would have acted. Session 20: with ``init_std_scale`` 0.5 from the seventh
+    release, the corridor and the crowded circles gained on both validation sets. Not in the
+    paper."""
     value_warmup: int = 0
     """Iterations at the start of a run (not of a ``--resume``, which continues the count)
     that update the value network only, leaving the policy untouched. For ``--init`` from a
@@ -307,6 +317,10 @@ class PPOConfig:
              "laser_offset_jitter", "must be in [0, laser_offset] m (0 = a fixed mount)")
         need(0 < self.init_std_scale <= 10, "init_std_scale", "must be in (0, 10] (1 = keep)")
         need(math.isfinite(self.anchor_kl) and self.anchor_kl >= 0, "anchor_kl", "must be >= 0 (0 = off)")
+        need(math.isfinite(self.shield_imitation) and self.shield_imitation >= 0, "shield_imitation",
+             "must be >= 0 (0 = off)")
+        need(self.shield_imitation == 0 or self.mode == "fast", "shield_imitation",
+             "is a term of the fast mode's loss: set mode: fast, or shield_imitation: 0")
         need(self.anchor_kl == 0 or self.mode == "fast", "anchor_kl",
              "is a term of the fast mode's loss: set mode: fast, or anchor_kl: 0")
         from drl_maca.rl.network import check_v_gain

@@ -64,6 +64,9 @@ class Batch:
         advantages: (M,) float32 GAE advantages (not yet standardised).
         returns: (M,) float32 value targets (see ``PPOConfig.value_target``).
         values: (M,) float32 value predictions made for GAE (for explained variance).
+        shield_target: (M, 2) float32 the safety shield's correction of each action mean, and
+        shield_mask: (M,) float32 1 where the shield corrects it, 0 elsewhere
+            (``PPOConfig.shield_imitation``); None where the collector gave no labels.
     """
 
     scans: torch.Tensor
@@ -73,6 +76,8 @@ class Batch:
     advantages: torch.Tensor
     returns: torch.Tensor
     values: torch.Tensor
+    shield_target: Optional[torch.Tensor] = None
+    shield_mask: Optional[torch.Tensor] = None
 
     def __len__(self) -> int:
         return int(self.actions.shape[0])
@@ -204,11 +209,16 @@ class PPOLearner:
         Keys: policy_loss, value_loss, kl, beta (after the rule), entropy, std_v, std_w,
         explained_variance, policy_epochs, value_epochs, clip_fraction, early_stop (0/1),
         samples; with ``PPOConfig.anchor_kl``, anchor_kl (the mean KL from the anchor to the
-        updated policy on the batch).
+        updated policy on the batch); with ``PPOConfig.shield_imitation``, shield_labelled (the
+        fraction of samples the shield corrects) and shield_imitation (the term's mean over
+        the minibatches, before the weight).
         """
         if len(batch) < 2:
             raise ValueError(f"a PPO update needs at least 2 samples, got {len(batch)}")
         cfg = self.cfg
+        if cfg.shield_imitation > 0 and batch.shield_target is None:
+            raise ValueError("PPOConfig.shield_imitation > 0 needs the shield's labels in the batch: "
+                             "collect with RolloutCollector(..., shield_labels=True)")
         adv = batch.advantages.float()
         if cfg.normalize_advantages:
             adv = (adv - adv.mean()) / (adv.std() + 1e-8)
@@ -243,6 +253,9 @@ class PPOLearner:
         if cfg.mode == "paper" and update_policy:
             self.beta = update_beta(self.beta, kl, cfg)
         std = torch.exp(self.policy.log_std.detach())
+        if cfg.shield_imitation > 0:
+            stats["shield_labelled"] = float(batch.shield_mask.mean())
+            stats.setdefault("shield_imitation", float("nan"))
         stats.update({
             "kl": kl,
             "beta": float(self.beta),
@@ -312,7 +325,9 @@ class PPOLearner:
         params = list(self.policy.parameters())
         steps = 0
         early = 0
-        losses = []
+        losses, imitation = [], []
+        # PPOConfig.shield_imitation: squared error in units of the action bounds
+        bounds = torch.tensor([self.policy.v_max, self.policy.w_max], dtype=torch.float32)
         for _ in range(cfg.epochs_policy):
             perm = torch.from_numpy(rng.permutation(n))
             for s in range(0, n, mb):
@@ -342,6 +357,11 @@ class PPOLearner:
                 if anchor is not None:
                     loss = loss + cfg.anchor_kl * gaussian_kl(anchor[0][idx], anchor[1], mean,
                                                               log_std).mean()
+                if cfg.shield_imitation > 0:
+                    err = ((mean - batch.shield_target[idx]) / bounds).pow(2).sum(1)
+                    term = (batch.shield_mask[idx] * err).mean()
+                    loss = loss + cfg.shield_imitation * term
+                    imitation.append(float(term.detach()))
                 self.opt_policy.zero_grad(set_to_none=True)
                 loss.backward()
                 self._clip_grad(params)
@@ -350,9 +370,12 @@ class PPOLearner:
                 losses.append(float(loss.detach()))
             if early:
                 break
-        return {"policy_loss": float(np.mean(losses)) if losses else float("nan"),
-                "surrogate": -float(np.mean(losses)) if losses else float("nan"),
-                "policy_epochs": steps / per_epoch, "early_stop": float(early)}
+        stats = {"policy_loss": float(np.mean(losses)) if losses else float("nan"),
+                 "surrogate": -float(np.mean(losses)) if losses else float("nan"),
+                 "policy_epochs": steps / per_epoch, "early_stop": float(early)}
+        if imitation:
+            stats["shield_imitation"] = float(np.mean(imitation))
+        return stats
 
     def _value_epochs(self, batch, rng, full_batch: bool) -> Dict[str, float]:
         cfg = self.cfg

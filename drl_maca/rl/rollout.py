@@ -91,7 +91,9 @@ class Rollout:
     (M = valid.sum(), in (t, robot) row-major order): ``scans``, ``goal``, ``vel``, ``actions``,
     ``logp``. ``trunc_*``: final observations (before the auto-reset) of the truncated cells, in
     the same order as ``np.nonzero(truncated)``. ``last_*``: the observation after the last
-    step of every robot (N rows).
+    step of every robot (N rows). ``shield_target`` (M, 2) / ``shield_mask`` (M,): the safety
+    shield's correction of each sample's action mean (:func:`~drl_maca.rl.shield.imitation_targets`,
+    ``PPOConfig.shield_imitation``), or None where the collector was not asked for them.
     """
 
     rewards: np.ndarray
@@ -113,6 +115,8 @@ class Rollout:
     steps: int
     num_samples: int
     collect_s: float = 0.0
+    shield_target: Optional[np.ndarray] = None
+    shield_mask: Optional[np.ndarray] = None
 
 
 def _values_of(value_net, normalizer, scans, goal, vel, chunk: int, bf16: bool) -> np.ndarray:
@@ -246,12 +250,15 @@ class PolicySampler:
         if update_normalizer:
             self.normalizer.update(ro.scans, ro.goal, ro.vel)
         s, g, v = self.normalizer.normalize(ro.scans, ro.goal, ro.vel)
+        labelled = ro.shield_target is not None
         return Batch(
             scans=torch.from_numpy(s), goal=torch.from_numpy(g), vel=torch.from_numpy(v),
             actions=torch.from_numpy(ro.actions),
             advantages=torch.from_numpy(adv.astype(np.float32)),
             returns=torch.from_numpy(target.astype(np.float32)),
             values=torch.from_numpy(v_flat.astype(np.float32)),
+            shield_target=torch.from_numpy(ro.shield_target) if labelled else None,
+            shield_mask=torch.from_numpy(ro.shield_mask.astype(np.float32)) if labelled else None,
         )
 
 
@@ -261,11 +268,17 @@ class RolloutCollector(PolicySampler):
     Args:
         sim: a ``MultiRobotSim`` in ``mode="train"``.
         policy, normalizer, rng, backend, threads: see :class:`PolicySampler`.
+        shield_labels: also label every sample with the safety shield's correction of its
+            action mean (``Rollout.shield_target`` / ``shield_mask``; ``PPOConfig.shield_imitation``),
+            for each robot's disc (``sim.state.radius``) and newest scan frame. Consumes no
+            random numbers: a run with labels sees the same rollouts as one without until the
+            policy differs.
     """
 
     def __init__(self, sim, policy, normalizer, rng: np.random.Generator,
-                 backend: str = "auto", threads: Optional[int] = None):
+                 backend: str = "auto", threads: Optional[int] = None, shield_labels: bool = False):
         super().__init__(policy, normalizer, rng, backend=backend, threads=threads)
+        self.shield_labels = bool(shield_labels)
         if getattr(sim, "mode", "train") != "train":
             raise ValueError("RolloutCollector needs a simulator in mode='train' (auto-reset)")
         if not np.any(sim.controlled):
@@ -329,6 +342,13 @@ class RolloutCollector(PolicySampler):
         buf_vel = np.empty((cap, 2), dtype=np.float32)
         buf_act = np.empty((cap, 2), dtype=np.float32)
         buf_logp = np.empty(cap, dtype=np.float64)
+        if self.shield_labels:
+            from drl_maca.rl.shield import imitation_targets
+
+            sc = sim.config
+            beam_angles = sc.beam_angles()
+            buf_tgt = np.empty((cap, 2), dtype=np.float32)
+            buf_msk = np.empty(cap, dtype=bool)
         tscans_l, tgoal_l, tvel_l = [], [], []
         actions = np.zeros((n, 2), dtype=np.float64)
         total = 0
@@ -349,6 +369,11 @@ class RolloutCollector(PolicySampler):
                 actions[idx] = a
                 buf_act[sl] = a
                 buf_logp[sl] = logp
+                if self.shield_labels:
+                    buf_tgt[sl], buf_msk[sl] = imitation_targets(
+                        mean, o_s[:, -1], beam_angles, laser_offset=sc.laser_offset,
+                        range_max=sc.range_max, footprint=sim.state.radius[idx], dt=sc.dt,
+                        v_max=sc.v_max, w_max=sc.w_max)
             obs, reward, term, trunc, info = sim.step(actions)
             valid = np.asarray(info["valid"], dtype=bool)
             if not np.array_equal(valid, acting):
@@ -398,6 +423,8 @@ class RolloutCollector(PolicySampler):
             last_scans=obs.scans.copy(), last_goal=obs.goal.copy(), last_vel=obs.vel.copy(),
             stats=EpisodeStats(list(sim.group_names), counts, ep_returns, group_returns, lengths),
             steps=steps, num_samples=total,
+            shield_target=buf_tgt[:total] if self.shield_labels else None,
+            shield_mask=buf_msk[:total] if self.shield_labels else None,
         )
         ro.collect_s = time.perf_counter() - t0
         return ro

@@ -36,7 +36,7 @@ from typing import Optional, Tuple
 
 import numpy as np
 
-__all__ = ["ShieldConfig", "Footprint", "shield_actions", "shield_reference"]
+__all__ = ["ShieldConfig", "Footprint", "shield_actions", "shield_reference", "imitation_targets"]
 
 
 @dataclass(frozen=True)
@@ -117,7 +117,14 @@ class Footprint:
 
 
 def _as_footprints(footprint, n: int) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One Footprint or a sequence of n -> (radius, half_x, half_y) arrays of shape (n,)."""
+    """One Footprint, a sequence of n, or an (n,) array of disc radii [m] -> (radius, half_x,
+    half_y) arrays of shape (n,)."""
+    if isinstance(footprint, np.ndarray) and footprint.dtype.kind == "f":
+        rad = np.asarray(footprint, dtype=np.float64)
+        if rad.shape != (n,) or not np.all(np.isfinite(rad) & (rad > 0)):
+            raise ValueError(f"footprint: an array of disc radii must hold {n} finite values "
+                             f"> 0 [m], got shape {rad.shape}")
+        return rad, np.zeros(n), np.zeros(n)
     fps = [footprint] * n if isinstance(footprint, Footprint) else list(footprint)
     if len(fps) != n or not all(isinstance(f, Footprint) for f in fps):
         raise ValueError(f"footprint: give one Footprint or one per robot ({n}), got {footprint!r}")
@@ -149,7 +156,8 @@ def shield_actions(ranges, actions, beam_angles, *, laser_offset: float, range_m
     centre, beams at ``beam_angles`` (K,) [rad] from the heading; a range ``>= range_max`` or not
     finite is no return. ``footprint``: one :class:`Footprint` or one per robot. ``dt`` [s]: the
     control period; ``w_max`` [rad/s]: the turning bound. A robot with v <= 0 is left as it is
-    (nothing to cap)."""
+    (nothing to cap). ``footprint`` may also be an (N,) float array of disc radii [m] (the
+    trainer's robots, without a Python object per robot)."""
     cfg = config or ShieldConfig()
     r, act, ang = _check(ranges, actions, beam_angles)
     n = r.shape[0]
@@ -190,6 +198,32 @@ def shield_actions(ranges, actions, beam_angles, *, laser_offset: float, range_m
     held = (hx + hy > 0) & near.any(axis=1) & (out[:, 1] != 0)
     out[held, 1] = 0.0
     return out, {"cap": cap, "slowed": slowed, "turned": turned, "held": held}
+
+
+def imitation_targets(means, ranges, beam_angles, *, laser_offset: float, range_max: float,
+                      footprint, dt: float, v_max: float, w_max: float,
+                      config: Optional[ShieldConfig] = None) -> Tuple[np.ndarray, np.ndarray]:
+    """The shield's correction of a policy's action means, as imitation labels for training
+    (``PPOConfig.shield_imitation``): ``(targets (N, 2), mask (N,) bool)``.
+
+    ``means`` (N, 2): the policy's action means as the network gives them (v may exceed
+    ``v_max`` where ``v_gain`` > 1). The shield acts on them as they would be executed (clipped
+    to [0, v_max] x [-w_max, w_max]); ``mask`` marks the robots whose v it lowers or whose w it
+    changes. ``targets`` holds the shield's v where it lowered v and the shield's w where it
+    changed w, and the mean itself in every other component, so a squared error towards the
+    target pulls only what the shield corrected. Other arguments: :func:`shield_actions`."""
+    m = np.asarray(means, dtype=np.float64)
+    if m.ndim != 2 or m.shape[1] != 2:
+        raise ValueError(f"means must be (robots, 2) = (v, w), got {m.shape}")
+    executed = np.clip(m, [0.0, -w_max], [v_max, w_max])
+    out, _ = shield_actions(ranges, executed, beam_angles, laser_offset=laser_offset,
+                            range_max=range_max, footprint=footprint, dt=dt, w_max=w_max,
+                            config=config)
+    slowed = out[:, 0] < executed[:, 0] - 1e-9
+    turned = np.abs(out[:, 1] - executed[:, 1]) > 1e-9
+    targets = np.stack([np.where(slowed, out[:, 0], m[:, 0]),
+                        np.where(turned, out[:, 1], m[:, 1])], axis=1)
+    return targets, slowed | turned
 
 
 def shield_reference(ranges, actions, beam_angles, *, laser_offset, range_max, footprint, dt, w_max,

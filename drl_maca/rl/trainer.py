@@ -272,7 +272,8 @@ class Trainer:
         #: draws of the laser mount per iteration (PPOConfig.laser_offset_jitter)
         self.mount_rng = np.random.default_rng([int(cfg.seed), 0x1A5E])
         self.collector = RolloutCollector(self.sim, self.policy, self.normalizer, self.action_rng,
-                                          backend=cfg.rollout_backend, threads=cfg.threads)
+                                          backend=cfg.rollout_backend, threads=cfg.threads,
+                                          shield_labels=cfg.shield_imitation > 0)
         if saved is not None and cfg.anchor_kl > 0:
             if saved.get("anchor") is None:
                 raise ValueError(f"{self.ckpt_path}: the run was started without anchor_kl (its "
@@ -534,6 +535,9 @@ class Trainer:
             row[k] = float(stats[k])
         if self.anchor is not None:  # (absent in the value warm-up's rows)
             row["anchor_kl"] = float(stats.get("anchor_kl", float("nan")))
+        if self.cfg.shield_imitation > 0:  # the labelled fraction and the term before its weight
+            row["shield_labelled"] = float(stats["shield_labelled"])
+            row["shield_imitation"] = float(stats["shield_imitation"])
         names = list(self.sim.group_names)
         for name in dict.fromkeys(names):
             gs = [g for g, n in enumerate(names) if n == name]
