@@ -1,9 +1,10 @@
-# Fast mode, stage 2 "2y" (the seventh release's run; session 18): the sixth release (2x)
-# continued with its value network on the `circles_arrival` mix plus a second and third
-# `train_wall_gap`, two blocked corridors and a second `train_swap_corridor` (the scenarios
-# where flows merge; 142 robots), four times 2x's step (lr 1e-4, KL stop 0.03, the step of
-# stage 2b) and no anchor (not in the paper: the mix, the gain, the margin):
-#   drl-maca train --stage 2 --init runs/shipped/stage2x --out runs/stage2y --config fast_stage2y --iterations 50
+# Fast mode, stage 2 "2z" (the eighth release's run; session 20): the seventh release (2y at
+# iteration 50) continued with its value network on 2y's mix and step, with half its
+# exploration noise (init_std_scale 0.5; the std stays learnt) and an imitation term towards
+# the safety shield's correction of the action mean wherever the shield would slow or turn the
+# robot (shield_imitation 20; the robots still execute the policy's own actions). Not in the
+# paper: the mix, the gain, the margin, the noise scale, the imitation term:
+#   drl-maca train --stage 2 --init runs/shipped/stage2y --out runs/stage2z --config fast_stage2z --iterations 50
 mode: fast
 t_max: 8000
 epochs_policy: 4
@@ -28,4 +29,6 @@ stage2_mix: circles_arrival,train_wall_gap:8,train_wall_gap:8,train_blocked_corr
 value_warmup: 0
 laser_offset: 0.04
 anchor_kl: 0.0
+init_std_scale: 0.5
+shield_imitation: 20.0
 v_gain: 1.05
