@@ -269,6 +269,7 @@ def test_bench_train_reports_rates_for_the_asked_frames(capsys):
     assert bench_train.main(["--quick", "--json", "--frames", "4"]) == 0
     rep = json.loads(capsys.readouterr().out)
     assert rep["frames"] == 4
+    assert rep["rollout_robot_steps_per_s"] > 0 and rep["rollout_robot_steps_per_s_shield_labels"] > 0
     assert set(rep["sample_updates_per_s"]) == {"paper_fp32", "paper_bf16", "fast_fp32", "fast_bf16"}
     assert all(v > 0 for v in rep["sample_updates_per_s"].values())
     assert "cpu_model" in rep["machine"]

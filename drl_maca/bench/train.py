@@ -59,10 +59,15 @@ def bench_rollout(steps: int, repeats: int, seed: int = 0, threads: int = 2, fra
     t_max = steps * n
     warm = col.collect(2 * n)  # numba compilation, first scenario draws
     norm.update(warm.scans, warm.goal, warm.vel)
-    rates = []
+    rates, labelled = [], []
     for _ in range(repeats):
         ro = col.collect(t_max)
         rates.append(ro.num_samples / ro.collect_s)
+    col.shield_labels = True  # PPOConfig.shield_imitation: the shield labels every sample
+    for _ in range(repeats):
+        ro = col.collect(t_max)
+        labelled.append(ro.num_samples / ro.collect_s)
+    col.shield_labels = False
     # parts: simulator alone (random actions) and one batched inference of all robots
     rng = np.random.default_rng(seed)
     acts = rng.uniform([0.0, -1.0], [1.0, 1.0], (steps, n, 2))
@@ -92,6 +97,7 @@ def bench_rollout(steps: int, repeats: int, seed: int = 0, threads: int = 2, fra
     torch_s = _median_time(infer_torch, 50)
     return {
         "rollout_robot_steps_per_s": statistics.median(rates),
+        "rollout_robot_steps_per_s_shield_labels": statistics.median(labelled),
         "rollout_robots": n,
         "rollout_backend": col.backend_used,
         "rollout_steps_per_collect": steps,
@@ -231,6 +237,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
               f"inference {result['policy_inference_ms_all_robots']:.2f} ms per call with "
               f"{result['rollout_backend']}, torch eager "
               f"{result['policy_inference_ms_all_robots_torch_eager']:.2f} ms)")
+        print(f"rollout with the shield's imitation labels (PPOConfig.shield_imitation): "
+              f"{result['rollout_robot_steps_per_s_shield_labels']:,.0f} robot-steps/s")
         for k, v in upd.items():
             print(f"update {k}: {v:,.0f} sample-updates/s")
         print(f"bf16 check: {result['bf16_check']}")

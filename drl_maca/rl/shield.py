@@ -26,7 +26,9 @@ It cannot help against what the scan does not see (behind or beside the robot be
 field of view) or a robot that drives into a stopped one (the non-cooperative agents).
 
 :func:`shield_actions` is vectorised over robots and beams; :func:`shield_reference` is the slow,
-obvious loop it is tested against.
+obvious loop it is tested against. :func:`imitation_targets` turns the shield's correction of a
+policy's action means into training labels (``PPOConfig.shield_imitation``: the policy learns
+where the shield would have acted, without the shield in the loop).
 """
 from __future__ import annotations
 
