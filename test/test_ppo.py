@@ -298,6 +298,33 @@ def test_shield_imitation_pulls_the_masked_means_to_their_targets():
         PPOLearner(*nets(), PPOConfig(mode="fast", shield_imitation=1.0)).update(plain, np.random.default_rng(0))
 
 
+def test_shield_imitation_turn_weighs_the_angular_component():
+    """shield_imitation_turn 0: labels that differ from the mean only in the angular velocity
+    add nothing (the update equals the one without the term, bit for bit); with 1 they pull."""
+    b = make_batch(128)
+    b.advantages = torch.zeros(128)
+    pol0, _ = nets()
+    with torch.no_grad():
+        mean0 = pol0(b.scans, b.goal, b.vel)
+    mask = torch.zeros(128)
+    mask[::4] = 1.0
+    b.shield_target = mean0 + torch.tensor([0.0, 0.5]) * mask[:, None]  # a turn, no slowing
+    b.shield_mask = mask
+    params, stats = {}, {}
+    for key, w, turn in (("off", 0.0, 1.0), ("turn0", 5.0, 0.0), ("turn1", 5.0, 1.0)):
+        pol, val = nets()
+        cfg = PPOConfig(mode="fast", minibatch_size=32, epochs_policy=2, epochs_value=1,
+                        lr_policy=3e-3, fast_kl_stop=10.0, shield_imitation=w,
+                        shield_imitation_turn=turn)
+        stats[key] = PPOLearner(pol, val, cfg).update(b, np.random.default_rng(0))
+        params[key] = [p.detach().clone() for p in pol.parameters()]
+    assert stats["turn0"]["shield_imitation"] == 0.0 < stats["turn1"]["shield_imitation"]
+    assert all(torch.equal(p, q) for p, q in zip(params["off"], params["turn0"]))
+    assert not all(torch.equal(p, q) for p, q in zip(params["off"], params["turn1"]))
+    with pytest.raises(ConfigError, match="shield_imitation_turn"):
+        PPOConfig(mode="fast", shield_imitation_turn=-1.0).validate()
+
+
 def test_preactivation_penalty_hand_computed():
     """relu(|x| - m)^2 summed over the two heads, averaged over rows; m = 0 is x^2."""
     pre = torch.tensor([[4.0, -1.0], [2.0, -3.5]])

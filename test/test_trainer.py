@@ -137,6 +137,11 @@ def test_shipped_configs_load_and_stage_files_are_table_one():
     z = PPOConfig().with_yaml(str(train_cli.resolve_config_path("fast_stage2z")))
     assert dataclasses.replace(z, init_std_scale=1.0, shield_imitation=0.0) == y
     assert (z.init_std_scale, z.shield_imitation) == (0.5, 20.0)
+    # stage 2zt (the ninth release): 2z with the turn of the shield's correction weighted 0.3,
+    # from the shipped 2y as well (a sibling of 2z)
+    zt = PPOConfig().with_yaml(str(train_cli.resolve_config_path("fast_stage2zt")))
+    assert dataclasses.replace(zt, shield_imitation_turn=1.0) == z
+    assert zt.shield_imitation_turn == 0.3
     with pytest.raises(ConfigError, match="stage2_mix: unknown stage-2 mix 'dense'; valid: paper, circles, circles_corridor, circles_dense, circles_arrival, circles_dense_arrival, circles_arrival_converge, circles_arrival_corridor, circles_arrival_obstacles, or a custom mix 'scenario:robots,"):
         PPOConfig(stage2_mix="dense")
     # a custom mix is checked at construction, down to the generators' robot counts

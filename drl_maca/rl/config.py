@@ -145,13 +145,21 @@ class PPOConfig:
     shield_imitation: float = 0.0
     """Fast mode: weight of an imitation term towards the safety shield's correction
     (:func:`drl_maca.rl.shield.imitation_targets`, default ``ShieldConfig``) added to the policy
-    loss, ``shield_imitation * mean(mask * |(mean - target) / (v_max, w_max)|^2)`` over the
-    minibatch, where ``mask`` marks the samples whose action mean the shield would slow or turn
-    (0 = off). The robots still execute the policy's own sampled actions (the shield is not in
-    the loop, so PPO stays on-policy and the policy cannot lean on it); the labels only tell it
-    where the shield would have acted. Session 20: with ``init_std_scale`` 0.5 from the seventh
+    loss, ``shield_imitation * mean(mask * ((dv / v_max)^2 + shield_imitation_turn *
+    (dw / w_max)^2))`` over the minibatch, ``(dv, dw) = mean - target``, where ``mask`` marks
+    the samples whose action mean the shield would slow or turn (0 = off). The robots still
+    execute the policy's own sampled actions (the shield is not in the loop, so PPO stays
+    on-policy and the policy cannot lean on it); the labels only tell it where the shield would
+    have acted. Session 20: with ``init_std_scale`` 0.5 from the seventh
     release, the corridor and the crowded circles gained on both validation sets. Not in the
     paper."""
+    shield_imitation_turn: float = 1.0
+    """Fast mode, with ``shield_imitation``: weight of the angular component of the imitation
+    term relative to the linear one (1 = both alike, the eighth release's run 2z; 0 = imitate
+    only the shield's speed limit, not its turn). Session 21, from the seventh release with 2z's
+    other settings (validation A): 0 kept the 100-robot circle (0.838 against 2z's 0.466) but
+    lost the non-cooperative agents (0.742 against 0.975); 0.3 (the ninth release's run 2zt)
+    raised the random layouts and the group swap. Not in the paper."""
     value_warmup: int = 0
     """Iterations at the start of a run (not of a ``--resume``, which continues the count)
     that update the value network only, leaving the policy untouched. For ``--init`` from a
@@ -319,6 +327,8 @@ class PPOConfig:
         need(math.isfinite(self.anchor_kl) and self.anchor_kl >= 0, "anchor_kl", "must be >= 0 (0 = off)")
         need(math.isfinite(self.shield_imitation) and self.shield_imitation >= 0, "shield_imitation",
              "must be >= 0 (0 = off)")
+        need(math.isfinite(self.shield_imitation_turn) and self.shield_imitation_turn >= 0,
+             "shield_imitation_turn", "must be >= 0 (1 = the turn weighs as much as the speed)")
         need(self.shield_imitation == 0 or self.mode == "fast", "shield_imitation",
              "is a term of the fast mode's loss: set mode: fast, or shield_imitation: 0")
         need(self.anchor_kl == 0 or self.mode == "fast", "anchor_kl",

@@ -328,6 +328,7 @@ class PPOLearner:
         losses, imitation = [], []
         # PPOConfig.shield_imitation: squared error in units of the action bounds
         bounds = torch.tensor([self.policy.v_max, self.policy.w_max], dtype=torch.float32)
+        components = torch.tensor([1.0, cfg.shield_imitation_turn], dtype=torch.float32)
         for _ in range(cfg.epochs_policy):
             perm = torch.from_numpy(rng.permutation(n))
             for s in range(0, n, mb):
@@ -358,7 +359,7 @@ class PPOLearner:
                     loss = loss + cfg.anchor_kl * gaussian_kl(anchor[0][idx], anchor[1], mean,
                                                               log_std).mean()
                 if cfg.shield_imitation > 0:
-                    err = ((mean - batch.shield_target[idx]) / bounds).pow(2).sum(1)
+                    err = (((mean - batch.shield_target[idx]) / bounds).pow(2) * components).sum(1)
                     term = (batch.shield_mask[idx] * err).mean()
                     loss = loss + cfg.shield_imitation * term
                     imitation.append(float(term.detach()))
