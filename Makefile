@@ -76,15 +76,17 @@ demo: $(STAMP)
 bench: $(STAMP)
 	"$(VENV)/bin/drl-maca" bench sim --robots 58 --json
 
-# The shipped models' recipe: stage 1 from scratch, stage 2 from stage 1's model, then six
+# The shipped models' recipe: stage 1 from scratch, stage 2 from stage 1's model, then eight
 # continuations of stage 2 (the pre-activation margin; half the step; the "circles" mix, from
 # the shipped copy of 2c as the third release was made; half the step again; the
 # "circles_arrival" mix, from the shipped copy of 2e; the speed gain with an anchor, from the
 # shipped fifth release; the merge scenarios added with four times the step, from the shipped
-# sixth release) (README, "The shipped models"). The fifth release is the fourth's policy with
+# sixth release; half the noise and the imitation of the safety shield, from the shipped
+# seventh release) (README, "The shipped models"). The fifth release is the fourth's policy with
 # its laser moved from 0.08 m to 0.04 m ahead of the centre (--laser-offset 0.04;
-# docs/experiments.md, "Session 11"); the sixth is 2x ("Session 15"), the seventh
-# (models/stage2) is 2y ("Session 18").
+# docs/experiments.md, "Session 11"); the sixth is 2x ("Session 15"), the seventh is 2y
+# ("Session 18"), the ninth (models/stage2) is 2zt ("Session 21"), run from the shipped seventh
+# (the eighth release, 2z, was its sibling with config/ppo_fast_stage2z.yaml, "Session 20").
 # Resumable: re-running continues every run from its checkpoint. The deployable copies land
 # in runs/shipped/ (copy them to models/ to ship them).
 STAGE1_ITERATIONS ?= 450
@@ -96,7 +98,7 @@ STAGE2E_ITERATIONS ?= 350
 STAGE2M_ITERATIONS ?= 250
 STAGE2X_ITERATIONS ?= 50
 STAGE2Y_ITERATIONS ?= 50
-STAGE2Z_ITERATIONS ?= 50
+STAGE2ZT_ITERATIONS ?= 50
 # Extra `drl-maca train` arguments of every run. By default `--set bf16=false` on a CPU without
 # bfloat16 hardware (neither amx_bf16 nor avx512_bf16 in /proc/cpuinfo), where the bf16 update
 # of the configs that ask for it is emulated, 11-13x slower than fp32 (README, "Benchmarks");
@@ -127,11 +129,11 @@ reproduce: $(STAMP)
 	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/shipped/stage2x --out runs/stage2y \
 	  --config fast_stage2y --seed 37 --iterations $(STAGE2Y_ITERATIONS) --resume $(TRAIN_ARGS)
 	"$(VENV)/bin/drl-maca" ship-model runs/stage2y runs/shipped/stage2y --keep-value    # = the seventh release
-	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/shipped/stage2y --out runs/stage2z \
-	  --config fast_stage2z --seed 48 --iterations $(STAGE2Z_ITERATIONS) --resume $(TRAIN_ARGS)
-	"$(VENV)/bin/drl-maca" ship-model runs/stage2z runs/shipped/stage2 --keep-value
+	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/shipped/stage2y --out runs/stage2zt \
+	  --config fast_stage2zt --seed 48 --iterations $(STAGE2ZT_ITERATIONS) --resume $(TRAIN_ARGS)
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2zt runs/shipped/stage2 --keep-value
 	cp config/ppo_fast.yaml runs/shipped/stage1/config.yaml
-	cp config/ppo_fast_stage2z.yaml runs/shipped/stage2/config.yaml
+	cp config/ppo_fast_stage2zt.yaml runs/shipped/stage2/config.yaml
 	@echo "trained; to ship: cp -r runs/shipped/stage1 runs/shipped/stage2 models/"
 
 clean:

@@ -1,10 +1,10 @@
-# Fast mode, stage 2 "2z" (the eighth release's run; session 20): the seventh release (2y at
-# iteration 50) continued with its value network on 2y's mix and step, with half its
-# exploration noise (init_std_scale 0.5; the std stays learnt) and an imitation term towards
-# the safety shield's correction of the action mean wherever the shield would slow or turn the
-# robot (shield_imitation 20; the robots still execute the policy's own actions). Not in the
-# paper: the mix, the gain, the margin, the noise scale, the imitation term:
-#   drl-maca train --stage 2 --init runs/shipped/stage2y --out runs/stage2z --config fast_stage2z --iterations 50
+# Fast mode, stage 2 "2zt" (the ninth release's run; session 21): 2z's recipe (the seventh
+# release, 2y at iteration 50, continued with its value network on 2y's mix and step, half its
+# exploration noise, the imitation term towards the safety shield's correction, weight 20)
+# with the turn of the shield's correction weighted 0.3 against its speed limit
+# (shield_imitation_turn 0.3; 2z weighs both alike). A sibling of 2z, not its continuation.
+# Not in the paper: the mix, the gain, the margin, the noise scale, the imitation term:
+#   drl-maca train --stage 2 --init runs/shipped/stage2y --out runs/stage2zt --config fast_stage2zt --seed 48 --iterations 50
 mode: fast
 t_max: 8000
 epochs_policy: 4
@@ -31,4 +31,5 @@ laser_offset: 0.04
 anchor_kl: 0.0
 init_std_scale: 0.5
 shield_imitation: 20.0
+shield_imitation_turn: 0.3
 v_gain: 1.05
