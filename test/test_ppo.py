@@ -265,10 +265,9 @@ def test_anchor_kl_holds_the_policy_near_its_anchor():
         PPOConfig(mode="fast", anchor_kl=-0.1).validate()
 
 
-def test_shield_imitation_pulls_the_masked_means_to_their_targets():
-    """shield_imitation: with no advantage signal, the term moves the action mean of the masked
-    samples towards their targets (in units of the bounds) and leaves the loss of the others
-    alone; the weight 0 ignores the labels; a batch without labels is refused."""
+def shield_labelled_batch(offset):
+    """128 samples without advantage signal, every 4th labelled: target = the initial policy's
+    mean + offset (dv, dw); the others labelled with the mean itself."""
     b = make_batch(128)
     b.advantages = torch.zeros(128)
     pol0, _ = nets()
@@ -276,8 +275,16 @@ def test_shield_imitation_pulls_the_masked_means_to_their_targets():
         mean0 = pol0(b.scans, b.goal, b.vel)
     mask = torch.zeros(128)
     mask[::4] = 1.0
-    b.shield_target = mean0 + torch.tensor([-0.3, 0.5]) * mask[:, None]  # slower, more to the left
+    b.shield_target = mean0 + torch.tensor(offset) * mask[:, None]
     b.shield_mask = mask
+    return b, mask
+
+
+def test_shield_imitation_pulls_the_masked_means_to_their_targets():
+    """shield_imitation: with no advantage signal, the term moves the action mean of the masked
+    samples towards their targets (in units of the bounds) and leaves the loss of the others
+    alone; the weight 0 ignores the labels; a batch without labels is refused."""
+    b, mask = shield_labelled_batch([-0.3, 0.5])  # slower, more to the left
     errs = {}
     for w in (0.0, 5.0):
         pol, val = nets()
@@ -301,15 +308,7 @@ def test_shield_imitation_pulls_the_masked_means_to_their_targets():
 def test_shield_imitation_turn_weighs_the_angular_component():
     """shield_imitation_turn 0: labels that differ from the mean only in the angular velocity
     add nothing (the update equals the one without the term, bit for bit); with 1 they pull."""
-    b = make_batch(128)
-    b.advantages = torch.zeros(128)
-    pol0, _ = nets()
-    with torch.no_grad():
-        mean0 = pol0(b.scans, b.goal, b.vel)
-    mask = torch.zeros(128)
-    mask[::4] = 1.0
-    b.shield_target = mean0 + torch.tensor([0.0, 0.5]) * mask[:, None]  # a turn, no slowing
-    b.shield_mask = mask
+    b, _ = shield_labelled_batch([0.0, 0.5])  # a turn, no slowing
     params, stats = {}, {}
     for key, w, turn in (("off", 0.0, 1.0), ("turn0", 5.0, 0.0), ("turn1", 5.0, 1.0)):
         pol, val = nets()
