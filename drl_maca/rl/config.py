@@ -150,9 +150,8 @@ class PPOConfig:
     the samples whose action mean the shield would slow or turn (0 = off). The robots still
     execute the policy's own sampled actions (the shield is not in the loop, so PPO stays
     on-policy and the policy cannot lean on it); the labels only tell it where the shield would
-    have acted. Session 20: with ``init_std_scale`` 0.5 from the seventh
-    release, the corridor and the crowded circles gained on both validation sets. Not in the
-    paper."""
+    have acted. Session 20: with ``init_std_scale`` 0.5 from the seventh release, the corridor
+    and the crowded circles gained on both validation sets. Not in the paper."""
     shield_imitation_turn: float = 1.0
     """Fast mode, with ``shield_imitation``: weight of the angular component of the imitation
     term relative to the linear one (1 = both alike, the eighth release's run 2z; 0 = imitate
