@@ -400,6 +400,16 @@ def test_stage2_init_from_stage1_model(tmp_path):
             PPOConfig(collision_reward=bad)
     with pytest.raises(ConfigError, match="collision_reward: must be a finite number"):
         PPOConfig(collision_reward=float("nan"))
+    # progress is the training simulator's progress distance (the paper's straight line by default)
+    assert cfg.sim_config().progress == "euclidean"
+    s9 = Trainer(dataclasses.replace(cfg, t_max=100, progress="geodesic"), 2, tmp_path / "s9",
+                 generators=[open_area(2)], tensorboard=False, stream=None)
+    assert s9.sim.config.progress == "geodesic" and s9.model_meta()["sim_config"]["progress"] == "geodesic"
+    with pytest.raises(ValueError, match="progress is 'geodesic' .* progress='euclidean'"):
+        Trainer(dataclasses.replace(cfg, progress="geodesic"), 2, tmp_path / "s10",
+                generators=[open_area(2)], sim_config=SimConfig(), tensorboard=False, stream=None)
+    with pytest.raises(ConfigError, match="progress .*must be 'euclidean'"):
+        PPOConfig(progress="manhattan")
 
 
 def test_anchor_kl_anchors_to_the_init_policy_and_resumes_with_it(tmp_path):

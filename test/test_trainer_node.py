@@ -293,6 +293,8 @@ def test_trainer_node_refuses_what_sim_node_decides_before_waiting_for_it(tmp_pa
         check_topic_config(PPOConfig(mode="fast", anchor_kl=1.0))
     with pytest.raises(ValueError, match="collision_reward -15"):  # sim_node's reward is the paper's
         check_topic_config(PPOConfig(mode="fast", collision_reward=-30.0))
+    with pytest.raises(ValueError, match="progress euclidean"):  # sim_node's progress: the straight line
+        check_topic_config(PPOConfig(mode="fast", progress="geodesic"))
 
 
 def test_trainer_node_sigkill_then_resume(tmp_path):

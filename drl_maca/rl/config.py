@@ -183,6 +183,12 @@ class PPOConfig:
     robot or an obstacle (the paper: r_collision = -15, Sec. IV-A; < 0). A larger penalty puts
     a higher price on the collisions at speed that end most failed episodes; the arrival
     reward stays the paper's 15. Only -15 is in the paper."""
+    progress: str = "euclidean"
+    """``SimConfig.progress`` of the training simulator: the distance the progress reward
+    measures, ``euclidean`` (the straight line to the goal, the paper) or ``geodesic`` (the
+    shortest path around the scenario's walls and obstacles, :mod:`drl_maca.sim.geodesic`:
+    a robot that follows a wall towards the way round is no longer punished for it; the same
+    as the straight line wherever the goal is in sight). Only ``euclidean`` is in the paper."""
     frames: int = 3
     """``SimConfig.frames`` of the training simulator: consecutive scans stacked per observation
     (the paper: 3, i.e. 0.2 s of history at 10 Hz). An ``--init`` model with fewer frames is
@@ -318,8 +324,8 @@ class PPOConfig:
         try:  # the simulator's own rules (SimConfig's fields of the same names)
             self.sim_config()
         except ValueError as exc:
-            raise ConfigError(f"proximity_weight / proximity_margin / collision_reward / frames / "
-                              f"laser_offset / scan_noise / scan_dropout: {exc}") from None
+            raise ConfigError(f"proximity_weight / proximity_margin / collision_reward / progress / "
+                              f"frames / laser_offset / scan_noise / scan_dropout: {exc}") from None
         need(math.isfinite(self.laser_offset_jitter) and 0 <= self.laser_offset_jitter <= self.laser_offset,
              "laser_offset_jitter", "must be in [0, laser_offset] m (0 = a fixed mount)")
         need(0 < self.init_std_scale <= 10, "init_std_scale", "must be in (0, 10] (1 = keep)")
@@ -352,7 +358,7 @@ class PPOConfig:
 
         return SimConfig(w_proximity=self.proximity_weight,
                          proximity_margin=self.proximity_margin, r_collision=self.collision_reward,
-                         frames=self.frames,
+                         frames=self.frames, progress=self.progress,
                          laser_offset=self.laser_offset, scan_noise=self.scan_noise,
                          scan_dropout=self.scan_dropout)
 

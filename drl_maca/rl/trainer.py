@@ -188,6 +188,9 @@ class Trainer:
             raise ValueError(f"PPOConfig.collision_reward is {cfg.collision_reward} and the given "
                              f"sim_config has r_collision={sim_config.r_collision}: set the same "
                              f"reward in both")
+        if sim_config is not None and cfg.progress != sim_config.progress:
+            raise ValueError(f"PPOConfig.progress is {cfg.progress!r} and the given sim_config has "
+                             f"progress={sim_config.progress!r}: set the same distance in both")
         if sim_config is not None and cfg.frames != sim_config.frames:
             raise ValueError(f"PPOConfig.frames is {cfg.frames} and the given sim_config has "
                              f"frames={sim_config.frames}: set the same number in both")

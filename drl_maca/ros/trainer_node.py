@@ -47,9 +47,11 @@ def check_topic_config(cfg) -> None:
     from drl_maca.sim import SimConfig
 
     paper = SimConfig()
-    if cfg.frames != paper.frames or cfg.proximity_weight != 0 or cfg.collision_reward != paper.r_collision:
+    if (cfg.frames != paper.frames or cfg.proximity_weight != 0 or cfg.collision_reward != paper.r_collision
+            or cfg.progress != paper.progress):
         raise ValueError("the topic trainer runs the paper's observation and reward "
-                         "(PPOConfig.frames 3, proximity_weight 0, collision_reward -15): train other "
+                         "(PPOConfig.frames 3, proximity_weight 0, collision_reward -15, progress "
+                         "euclidean): train other "
                          "settings with `drl-maca train`")
     if cfg.scan_noise != 0 or cfg.scan_dropout != 0:
         raise ValueError("the topic trainer's scans come from sim_node: set its "

@@ -63,6 +63,14 @@ class SimConfig:
     edge. Not in the paper: a dense signal before the sparse collision penalty."""
     proximity_margin: float = 0.2
     """Clearance [m] below which the proximity penalty applies (used when w_proximity < 0)."""
+    progress: str = "euclidean"
+    """Distance the progress reward measures: ``"euclidean"``, the straight line to the goal
+    (the paper), or ``"geodesic"``, the shortest collision-free path of the robot's centre
+    around the scenario's walls and obstacles (:mod:`drl_maca.sim.geodesic`; equal to the
+    straight line wherever the goal is in sight). Other robots are not obstacles to it. The
+    observation and the arrival test keep the straight line. Not in the paper."""
+    geodesic_resolution: float = 0.1
+    """Cell size [m] of the geodesic distance fields (``progress="geodesic"``)."""
 
     def __post_init__(self):
         def need(cond, field, msg):
@@ -89,6 +97,10 @@ class SimConfig:
         need(self.w_proximity <= 0 and math.isfinite(self.w_proximity), "w_proximity",
              "must be a finite number <= 0 per metre (0 = off)")
         need(0 <= self.proximity_margin < self.range_max, "proximity_margin", "must be in [0, range_max) m")
+        need(self.progress in ("euclidean", "geodesic"), "progress",
+             "must be 'euclidean' (the paper) or 'geodesic' (around the obstacles)")
+        need(isinstance(self.geodesic_resolution, (int, float)) and math.isfinite(self.geodesic_resolution)
+             and 0.01 <= self.geodesic_resolution <= 1.0, "geodesic_resolution", "must be in [0.01, 1] m")
 
     @property
     def angle_increment(self) -> float:

@@ -435,8 +435,12 @@ def dynamics_phase(actions, acting, controlled, noncoop_speed, v_max, w_max, dt,
 @nb.njit(cache=True)
 def reward_phase(acting, controlled, pos, goal, prev_dist, cmd, hit_robot_raw, hit_obst_raw,
                  time_up, arrival_radius, r_arrival, w_g, r_collision, w_w, w_threshold,
-                 r_arr, r_prog, r_col, r_rot, reward, terminated, truncated, outcome):
+                 r_arr, r_prog, r_col, r_rot, reward, terminated, truncated, outcome, path_dist):
     """Phases 3-5: goals, the paper's reward terms, termination / truncation and outcome codes.
+
+    ``path_dist`` (N,): the distance the progress term measures for each robot [m] (the
+    geodesic one, ``SimConfig.progress``), NaN = the straight line (the paper); ``prev_dist``
+    holds its value of the last step.
 
     Outcome codes: 0 none, 1 arrived, 2 robot collision, 3 obstacle collision, 4 timeout.
     """
@@ -459,10 +463,11 @@ def reward_phase(acting, controlled, pos, goal, prev_dist, cmd, hit_robot_raw, h
         if controlled[i]:
             hit_r = hit_robot_raw[i]
             hit_o = hit_obst_raw[i] and not hit_r
+            pd = dist if math.isnan(path_dist[i]) else path_dist[i]
             if arrived:
                 r_arr[i] = r_arrival
             else:
-                r_prog[i] = w_g * (prev_dist[i] - dist)
+                r_prog[i] = w_g * (prev_dist[i] - pd)
             if hit_r or hit_o:
                 r_col[i] = r_collision
             aw = abs(cmd[i, 1])
@@ -484,7 +489,7 @@ def reward_phase(acting, controlled, pos, goal, prev_dist, cmd, hit_robot_raw, h
             truncated[i] = True
             outcome[i] = 4
         reward[i] = r_arr[i] + r_prog[i] + r_col[i] + r_rot[i]
-        prev_dist[i] = dist
+        prev_dist[i] = dist if math.isnan(path_dist[i]) else path_dist[i]
 
 
 @nb.njit(cache=True)

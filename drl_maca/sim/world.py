@@ -27,7 +27,7 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
-from . import kernels
+from . import geodesic, kernels
 from .config import SimConfig
 from .scenario import MAX_POLY_VERTICES, Scenario, ScenarioError
 
@@ -174,6 +174,17 @@ class MultiRobotSim:
         self._no_rows = np.zeros(n, dtype=bool)
         self._hit_robot = np.zeros(n, dtype=bool)
         self._hit_obst = np.zeros(n, dtype=bool)
+        # geodesic progress (SimConfig.progress): one grid per group with obstacles, one
+        # distance field per robot; NaN path distances = the straight line
+        self._geo = cfg.progress == "geodesic"
+        self._path_dist = np.full(n, np.nan)
+        self._geo_grids: list = [None] * self.num_groups
+        self._geo_shapes = np.zeros((self.num_groups, 2), dtype=np.int64)
+        self._geo_origins = np.zeros((self.num_groups, 2))
+        self._geo_res = np.ones(self.num_groups)
+        self._geo_blocked = np.zeros(0, dtype=np.bool_)
+        self._geo_blocked_start = np.zeros(self.num_groups, dtype=np.int64)
+        self._geo_fields = np.zeros((n, 0))
         self.episode_counts = np.zeros((self.num_groups, len(OUTCOME_NAMES)), dtype=np.int64)
         """(G, 5) cumulative outcome counts per group (columns as OUTCOME_NAMES)."""
         self._pending = first
@@ -218,6 +229,8 @@ class MultiRobotSim:
         st.path_length[lo:hi] = 0.0
         st.steps[lo:hi] = 0
         st.prev_dist[lo:hi] = np.hypot(*(st.goal[lo:hi] - st.pos[lo:hi]).T)
+        if self._geo:
+            self._geo_load(g, sc)
         self.active[lo:hi] = True
         self.outcome[lo:hi] = OUTCOME_NONE
         self.group_steps[g] = 0
@@ -242,10 +255,49 @@ class MultiRobotSim:
         st.path_length[i] = 0.0
         st.steps[i] = 0
         st.prev_dist[i] = math.hypot(goal[0] - start[0], goal[1] - start[1])
+        if self._geo and self._geo_grids[g] is not None:
+            self._geo_robot(g, i)
         self.active[i] = True
         self.outcome[i] = OUTCOME_NONE
         self.robot_limit[i] = int(math.ceil(limit / self.config.dt - 1e-9))
         return True
+
+    def _geo_load(self, g: int, sc: Scenario) -> None:
+        """Geodesic progress: the grid of group ``g``'s new scenario and its robots' fields
+        (none for a scenario without walls or obstacles: the straight line is the shortest)."""
+        lo, hi = int(self.grp_start[g]), int(self.grp_start[g + 1])
+        st = self.state
+        segs, circs = sc.all_segments(), sc.circles
+        if not len(segs) and not len(circs):
+            grid = None
+            self._geo_shapes[g] = 0
+        else:
+            points = np.concatenate([st.pos[lo:hi], st.goal[lo:hi]], axis=0)
+            grid = geodesic.grid_for(segs, circs, points, resolution=self.config.geodesic_resolution,
+                                     clearance=float(st.radius[lo:hi].max()))
+            self._geo_shapes[g] = grid.blocked.shape
+            self._geo_origins[g] = grid.origin
+            self._geo_res[g] = grid.res
+            cells = grid.blocked.size
+            if cells > self._geo_fields.shape[1]:
+                grown = np.full((self.num_robots, cells), np.inf)
+                grown[:, :self._geo_fields.shape[1]] = self._geo_fields
+                self._geo_fields = grown
+        self._geo_grids[g] = grid
+        parts = [np.zeros(0, dtype=np.bool_) if gr is None else gr.blocked.ravel() for gr in self._geo_grids]
+        self._geo_blocked = np.ascontiguousarray(np.concatenate(parts))
+        self._geo_blocked_start = np.concatenate([[0], np.cumsum([len(p) for p in parts])[:-1]]).astype(np.int64)
+        self._path_dist[lo:hi] = np.nan
+        if grid is not None:
+            for i in range(lo, hi):
+                self._geo_robot(g, i)
+
+    def _geo_robot(self, g: int, i: int) -> None:
+        """Robot ``i``'s distance field to its goal and its geodesic distance now (prev_dist)."""
+        grid, st = self._geo_grids[g], self.state
+        field = geodesic.distance_field(grid, st.goal[i])
+        self._geo_fields[i, :field.size] = field.ravel()
+        st.prev_dist[i] = self._path_dist[i] = geodesic.geodesic_distance(grid, field, st.pos[i], st.goal[i])
 
     def _rebuild_obstacles(self) -> None:
         segs = [sc.all_segments() for sc in self.scenarios]
@@ -309,6 +361,11 @@ class MultiRobotSim:
         self.group_steps += 1
         group_up = (self.group_steps >= self.group_limit) & ~self.respawn_group
         time_up = group_up[self.group] | (st.steps >= self.robot_limit)
+        if self._geo:
+            rows = np.flatnonzero(acting & (self._geo_shapes[self.group, 0] > 0))
+            geodesic.lookup_many(rows, self.group, self._geo_blocked, self._geo_blocked_start, self._geo_shapes,
+                                 self._geo_origins, self._geo_res, self._geo_fields, st.pos, st.goal,
+                                 self._path_dist)
         terms = {k: np.empty(n, dtype=np.float32) for k in REWARD_TERMS}
         reward = np.empty(n, dtype=np.float32)
         terminated = np.empty(n, dtype=bool)
@@ -318,7 +375,7 @@ class MultiRobotSim:
                              self._hit_robot, self._hit_obst, time_up, cfg.arrival_radius,
                              cfg.r_arrival, cfg.w_g, cfg.r_collision, cfg.w_w, cfg.w_threshold,
                              terms["arrival"], terms["progress"], terms["collision"], terms["rotation"],
-                             reward, terminated, truncated, outcome)
+                             reward, terminated, truncated, outcome, self._path_dist)
         ended = terminated | truncated
         self.outcome[ended] = outcome[ended]
         self.active &= ~ended
