@@ -20,8 +20,10 @@ The field is computed on a grid of ``resolution`` metres over the scenario's ext
    straight-line distance;
 3. Dijkstra over the free cells with the 16 moves of length 1, sqrt 2 and sqrt 5 cells
    (a move must not pass a blocked cell: a diagonal needs both side cells free, a knight move
-   the two cells it crosses), seeded with the cells of 2, carries it around the obstacles
-   (at most ~2.8 % longer than the true path behind them, the 16 moves' largest direction error).
+   the two cells it crosses), seeded with the cells of 2, carries it around the obstacles:
+   longer than the true path behind them by the 16 moves' direction error (<= 2.8 %) and the
+   cells' rounding of the clearance (the 4.74 m path around a wall's end in test_geodesic: 3 %
+   long at 0.05 m, 5 % at 0.1 m; the progress reward takes its differences, step to step).
 
 :func:`geodesic_distance` reads the field at a robot's position: the straight-line distance
 where the goal is in sight (the robot's own cell and the goal's left out of the test), else the bilinear interpolation of the four cells around it, else
