@@ -78,8 +78,8 @@ def test_progress_towards_the_way_round_is_rewarded():
     # robot left of the wall facing +y (along the wall, towards its end), goal right of it
     robots = [RobotSpec(start=(-1.0, 0.0, math.pi / 2), goal=(1.0, 0.0))]
     straight, around = wall_sim("euclidean", robots), wall_sim("geodesic", robots, geodesic_resolution=0.05)
-    grid, field = around._geo_grids[0], around._geo_fields[0, :around._geo_grids[0].blocked.size]
-    field = field.reshape(grid.blocked.shape)
+    grid, field = around.geodesic_grid(0), around.geodesic_field(0)
+    assert straight.geodesic_grid(0) is None and straight.geodesic_field(0) is None
     before = geo.geodesic_distance(grid, field, (-1.0, 0.0), (1.0, 0.0))
     act = np.array([[1.0, 0.0]])
     *_, info_s = straight.step(act)
@@ -106,6 +106,29 @@ def test_geodesic_equals_the_straight_line_in_sight_and_in_the_open():
             _, r_s, *_ = sims[0].step(act)
             _, r_g, *_ = sims[1].step(act)
             assert np.array_equal(r_s, r_g)
+
+
+def test_a_checkpointed_simulator_resumes_its_geodesic_progress():
+    from drl_maca.rl import checkpoint as ckpt
+    from drl_maca.sim.scenarios import make_train_blocked_corridor
+
+    def sim():
+        return MultiRobotSim([make_train_blocked_corridor(6)], seed=5, mode="train",
+                             config=SimConfig(progress="geodesic"))
+
+    a, rng = sim(), np.random.default_rng(1)
+    a.reset()
+    acts = [np.stack([rng.uniform(0, 1, 6), rng.uniform(-1, 1, 6)], axis=1) for _ in range(400)]
+    for act in acts[:200]:
+        a.step(act)
+    b = sim()
+    b.reset()
+    ckpt.restore_sim_state(b, ckpt.sim_state(a))
+    for act in acts[200:]:
+        _, r_a, *_ = a.step(act)
+        _, r_b, *_ = b.step(act)
+        assert np.array_equal(r_a, r_b)
+    assert a.episode_counts.sum() > 1  # groups were re-drawn (new fields) on the way
 
 
 def test_config_refuses_unknown_progress():

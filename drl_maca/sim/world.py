@@ -178,7 +178,7 @@ class MultiRobotSim:
         # distance field per robot; NaN path distances = the straight line
         self._geo = cfg.progress == "geodesic"
         self._path_dist = np.full(n, np.nan)
-        self._geo_grids: list = [None] * self.num_groups
+        self._geo_cells: list = [None] * self.num_groups  # (H, W) blocked cells of each group's grid
         self._geo_shapes = np.zeros((self.num_groups, 2), dtype=np.int64)
         self._geo_origins = np.zeros((self.num_groups, 2))
         self._geo_res = np.ones(self.num_groups)
@@ -255,7 +255,7 @@ class MultiRobotSim:
         st.path_length[i] = 0.0
         st.steps[i] = 0
         st.prev_dist[i] = math.hypot(goal[0] - start[0], goal[1] - start[1])
-        if self._geo and self._geo_grids[g] is not None:
+        if self._geo and self._geo_cells[g] is not None:
             self._geo_robot(g, i)
         self.active[i] = True
         self.outcome[i] = OUTCOME_NONE
@@ -283,8 +283,8 @@ class MultiRobotSim:
                 grown = np.full((self.num_robots, cells), np.inf)
                 grown[:, :self._geo_fields.shape[1]] = self._geo_fields
                 self._geo_fields = grown
-        self._geo_grids[g] = grid
-        parts = [np.zeros(0, dtype=np.bool_) if gr is None else gr.blocked.ravel() for gr in self._geo_grids]
+        self._geo_cells[g] = None if grid is None else grid.blocked
+        parts = [np.zeros(0, dtype=np.bool_) if b is None else b.ravel() for b in self._geo_cells]
         self._geo_blocked = np.ascontiguousarray(np.concatenate(parts))
         self._geo_blocked_start = np.concatenate([[0], np.cumsum([len(p) for p in parts])[:-1]]).astype(np.int64)
         self._path_dist[lo:hi] = np.nan
@@ -292,9 +292,21 @@ class MultiRobotSim:
             for i in range(lo, hi):
                 self._geo_robot(g, i)
 
+    def geodesic_grid(self, g: int):
+        """The :class:`~drl_maca.sim.geodesic.GeodesicGrid` of group ``g`` (None: no obstacles,
+        or straight-line progress). The simulator keeps its parts as arrays (checkpointable)."""
+        if not self._geo or self._geo_cells[g] is None:
+            return None
+        return geodesic.GeodesicGrid(self._geo_origins[g].copy(), float(self._geo_res[g]), self._geo_cells[g])
+
+    def geodesic_field(self, i: int):
+        """Robot ``i``'s (H, W) distance field [m] to its goal (None as :meth:`geodesic_grid`)."""
+        cells = self._geo_cells[int(self.group[i])] if self._geo else None
+        return None if cells is None else self._geo_fields[i, :cells.size].reshape(cells.shape)
+
     def _geo_robot(self, g: int, i: int) -> None:
         """Robot ``i``'s distance field to its goal and its geodesic distance now (prev_dist)."""
-        grid, st = self._geo_grids[g], self.state
+        grid, st = self.geodesic_grid(g), self.state
         field = geodesic.distance_field(grid, st.goal[i])
         self._geo_fields[i, :field.size] = field.ravel()
         st.prev_dist[i] = self._path_dist[i] = geodesic.geodesic_distance(grid, field, st.pos[i], st.goal[i])
