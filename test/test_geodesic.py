@@ -65,6 +65,11 @@ def test_grid_validation_and_coarsening():
     big = geo.grid_for([(-50.0, -50.0, 50.0, 50.0)], np.zeros((0, 3)), [(0, 0)], resolution=0.05,
                        clearance=C, max_cells=10_000)
     assert big.blocked.size <= 10_000 and big.res > 0.05
+    # a grid coarser than the clearance still blocks a thin wall: nothing is in sight through it
+    coarse = geo.grid_for(WALL, np.zeros((0, 3)), [(-3.2, -3), (3, 3)], resolution=0.5, clearance=0.05)
+    assert not np.any(np.isclose(coarse.origin[0] + 0.5 * np.arange(coarse.blocked.shape[1]), 0.0))
+    field = geo.distance_field(coarse, (1.0, 0.0))
+    assert geo.geodesic_distance(coarse, field, (-1.0, 0.0), (1.0, 0.0)) > 4.0
 
 
 def wall_sim(progress, robots, **kw):

@@ -66,7 +66,8 @@ def grid_for(segments, circles, points, *, resolution: float, clearance: float, 
              max_cells: int = 250_000) -> GeodesicGrid:
     """The grid over the obstacles' and ``points``' (starts and goals, (P, 2)) extent plus
     ``pad`` [m]; the cell size grows past ``resolution`` if more than ``max_cells`` cells would
-    be needed."""
+    be needed. Cells are blocked within ``max(clearance, cell size)`` of an obstacle, so that
+    the sight test's half-cell steps never jump a wall on a coarse grid."""
     if not (math.isfinite(resolution) and resolution > 0):
         raise ValueError(f"resolution must be > 0 m, got {resolution!r}")
     if not (math.isfinite(clearance) and clearance >= 0):
@@ -87,7 +88,7 @@ def grid_for(segments, circles, points, *, resolution: float, clearance: float, 
         res *= math.sqrt(cells / max_cells) * 1.01
     w, h = (int(k) for k in np.floor(size / res) + 1)
     origin = lo.copy()
-    return GeodesicGrid(origin, res, blocked_cells(seg, circ, origin, res, (h, w), clearance))
+    return GeodesicGrid(origin, res, blocked_cells(seg, circ, origin, res, (h, w), max(clearance, res)))
 
 
 def blocked_cells(segments, circles, origin, res: float, shape, clearance: float) -> np.ndarray:
@@ -118,7 +119,7 @@ def _in_sight(blocked, ox, oy, res, ax, ay, bx, by, skip_a, skip_b):
     """No blocked cell on the straight line a -> b, sampled every half cell, leaving out the
     first ``skip_a`` and the last ``skip_b`` metres (the cells of the ends themselves); a line
     that leaves the grid is not in sight. The blocked band around an obstacle is at least two
-    clearances thick, so a half-cell step cannot jump it while the clearance is >= a cell."""
+    cells thick (:func:`grid_for`), so a half-cell step cannot jump it."""
     h, w = blocked.shape
     length = math.hypot(bx - ax, by - ay)
     n = int(math.ceil(length / (0.5 * res))) + 1
