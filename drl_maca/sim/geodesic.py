@@ -94,19 +94,17 @@ def grid_for(segments, circles, points, *, resolution: float, clearance: float, 
 def blocked_cells(segments, circles, origin, res: float, shape, clearance: float) -> np.ndarray:
     """(H, W) bool: the cells whose centre is within ``clearance`` [m] of a segment (M, 4) or a
     circle (K, 3) (inside a circle counts)."""
+    from .scenario import _points_segments_distance
+
     h, w = shape
-    xs = origin[0] + res * np.arange(w)
-    ys = origin[1] + res * np.arange(h)
-    px, py = np.meshgrid(xs, ys)
-    out = np.zeros((h, w), dtype=bool)
-    for x0, y0, x1, y1 in np.asarray(segments, dtype=np.float64).reshape(-1, 4):
-        dx, dy = x1 - x0, y1 - y0
-        l2 = dx * dx + dy * dy
-        t = np.zeros_like(px) if l2 == 0 else np.clip(((px - x0) * dx + (py - y0) * dy) / l2, 0.0, 1.0)
-        out |= np.hypot(px - (x0 + t * dx), py - (y0 + t * dy)) < clearance
+    px, py = np.meshgrid(origin[0] + res * np.arange(w), origin[1] + res * np.arange(h))
+    centres = np.stack([px.ravel(), py.ravel()], axis=1)
+    out = np.zeros(h * w, dtype=bool)
+    for seg in np.asarray(segments, dtype=np.float64).reshape(-1, 1, 4):  # one at a time: (cells, 1)
+        out |= _points_segments_distance(centres, seg)[:, 0] < clearance
     for cx, cy, r in np.asarray(circles, dtype=np.float64).reshape(-1, 3):
-        out |= np.hypot(px - cx, py - cy) < r + clearance
-    return out
+        out |= np.hypot(centres[:, 0] - cx, centres[:, 1] - cy) < r + clearance
+    return out.reshape(h, w)
 
 
 @nb.njit(cache=True)

@@ -460,10 +460,10 @@ def reward_phase(acting, controlled, pos, goal, prev_dist, cmd, hit_robot_raw, h
         dy = goal[i, 1] - pos[i, 1]
         dist = math.sqrt(dx * dx + dy * dy)
         arrived = dist < arrival_radius
+        pd = dist if math.isnan(path_dist[i]) else path_dist[i]
         if controlled[i]:
             hit_r = hit_robot_raw[i]
             hit_o = hit_obst_raw[i] and not hit_r
-            pd = dist if math.isnan(path_dist[i]) else path_dist[i]
             if arrived:
                 r_arr[i] = r_arrival
             else:
@@ -489,7 +489,7 @@ def reward_phase(acting, controlled, pos, goal, prev_dist, cmd, hit_robot_raw, h
             truncated[i] = True
             outcome[i] = 4
         reward[i] = r_arr[i] + r_prog[i] + r_col[i] + r_rot[i]
-        prev_dist[i] = dist if math.isnan(path_dist[i]) else path_dist[i]
+        prev_dist[i] = pd
 
 
 @nb.njit(cache=True)
