@@ -21,8 +21,13 @@ REQUIRED_EXEC_DEPENDS = {
     "std_msgs",
     "rosgraph_msgs",
     "visualization_msgs",
+    "diagnostic_msgs",
+    "builtin_interfaces",
+    "rcl_interfaces",
     "python3-numpy",
 }
+#: exec_depends the code imports only where they are installed (not among the PyPI wheels).
+OPTIONAL_EXEC_DEPENDS = {"tf2_msgs"}
 MARKER = Path("share/ament_index/resource_index/packages/drl_maca")
 
 
@@ -54,6 +59,20 @@ def test_package_xml_is_format3_ament_python_with_required_depends():
     missing = REQUIRED_EXEC_DEPENDS - exec_depends
     assert not missing, f"package.xml lacks exec_depend {sorted(missing)}"
     assert "python3-pytest" in {e.text for e in pkg.findall("test_depend")}
+
+
+def test_every_imported_ros_message_package_is_an_exec_depend():
+    """package.xml names every message package the code imports (``from X.msg import ...``)."""
+    import re
+
+    imported = set()
+    for f in (ROOT / "drl_maca").rglob("*.py"):
+        imported |= set(re.findall(r"^\s*from (\w+)\.msg import", f.read_text(encoding="utf-8"), re.M))
+    assert {"sensor_msgs", "diagnostic_msgs"} <= imported  # the scan finds them at all
+    exec_depends = {e.text for e in ET.parse(ROOT / "package.xml").getroot().findall("exec_depend")}
+    assert not imported - exec_depends, f"package.xml lacks exec_depend {sorted(imported - exec_depends)}"
+    # and the venv check below covers every one of them but the optional ones
+    assert not imported - REQUIRED_EXEC_DEPENDS - OPTIONAL_EXEC_DEPENDS
 
 
 def test_versions_agree():

@@ -426,6 +426,74 @@ def test_shield_off_publishes_the_policy_and_bad_footprints_are_refused(rig, mod
         bad.stop()
 
 
+def test_diagnostics_report_driving_stalled_stale_and_arrived(rig, tmp_path):
+    """/diagnostics: OK while driving, WARN once the goal distance has not fallen by
+    stall_distance for stall_timeout (the rig's odometry stands still), OK again after progress,
+    ERROR while scans are missing, OK at the goal; the robot keeps driving while stalled."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    ns = "/diag"
+    args = ["-r", f"__ns:={ns}", "-p", f"model:={rig.model_dir}", "-p", "diagnostics_period:=0.1",
+            "-p", "stall_timeout:=1.5", "-p", "stall_distance:=0.2"]
+    node = NodeProcess("drl_maca.ros.policy_node", args, tmp_path / "diag.log")
+    side = Rig(rig.bus, ns=ns)
+    seen = []  # (monotonic time, level, message, values) of this node's statuses
+    names = set()
+
+    def on_diag(msg):
+        for st in msg.status:
+            if st.hardware_id == ns:
+                seen.append((time.monotonic(), st.level[0], st.message, {kv.key: kv.value for kv in st.values}))
+                names.add(st.name)
+
+    from drl_maca.ros import qos
+
+    sub = rig.bus.node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, qos.DIAGNOSTICS)
+    try:
+        assert rig.bus.spin_until(lambda: side.cmds and seen, 90, every=side.send), f"no answer:\n{node.text()}"
+        assert seen[-1][1] == 0 and seen[-1][2] == "no goal" and seen[-1][3]["goal_x"] == ""
+        assert names == {"/diag/policy_node: collision avoidance"}
+        side.pose = (0.0, 0.0, 0.0, 0.0, 0.0)
+        side.goal(20.0, 0.0)
+        t0 = time.monotonic()
+        cmds = side.drive(0.8)
+        assert cmds[-1][1] > 0  # driving
+        early = [d for d in seen if d[0] > t0 + 0.5]
+        assert early and early[-1][1] == 0 and early[-1][2] == "driving"
+        assert float(early[-1][3]["goal_distance"]) == pytest.approx(20.0, abs=1e-3)
+        cmds = side.drive(1.5)  # the odometry stands still: no progress for > 1.5 s
+        last = seen[-1]
+        assert last[1] == 1 and last[2].startswith("stalled: no progress towards the goal for")
+        assert last[3]["state"] == "stalled" and float(last[3]["no_progress_s"]) >= 1.5
+        assert cmds[-1][1] > 0  # a report, not a rule: the policy still drives
+        side.pose = (0.5, 0.0, 0.0, 0.0, 0.0)  # progress
+        t1 = time.monotonic()
+        side.drive(0.6)
+        after = [d for d in seen if d[0] > t1 + 0.3]
+        assert after and all(d[1] == 0 and d[2] == "driving" for d in after)
+        t2 = time.monotonic()
+        rig.bus.spin(1.0, lambda: side.odom_pub.publish(side.msgs.fill_odom(side.odom, rig.bus.now(), *side.pose)))
+        missing = [d for d in seen if d[0] > t2 + 0.6]
+        assert missing and missing[-1][1] == 2 and missing[-1][2].startswith("stopped: scan")
+        side.pose = (19.95, 0.0, 0.0, 0.0, 0.0)
+        t3 = time.monotonic()
+        side.drive(0.8)
+        done = [d for d in seen if d[0] > t3 + 0.5]
+        assert done and done[-1][1] == 0 and done[-1][2] == "goal reached"
+        assert int(done[-1][3]["commands"]) >= 20 and done[-1][3]["shield"] == "on"
+    finally:
+        rig.bus.node.destroy_subscription(sub)
+        node.stop()
+    bad = NodeProcess("drl_maca.ros.policy_node", ["-r", "__ns:=/diag_bad", "-p", f"model:={rig.model_dir}",
+                                                   "-p", "stall_timeout:=-1.0"], tmp_path / "bad.log")
+    try:
+        rig.bus.spin_until(lambda: not bad.alive(), 60)
+        assert not bad.alive() and bad.proc.returncode != 0
+        assert "stall_timeout must be a number >= 0" in bad.text(), bad.text()
+    finally:
+        bad.stop()
+
+
 def test_shutdown_publishes_zero_and_exits_cleanly(rig):
     rig.goal(4.0, -0.5)
     assert rig.drive(0.6)[-1][1] > 0

@@ -500,6 +500,79 @@ def test_train_blocked_corridor_leaves_a_passage_and_swaps_ends():
     with pytest.raises(ValueError, match="passage < width"):
         S.get_generator("train_blocked_corridor", passage=(1.4, 2.2))
 
+def test_train_lane_block_puts_every_robot_in_a_blocks_lane():
+    def rect_dist(p, b):  # distance from point p to the axis-aligned rectangle b (a polygon)
+        dx = max(b[:, 0].min() - p[0], 0.0, p[0] - b[:, 0].max())
+        dy = max(b[:, 1].min() - p[1], 0.0, p[1] - b[:, 1].max())
+        return math.hypot(dx, dy)
+
+    depths = []
+    for seed in range(20):
+        sc = S.get_generator("train_lane_block")(rng(seed))
+        assert sc.num_robots == 4 and len(sc.polygons) == 2
+        seg = np.asarray(sc.segments, float)
+        hl, hw = seg[:, [0, 2]].max(), seg[:, [1, 3]].max()
+        assert 4.5 <= hl <= 6.0 and 1.0 <= hw <= 1.3
+        blocks = [np.asarray(p, float) for p in sc.polygons]
+        on_top = [bool(np.isclose(b[:, 1].max(), hw)) for b in blocks]
+        on_bottom = [bool(np.isclose(b[:, 1].min(), -hw)) for b in blocks]
+        assert sorted(on_top) == [False, True] and sorted(on_bottom) == [False, True]
+        for b in blocks:
+            assert 2 * hw - np.ptp(b[:, 1]) >= S.LANE_BLOCK_MIN_PASSAGE - 1e-9
+            assert 0.6 - 1e-9 <= np.ptp(b[:, 0]) <= 1.0 + 1e-9
+        depths.append(np.ptp(blocks[0][:, 1]))
+        hit = []
+        for r in sc.robots:
+            (sx, sy), (gx, gy) = r.start[:2], r.goal
+            assert (sx < 0) != (gx < 0) and np.sign(sy) == np.sign(gy)  # other end, same lane
+            line = [(sx + t * (gx - sx), sy + t * (gy - sy)) for t in np.linspace(0.0, 1.0, 400)]
+            blocking = [i for i, b in enumerate(blocks) if min(rect_dist(p, b) for p in line) < r.radius]
+            assert len(blocking) == 1  # its straight line runs into exactly one block
+            hit.append(blocking[0])
+        assert sorted(hit) == [0, 0, 1, 1]  # two robots in each block's lane (one from each end)
+    assert max(depths) - min(depths) > 0.15  # redrawn every episode
+    with pytest.raises(ValueError, match="passage"):
+        S.get_generator("train_lane_block", width=(2.0, 2.6), depth=(0.8, 0.9))
+    with pytest.raises(ValueError, match="no lane"):
+        S.get_generator("train_lane_block", depth=(0.3, 0.5))
+
+
+def test_train_squeeze_corridor_groups_abreast_with_the_outer_lane_blocked():
+    spacings = []
+    for seed in range(20):
+        sc = S.get_generator("train_squeeze_corridor")(rng(seed))
+        assert sc.num_robots == 6 and len(sc.polygons) == 2
+        seg = np.asarray(sc.segments, float)
+        hl, hw = seg[:, [0, 2]].max(), seg[:, [1, 3]].max()
+        blocks = [np.asarray(p, float) for p in sc.polygons]
+        for b in blocks:
+            assert 2 * hw - np.ptp(b[:, 1]) >= S.LANE_BLOCK_MIN_PASSAGE - 1e-9
+        for group in (sc.robots[:3], sc.robots[3:]):
+            xs = np.array([r.start[0] for r in group])
+            ys = np.array([r.start[1] for r in group])
+            assert np.all(np.sign(xs) == np.sign(xs[0])) and np.ptp(xs) < 0.5  # abreast at one end
+            assert np.all((hl - np.abs(xs) > 0.25) & (hl - np.abs(xs) < 1.25))  # 0.5-1 m from it
+            first = min(blocks, key=lambda b: abs(b[:, 0].mean() - xs[0]))  # the block it meets first
+            top = bool(np.isclose(first[:, 1].max(), hw))
+            outer = int(np.argmax(ys) if top else np.argmin(ys))
+            assert outer == 0
+            edge = first[:, 1].min() if top else first[:, 1].max()
+            assert abs(ys[0]) + group[0].radius > abs(edge)  # the outer robot's disc is in the block's lane
+            gaps = np.abs(np.diff(ys))
+            assert np.all(gaps >= 2 * group[0].radius + 0.1 - 1e-9) and np.all(gaps <= 0.7 + 1e-9)
+            spacings.append(gaps[0])
+            for r in group:
+                assert np.allclose(r.goal, (-r.start[0], r.start[1]))  # the mirror at the other end
+                assert hw - abs(r.start[1]) >= r.radius + S.OBSTACLE_MARGIN
+        sc.validate()
+    assert max(spacings) - min(spacings) > 0.05
+    S.get_generator("train_squeeze_corridor", 8)(rng(0)).validate()
+    with pytest.raises(ValueError, match="do not fit abreast"):
+        S.get_generator("train_squeeze_corridor", 10)
+    with pytest.raises(ValueError, match="spacing"):
+        S.get_generator("train_squeeze_corridor", spacing=(0.2, 0.5))
+
+
 def test_train_random_obstacles_redrawn_and_spread():
     gen = S.get_generator("train_random")
     a, b = gen(rng(0)), gen(rng(1))

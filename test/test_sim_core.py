@@ -283,6 +283,30 @@ def test_goal_in_polar_robot_frame():
     assert obs.goal[0] == pytest.approx([1.0, math.pi / 2], abs=1e-6)  # goal to the left
 
 
+def test_keep_right_penalty_by_hand_and_off_by_default():
+    """Goals 5 m straight ahead (+x) of robots 10 m apart. One step of v = 0.5 m/s with w = +1
+    rad/s (a left arc, dt 0.1 s) ends at (0.5 sin 0.1, 0.5 (1 - cos 0.1)) heading 0.1 rad, the
+    goal's bearing there atan2(-y, 5 - x) < 0: a = 0.1 - bearing, and the penalty is
+    w_keep_right * (0.5 / v_max) * a. The same arc to the right (w = -1) and a left turn in
+    place (v = 0) cost nothing."""
+    robots = [RobotSpec(start=(0, 10 * k, 0), goal=(5, 10 * k)) for k in range(3)]
+    sim, _ = make_sim(robots, w_keep_right=-0.2)
+    actions = np.array([[0.5, 1.0], [0.5, -1.0], [0.0, 1.0]])
+    _, r, *_, info = sim.step(actions)
+    x, y = 0.5 / 1.0 * math.sin(0.1), -0.5 / 1.0 * (math.cos(0.1) - 1.0)  # the left arc's end
+    a = 0.1 - math.atan2(0.0 - y, 5.0 - x)
+    kr = info["reward_terms"]["keep_right"]
+    assert a > 0.1 and kr[0] == pytest.approx(-0.2 * 0.5 * a, abs=1e-6)
+    assert kr[1] == 0.0 and kr[2] == 0.0
+    terms = info["reward_terms"]
+    np.testing.assert_allclose(r, sum(terms[k] for k in terms), atol=1e-6)
+    sim, _ = make_sim(robots)  # the paper's reward: no keep-right term
+    _, r, *_, info = sim.step(actions)
+    assert info["reward_terms"]["keep_right"].tolist() == [0.0, 0.0, 0.0]
+    with pytest.raises(ValueError, match="w_keep_right"):
+        SimConfig(w_keep_right=0.1)
+
+
 def test_proximity_penalty_by_hand_and_off_by_default():
     """Robot 0 faces robot 1 (centres 0.4 m apart, radii 0.12 m): its scan sees a 0.16 m gap
     (the beam nearest the heading is pi/1022 off the centre line); robot 1 faces away and sees

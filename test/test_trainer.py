@@ -228,6 +228,12 @@ def test_two_iterations_write_csv_tensorboard_model_checkpoint(tmp_path):
                 "b/timeout", "a/mean_episode_reward"):
         assert key in rows[0], key
     assert int(rows[1]["robot_steps"]) == hist[0]["samples"] + hist[1]["samples"]
+    from drl_maca.sim import REWARD_TERMS
+
+    for r in rows:  # the named reward terms, each a mean per sample, sum to the step reward
+        parts = [float(r[f"reward/{k}"]) for k in REWARD_TERMS]
+        assert sum(parts) == pytest.approx(float(r["mean_step_reward"]), abs=1e-5)
+        assert float(r["reward/progress"]) != 0.0 and float(r["reward/keep_right"]) == 0.0
     assert list((tmp_path / "tb").glob("events.out.tfevents.*"))
     m = load_model(tmp_path / "model")
     for key in ("config", "robot_steps", "wall_time_s", "iterations", "git_commit", "machine"):

@@ -178,6 +178,11 @@ class PPOConfig:
     below ``proximity_margin``, per step (<= 0; 0 = off, the paper's reward). Not in the paper."""
     proximity_margin: float = 0.2
     """``SimConfig.proximity_margin`` of the training simulator [m]."""
+    keep_right_weight: float = 0.0
+    """``SimConfig.w_keep_right`` of the training simulator: a penalty per step for driving to
+    the left of the goal's bearing, ``w * (v / v_max) * min(max(a, 0), pi / 2)`` (<= 0; 0 =
+    off, the paper's reward): robots that meet learn to pass on the same side. Not in the
+    paper."""
     collision_reward: float = -15.0
     """``SimConfig.r_collision`` of the training simulator: the reward of a collision with a
     robot or an obstacle (the paper: r_collision = -15, Sec. IV-A; < 0). A larger penalty puts
@@ -324,8 +329,8 @@ class PPOConfig:
         try:  # the simulator's own rules (SimConfig's fields of the same names)
             self.sim_config()
         except ValueError as exc:
-            raise ConfigError(f"proximity_weight / proximity_margin / collision_reward / progress / "
-                              f"frames / laser_offset / scan_noise / scan_dropout: {exc}") from None
+            raise ConfigError(f"proximity_weight / proximity_margin / keep_right_weight / collision_reward / "
+                              f"progress / frames / laser_offset / scan_noise / scan_dropout: {exc}") from None
         need(math.isfinite(self.laser_offset_jitter) and 0 <= self.laser_offset_jitter <= self.laser_offset,
              "laser_offset_jitter", "must be in [0, laser_offset] m (0 = a fixed mount)")
         need(0 < self.init_std_scale <= 10, "init_std_scale", "must be in (0, 10] (1 = keep)")
@@ -356,7 +361,7 @@ class PPOConfig:
         """The training simulator's ``SimConfig`` (paper constants plus this run's fields)."""
         from drl_maca.sim import SimConfig
 
-        return SimConfig(w_proximity=self.proximity_weight,
+        return SimConfig(w_proximity=self.proximity_weight, w_keep_right=self.keep_right_weight,
                          proximity_margin=self.proximity_margin, r_collision=self.collision_reward,
                          frames=self.frames, progress=self.progress,
                          laser_offset=self.laser_offset, scan_noise=self.scan_noise,

@@ -117,6 +117,9 @@ class Rollout:
     collect_s: float = 0.0
     shield_target: Optional[np.ndarray] = None
     shield_mask: Optional[np.ndarray] = None
+    term_sums: Optional[dict] = None
+    """Sum of each named reward term (the simulator's ``info["reward_terms"]``) over the valid
+    samples; None where the simulator does not name them (the topic rollout)."""
 
 
 def _values_of(value_net, normalizer, scans, goal, vel, chunk: int, bf16: bool) -> np.ndarray:
@@ -335,6 +338,7 @@ class RolloutCollector(PolicySampler):
         lengths: List[int] = []
         self._noise()
         rewards, valids, terms, truncs = [], [], [], []
+        term_sums: dict = {}
         f, b = sim.config.frames, sim.config.num_beams
         cap = int(t_max) + n  # the last step adds at most n samples to the > t_max batch
         buf_scans = np.empty((cap, f, b), dtype=np.float32)
@@ -380,6 +384,8 @@ class RolloutCollector(PolicySampler):
                 raise RuntimeError("simulator's info['valid'] differs from active & controlled "
                                    "before the step; the rollout relies on them being equal")
             reward = np.where(valid, reward, 0.0)
+            for key, value in info["reward_terms"].items():
+                term_sums[key] = term_sums.get(key, 0.0) + float(np.sum(value[valid], dtype=np.float64))
             rewards.append(reward.astype(np.float64))
             valids.append(valid)
             terms.append(term & valid)
@@ -425,6 +431,7 @@ class RolloutCollector(PolicySampler):
             steps=steps, num_samples=total,
             shield_target=buf_tgt[:total] if self.shield_labels else None,
             shield_mask=buf_msk[:total] if self.shield_labels else None,
+            term_sums=term_sums,
         )
         ro.collect_s = time.perf_counter() - t0
         return ro

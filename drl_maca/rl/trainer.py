@@ -184,6 +184,9 @@ class Trainer:
         if sim_config is not None and cfg.proximity_weight != 0:
             raise ValueError("PPOConfig.proximity_weight is set and a sim_config is given: set the "
                              "proximity penalty in one of them (SimConfig.w_proximity)")
+        if sim_config is not None and cfg.keep_right_weight != 0:
+            raise ValueError("PPOConfig.keep_right_weight is set and a sim_config is given: set the "
+                             "keep-right penalty in one of them (SimConfig.w_keep_right)")
         if sim_config is not None and cfg.collision_reward != sim_config.r_collision:
             raise ValueError(f"PPOConfig.collision_reward is {cfg.collision_reward} and the given "
                              f"sim_config has r_collision={sim_config.r_collision}: set the same "
@@ -532,6 +535,8 @@ class Trainer:
             "collision": rates["collision"],
             "timeout": rates["timeout"],
         }
+        for term, total in (ro.term_sums or {}).items():  # mean per sample of each reward term
+            row[f"reward/{term}"] = total / ro.num_samples if ro.num_samples else float("nan")
         for k in ("policy_loss", "value_loss", "kl", "beta", "entropy", "std_v", "std_w",
                   "explained_variance", "policy_epochs", "value_epochs", "clip_fraction",
                   "early_stop"):

@@ -15,6 +15,13 @@ Topics (relative, so inside the namespace):
 * ``goal_pose`` (geometry_msgs/PoseStamped; transient-local *and* volatile readers).
 * ``cmd_vel`` (geometry_msgs/Twist) -- published exactly once per received scan (plus zero
   commands from the watchdog and at shutdown).
+* ``/diagnostics`` (diagnostic_msgs/DiagnosticArray, absolute: the topic every ROS diagnostic
+  tool reads) -- every ``diagnostics_period``: one status named after the node, its level
+  (OK: no goal, driving or arrived; WARN: *stalled*, no progress towards the goal by
+  ``stall_distance`` for ``stall_timeout``; ERROR: stopped for unusable or stale input), the
+  reason of the last command as its message, and the goal, its distance, the time without
+  progress and the node's counters as key-values. A stalled robot keeps driving its policy: the
+  report is for a supervisor (an operator, a recovery behaviour, a new goal), not a rule.
 
 Goal frames (tf2 is not on PyPI, so no TF lookups): a goal whose ``frame_id`` is the odometry
 frame (``odom`` parameter, else the Odometry messages' ``header.frame_id``), empty (taken as the
@@ -49,6 +56,7 @@ import numpy as np
 from geometry_msgs.msg import PoseStamped, Twist
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
 from sensor_msgs.msg import LaserScan
 
@@ -64,6 +72,9 @@ FUTURE_STAMP_TOLERANCE = 1.0
 SHIELD_DT = 0.1
 #: The same kind of warning is logged at most once per this many seconds [s].
 LOG_THROTTLE = 2.0
+#: Reasons of a zero command that mean the node cannot drive (diagnostics level ERROR).
+STOP_ERRORS = ("no odometry", "odometry stale", "unusable scan", "stale input", "goal refused",
+               "internal error", "non-finite action")
 
 
 class StraightController:
@@ -126,6 +137,15 @@ class PolicyNode(Node):
         p["executor"] = declare(self, "executor", "events",
                                 "rclpy executor: events (EventsExecutor) or single "
                                 "(SingleThreadedExecutor)")
+        p["diagnostics_period"] = declare(self, "diagnostics_period", 1.0,
+                                          "period of the /diagnostics status [s] (wall clock); "
+                                          "0: publish none")
+        p["stall_timeout"] = declare(self, "stall_timeout", 10.0,
+                                     "report the robot stalled (diagnostics WARN) when its goal "
+                                     "distance has not fallen by stall_distance for this long [s] "
+                                     "(node clock); 0: never")
+        p["stall_distance"] = declare(self, "stall_distance", 0.1,
+                                      "progress towards the goal that counts against a stall [m]")
         self._validate_basic()
         self.executor_kind = p["executor"]
 
@@ -185,6 +205,11 @@ class PolicyNode(Node):
         self._last_scan_key = None
         self._warned: dict = {}
         self._reason = "no goal"
+        #: stall detection: the least goal distance so far [m], the node time it was reached [s],
+        #: and the goal distance of the last command [m] (NaN: none yet)
+        self._best_dist = math.inf
+        self._best_t = -math.inf
+        self._goal_dist = math.nan
         self.stats = {"scans": 0, "commands": 0, "refused_scans": 0, "refused_odom": 0,
                       "refused_goals": 0, "watchdog_stops": 0, "shield_slowed": 0, "shield_turned": 0}
 
@@ -199,6 +224,10 @@ class PolicyNode(Node):
         self.create_subscription(LaserScan, "scan", self._on_scan, qos.SENSOR_SUB)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(p["watchdog_period"], self._watchdog, clock=self._steady)
+        self.diag_pub = None
+        if p["diagnostics_period"] > 0:
+            self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", qos.DIAGNOSTICS)
+            self.create_timer(p["diagnostics_period"], self._diagnostics, clock=self._steady)
         self.get_logger().info(
             f"ready: controller {p['controller']}"
             + (f" ({getattr(self.controller, 'backend', '?')} backend, model "
@@ -227,6 +256,10 @@ class PolicyNode(Node):
         f = p["max_invalid_fraction"]
         if not (isinstance(f, (int, float)) and 0.0 <= f <= 1.0):
             raise ValueError(f"parameter max_invalid_fraction must be in [0, 1], got {f!r}")
+        for key in ("diagnostics_period", "stall_timeout", "stall_distance"):
+            v = p[key]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"parameter {key} must be a number >= 0 (0: off), got {v!r}")
         if not (isinstance(p["threads"], int) and p["threads"] >= 1):
             raise ValueError(f"parameter threads must be a positive integer, got {p['threads']!r}")
 
@@ -418,6 +451,9 @@ class PolicyNode(Node):
         gx, gy = self._goal
         goal, vel = goal_vel_obs(gx, gy, od, self.v_bound, self.w_bound)
         dist = math.hypot(gx - od.x, gy - od.y)
+        self._goal_dist = dist
+        if dist <= self._best_dist - self._params["stall_distance"] or self._best_t == -math.inf:
+            self._best_dist, self._best_t = dist, now
         if dist < self._params["goal_tolerance"]:
             self._goal_reached = True
             self.get_logger().info(f"goal ({gx:.3f}, {gy:.3f}) reached ({dist:.3f} m)")
@@ -493,6 +529,7 @@ class PolicyNode(Node):
         self._pending_goal = None
         self._goal = g
         self._goal_reached = False
+        self._best_dist, self._best_t, self._goal_dist = math.inf, -math.inf, math.nan
         self._stack_fresh = True
         self.get_logger().info(f"new goal ({g[0]:.3f}, {g[1]:.3f}) in '{odom_frame}'")
 
@@ -512,6 +549,61 @@ class PolicyNode(Node):
                 self._publish(0.0, 0.0, "stale input")
         except Exception as exc:  # noqa: BLE001
             self._warn("watchdog-exc", f"watchdog failed: {exc}", "error")
+
+    def stalled_for(self, now: float) -> float:
+        """Seconds the robot has driven towards its goal without getting ``stall_distance``
+        closer (0 when it is not driving, or before the first command of a goal)."""
+        if self._reason != "driving" or self._best_t == -math.inf:
+            return 0.0
+        return max(now - self._best_t, 0.0)
+
+    def status(self, now: float) -> tuple:
+        """``(level, message, values)`` of the diagnostics status: level 0 OK / 1 WARN / 2 ERROR
+        (DiagnosticStatus), the reason of the last command (plus the stall), key-value strings."""
+        stall = self.stalled_for(now)
+        timeout = self._params["stall_timeout"]
+        stalled = timeout > 0 and stall >= timeout
+        reason = self._reason
+        stale = []  # inputs a robot with a goal waits for (the watchdog acts only on a moving one)
+        if self._goal is not None and not self._goal_reached:
+            for what, rx, key in (("scan", self._scan_rx, "scan_timeout"), ("odometry", self._odom_rx, "odom_timeout")):
+                if now - rx > self._params[key]:
+                    stale.append(f"no {what} yet" if rx == -math.inf else f"{what} {now - rx:.1f} s old")
+        if stale:
+            level, message = 2, f"stopped: {', '.join(stale)}"
+        elif reason in STOP_ERRORS:
+            level, message = 2, f"stopped: {reason}"
+        elif stalled:
+            level, message = 1, f"stalled: no progress towards the goal for {stall:.1f} s"
+        else:
+            level, message = 0, reason
+        goal = self._goal
+        values = {
+            "state": "stalled" if level == 1 else ("stale input" if stale else reason),
+            "goal_x": "" if goal is None else f"{goal[0]:.3f}",
+            "goal_y": "" if goal is None else f"{goal[1]:.3f}",
+            "goal_distance": "" if not math.isfinite(self._goal_dist) else f"{self._goal_dist:.3f}",
+            "no_progress_s": f"{stall:.1f}",
+            "cmd_v": f"{self._last_cmd[0]:.3f}", "cmd_w": f"{self._last_cmd[1]:.3f}",
+            "shield": "on" if self.shield is not None else "off",
+            **{k: str(v) for k, v in self.stats.items()},
+        }
+        return level, message, values
+
+    def _diagnostics(self) -> None:
+        try:
+            now = self._now()
+            level, message, values = self.status(now)
+            st = DiagnosticStatus(level=bytes([level]), name=f"{self.get_fully_qualified_name()}: collision avoidance",
+                                  message=message, hardware_id=self.get_namespace(),
+                                  values=[KeyValue(key=k, value=v) for k, v in values.items()])
+            msg = DiagnosticArray(status=[st])
+            msg.header.stamp = self.get_clock().now().to_msg()
+            self.diag_pub.publish(msg)
+            if level == 1:
+                self._warn("stalled", f"{message} (goal distance {values['goal_distance']} m)")
+        except Exception as exc:  # noqa: BLE001
+            self._warn("diagnostics-exc", f"diagnostics failed: {exc}", "error")
 
     def close(self) -> None:
         """Publish a zero command (called at shutdown while the context is still valid)."""

@@ -53,6 +53,8 @@ GOAL_VOLATILE = _profile(1)
 CMD = _profile(10)
 #: /clock publisher.
 CLOCK = _profile(1)
+#: /diagnostics publisher (diagnostic_msgs/DiagnosticArray; diagnostic_updater's default depth).
+DIAGNOSTICS = _profile(10)
 #: /tf publisher.
 TF = _profile(100)
 #: /tf_static publisher.

@@ -48,10 +48,10 @@ def check_topic_config(cfg) -> None:
 
     paper = SimConfig()
     if (cfg.frames != paper.frames or cfg.proximity_weight != 0 or cfg.collision_reward != paper.r_collision
-            or cfg.progress != paper.progress):
+            or cfg.progress != paper.progress or cfg.keep_right_weight != 0):
         raise ValueError("the topic trainer runs the paper's observation and reward "
-                         "(PPOConfig.frames 3, proximity_weight 0, collision_reward -15, progress "
-                         "euclidean): train other "
+                         "(PPOConfig.frames 3, proximity_weight 0, keep_right_weight 0, collision_reward "
+                         "-15, progress euclidean): train other "
                          "settings with `drl-maca train`")
     if cfg.scan_noise != 0 or cfg.scan_dropout != 0:
         raise ValueError("the topic trainer's scans come from sim_node: set its "

@@ -63,6 +63,13 @@ class SimConfig:
     edge. Not in the paper: a dense signal before the sparse collision penalty."""
     proximity_margin: float = 0.2
     """Clearance [m] below which the proximity penalty applies (used when w_proximity < 0)."""
+    w_keep_right: float = 0.0
+    """Weight of the keep-right penalty per step (<= 0; 0 = off, the paper's reward): ``w *
+    (v / v_max) * min(max(a, 0), pi / 2)`` with ``a`` the angle [rad] from the bearing of the
+    goal to the robot's heading (positive to the left) after the step and ``v`` its commanded
+    speed. Driving to the left of the goal's bearing costs, driving to its right does not, so
+    robots that meet agree on the side on which to pass. Not in the paper (a social norm as in
+    Chen et al. 2017, "Socially aware motion planning with deep reinforcement learning")."""
     progress: str = "euclidean"
     """Distance the progress reward measures: ``"euclidean"``, the straight line to the goal
     (the paper), or ``"geodesic"``, the shortest collision-free path of the robot's centre
@@ -97,6 +104,8 @@ class SimConfig:
         need(self.w_proximity <= 0 and math.isfinite(self.w_proximity), "w_proximity",
              "must be a finite number <= 0 per metre (0 = off)")
         need(0 <= self.proximity_margin < self.range_max, "proximity_margin", "must be in [0, range_max) m")
+        need(math.isfinite(self.w_keep_right) and self.w_keep_right <= 0, "w_keep_right",
+             "must be a finite number <= 0 per rad (0 = off)")
         need(self.progress in ("euclidean", "geodesic"), "progress",
              "must be 'euclidean' (the paper) or 'geodesic' (around the obstacles)")
         need(isinstance(self.geodesic_resolution, (int, float)) and math.isfinite(self.geodesic_resolution)

@@ -553,6 +553,128 @@ def make_train_blocked_corridor(num_robots=None, *, radius=DEFAULT_RADIUS, lengt
                           length=length, width=width, passage=passage)
 
 
+#: Narrowest passage [m] :func:`make_train_lane_block` and :func:`make_train_squeeze_corridor`
+#: leave beside a block.
+LANE_BLOCK_MIN_PASSAGE = 1.3
+
+
+def _lane_block_layout(rng, radius, length, width, depth):
+    """The corridor of ``train_lane_block`` and ``train_squeeze_corridor``: ``(hl, hw, polygons,
+    left_on_top, (lo_y, hi_y))``: half length and half width [m], two blocks 0.6-1.0 m long on
+    opposite walls (centres 0.8-2.0 m left and right of the middle; the left one on the upper
+    wall where ``left_on_top``), and the lane a block stands in, as |y| of the robot centres:
+    from just inside the block's inner edge (the disc overlaps the block by half a radius or
+    more) to the wall clearance."""
+    hl = 0.5 * float(rng.uniform(*length))
+    hw = 0.5 * float(rng.uniform(*width))
+    d = float(rng.uniform(depth[0], min(depth[1], 2.0 * hw - LANE_BLOCK_MIN_PASSAGE)))
+    xa, xb = (float(rng.uniform(0.8, 2.0)) for _ in range(2))
+    half = 0.5 * float(rng.uniform(0.6, 1.0))
+
+    def block(xc, top):
+        return _rect_poly(xc - half, xc + half, *((hw - d, hw) if top else (-hw, -hw + d)))
+
+    left_on_top = rng.random() < 0.5  # the right block stands on the other wall
+    polygons = [block(-xa, left_on_top), block(xb, not left_on_top)]
+    lane = (hw - d + 0.5 * radius, hw - radius - OBSTACLE_MARGIN - 0.05)
+    return hl, hw, polygons, left_on_top, lane
+
+
+def _check_lane_block_args(name, radius, **ranges):
+    """``ranges`` (length, width, depth, ...) as float pairs; ValueError naming ``name`` for a
+    range that is not ``0 < low <= high``, a corridor shorter than 8 m, a passage below
+    :data:`LANE_BLOCK_MIN_PASSAGE` or blocks too shallow to have a lane."""
+    out = {k: tuple(float(v) for v in x) for k, x in ranges.items()}
+    for key, (lo, hi) in out.items():
+        if not 0 < lo <= hi:
+            raise ValueError(f"{name}: {key} must be (low, high) with 0 < low <= high, got {(lo, hi)}")
+    length, width, depth = out["length"], out["width"], out["depth"]
+    if length[0] < 8.0 or width[0] - depth[0] < LANE_BLOCK_MIN_PASSAGE:
+        raise ValueError(f"{name}: need length >= 8 m and width - depth >= {LANE_BLOCK_MIN_PASSAGE} m "
+                         f"(the passage), got length {length}, width {width}, depth {depth}")
+    if depth[0] < 1.5 * radius + OBSTACLE_MARGIN + 0.05:
+        raise ValueError(f"{name}: depth {depth} leaves no lane for a robot of radius {radius} m; "
+                         f"need depth >= {1.5 * radius + OBSTACLE_MARGIN + 0.05:.2f} m")
+    return out
+
+
+def _build_train_lane_block(rng, *, n, radius, length, width, depth):
+    hl, hw, polygons, left_on_top, (lo_y, hi_y) = _lane_block_layout(rng, radius, length, width, depth)
+    top_lane, bottom_lane = (lo_y, hi_y), (-hi_y, -lo_y)
+    near_l, far_l = (top_lane, bottom_lane) if left_on_top else (bottom_lane, top_lane)
+    near_r, far_r = far_l, near_l  # the right block stands on the other wall
+    xl, xr = (-hl + 0.3, -hl + 1.8), (hl - 1.8, hl - 0.3)
+    routes = [((*xl, *near_l), (*xr, *near_l)), ((*xr, *near_r), (*xl, *near_r)),
+              ((*xl, *far_l), (*xr, *far_l)), ((*xr, *far_r), (*xl, *far_r))]
+    return _build_areas(rng, name="train_lane_block", n=n, radius=radius,
+                        segments=_box(-hl, hl, -hw, hw), polygons=polygons, routes=routes)
+
+
+def make_train_lane_block(num_robots=None, *, radius=DEFAULT_RADIUS, length=(9.0, 12.0),
+                          width=(2.0, 2.6), depth=(0.5, 0.8)):
+    """A closed corridor (length and width uniform in ``length`` and ``width`` [m]) with two
+    blocks 0.6-1.0 m long on opposite walls (centres 0.8-2.0 m left and right of the middle,
+    ``depth`` [m] deep, leaving a passage of at least 1.3 m), where every robot starts in a
+    block's lane (its disc overlaps the block's span across the corridor) and has its goal in
+    the same lane at the other end, so the straight line to its goal runs into that block.
+    Robot i takes route i % 4: from the left or the right end, in the lane of the first or of
+    the second block it meets; random headings; default 4 robots, one per route. Not one of the
+    paper's Fig. 6 scenarios: it trains the way round a block in the robot's own lane, the
+    corner the evaluation corridor's outer robots drove into (docs/experiments.md, sessions 22
+    and 23)."""
+    n = 4 if num_robots is None else num_robots
+    a = _check_lane_block_args("train_lane_block", radius, length=length, width=width, depth=depth)
+    return NamedGenerator("train_lane_block", _build_train_lane_block, n, n=n, radius=radius, **a)
+
+
+def _build_train_squeeze_corridor(rng, *, n, radius, length, width, depth, spacing):
+    hl, hw, polygons, left_on_top, (lo_y, hi_y) = _lane_block_layout(rng, radius, length, width, depth)
+    k_left = (n + 1) // 2
+    robots = []
+    for side, k, top in ((-1.0, k_left, left_on_top), (1.0, n - k_left, not left_on_top)):
+        # abreast, the outer robot in the lane of the first block its group meets, the others
+        # ``spacing`` apart towards the other wall
+        outer = float(rng.uniform(lo_y, hi_y))
+        sp = float(rng.uniform(*spacing))
+        if k > 1:  # closer where the group would not fit abreast
+            sp = min(sp, (outer + hi_y) / (k - 1))
+        x0 = side * (hl - float(rng.uniform(0.5, 1.0)))
+        for j in range(k):
+            y = outer - j * sp
+            y = y if top else -y
+            x = x0 + float(rng.normal(0.0, 0.05))
+            heading = (0.0 if side < 0 else math.pi) + float(rng.normal(0.0, 0.2))
+            robots.append(_disc((x, y, _wrap(heading)), (-x, y), radius))
+    lengths = [_dist(rb.start, rb.goal) for rb in robots]
+    return Scenario("train_squeeze_corridor", robots, segments=_box(-hl, hl, -hw, hw), polygons=polygons,
+                    time_limit=time_limit_for(lengths, train=True))
+
+
+def make_train_squeeze_corridor(num_robots=None, *, radius=DEFAULT_RADIUS, length=(9.0, 12.0),
+                                width=(2.0, 2.6), depth=(0.5, 0.8), spacing=(0.55, 0.7)):
+    """The blocks of :func:`make_train_lane_block` with two groups abreast (default 3 robots
+    each) at the two ends, ``spacing`` [m] apart across the corridor (one draw per group;
+    closer where the group would not fit between the block's lane and the far wall),
+    the outer robot of each group in the lane of the first block its group meets and each goal
+    the mirror of its start at the other end (heading along the corridor, 0.2 rad std): the
+    outer robot must let its neighbour through the passage first. Not one of the paper's Fig. 6
+    scenarios: the layout of the evaluation corridor (``corridor``, 3 + 3 robots 0.6 m apart,
+    fixed blocks) redrawn every episode (docs/experiments.md, session 23)."""
+    n = 6 if num_robots is None else num_robots
+    a = _check_lane_block_args("train_squeeze_corridor", radius, length=length, width=width, depth=depth,
+                               spacing=spacing)
+    if a["spacing"][0] < 2.0 * radius + 0.1:
+        raise ValueError(f"train_squeeze_corridor: spacing {a['spacing']} must be >= the robot diameter + 0.1 m "
+                         f"({2.0 * radius + 0.1:.2f} m)")
+    per_group = (n + 1) // 2
+    span = LANE_BLOCK_MIN_PASSAGE - 0.5 * radius - OBSTACLE_MARGIN - 0.05  # least room across a group
+    if per_group > 1 and span / (per_group - 1) < 2.0 * radius + 0.1:
+        raise ValueError(f"train_squeeze_corridor: {per_group} robots per group do not fit abreast "
+                         f"(at least {2.0 * radius + 0.1:.2f} m apart across {span:.2f} m); give at most "
+                         f"{2 * (1 + int(span // (2.0 * radius + 0.1)))} robots")
+    return NamedGenerator("train_squeeze_corridor", _build_train_squeeze_corridor, n, n=n, radius=radius, **a)
+
+
 #: The 12 short walls of ``train_cluttered`` (room 10 x 14 m); every gap between two of them or
 #: between one and the room walls is >= 1.0 m.
 CLUTTER_WALLS = [
@@ -912,6 +1034,8 @@ SCENARIOS: dict = {
     "train_circle_even": make_train_circle_even,
     "train_swap_corridor": make_train_swap_corridor,
     "train_blocked_corridor": make_train_blocked_corridor,
+    "train_lane_block": make_train_lane_block,
+    "train_squeeze_corridor": make_train_squeeze_corridor,
     "train_arrival": make_train_arrival,
     "train_converge": make_train_converge,
     "train_cluttered": make_train_cluttered,
@@ -938,7 +1062,7 @@ SCENARIO_KIND: dict = {
 DEFAULT_NUM_ROBOTS: dict = {
     "random_open": 20, "train_crossing": 8, "train_narrow_room": 6, "train_wall_gap": 8,
     "train_circle": 12, "train_circle_even": 20, "train_swap_corridor": 6, "train_blocked_corridor": 6,
-    "train_arrival": 10, "train_converge": 12,
+    "train_lane_block": 4, "train_squeeze_corridor": 6, "train_arrival": 10, "train_converge": 12,
     "train_cluttered": 8, "train_random": 10,
     "circle": 20, "random_eval": 15, "group_swap": 12, "group_crossing": 12, "corridor": 6,
     "heterogeneous": 8, "noncooperative": 8, "circle100": 100,

@@ -33,7 +33,7 @@ from .scenario import MAX_POLY_VERTICES, Scenario, ScenarioError
 
 OUTCOME_NONE, OUTCOME_ARRIVED, OUTCOME_ROBOT_COLLISION, OUTCOME_OBSTACLE_COLLISION, OUTCOME_TIMEOUT = range(5)
 OUTCOME_NAMES = ("none", "arrived", "robot_collision", "obstacle_collision", "timeout")
-REWARD_TERMS = ("arrival", "progress", "collision", "rotation", "proximity")
+REWARD_TERMS = ("arrival", "progress", "collision", "rotation", "proximity", "keep_right")
 
 
 def _noise_rng(seed) -> np.random.Generator:
@@ -406,6 +406,17 @@ class MultiRobotSim:
                                     cfg.w_proximity, terms["proximity"], reward)
         else:
             terms["proximity"][:] = 0.0
+
+        # 6c. keep-right penalty (SimConfig.w_keep_right; 0 = off, the paper): driving to the
+        # left of the goal's bearing, in proportion to the commanded speed
+        terms["keep_right"][:] = 0.0
+        if cfg.w_keep_right < 0:
+            rows = np.flatnonzero(driven)
+            d = st.goal[rows] - st.pos[rows]
+            a = np.remainder(st.theta[rows] - np.arctan2(d[:, 1], d[:, 0]) + np.pi, 2.0 * np.pi) - np.pi
+            pen = cfg.w_keep_right * (cmd[rows, 0] / cfg.v_max) * np.clip(a, 0.0, 0.5 * np.pi)
+            terms["keep_right"][rows] = pen
+            reward[rows] += pen.astype(np.float32)
         info = {
             "valid": driven,
             "outcome": np.where(self.controlled, outcome, OUTCOME_NONE).astype(np.int8),
