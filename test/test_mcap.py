@@ -72,6 +72,7 @@ def test_fleet_bag_is_rosbag2_mcap_readable_by_mcap_ros2_and_rosbags(circle_run)
         assert counts[f"/robot_{i}/scan"] > 0 and counts[f"/robot_{i}/odom"] > 0
         assert counts[f"/robot_{i}/episode"] == 1 and counts[f"/robot_{i}/goal_pose"] >= 1
     assert counts["/episode_summary"] == 1
+    assert counts["/diagnostics"] >= 3  # the policy nodes' status (1 Hz each)
     assert len(scan.ranges) == 512
     assert summary.statistics.message_count == sum(counts.values())
 
@@ -91,6 +92,14 @@ def test_fleet_bag_is_rosbag2_mcap_readable_by_mcap_ros2_and_rosbags(circle_run)
             assert len(m.ranges) == 512 and m.header.frame_id == "robot_1/base_scan"
             n += 1
         assert n == counts["/robot_1/scan"]
+        assert conns["/diagnostics"].msgtype == "diagnostic_msgs/msg/DiagnosticArray"
+        ids = set()
+        for c, _t, raw in r.messages(connections=[conns["/diagnostics"]]):
+            for st in r.deserialize(raw, c.msgtype).status:
+                ids.add(st.hardware_id)
+                assert st.name.endswith("/policy_node: collision avoidance")
+                assert {kv.key for kv in st.values} >= {"state", "goal_distance", "no_progress_s"}
+        assert ids == {"/robot_0", "/robot_1", "/robot_2"}
 
 
 def _replay(bag: Path, out: Path, *extra) -> dict:

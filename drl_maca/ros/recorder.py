@@ -13,7 +13,8 @@ Node::
     python -m drl_maca.ros.recorder --ros-args -p output:=run.mcap [-p topics:="['/a','/b']"]
 
 records every topic matching ``include_regex`` (default: ``robot_<i>/...``, ``/episode_summary``,
-``/clock``, ``/tf``, ``/tf_static``, ``/markers``) as it is discovered, or the ``topics`` list.
+``/clock``, ``/tf``, ``/tf_static``, ``/markers``, ``/diagnostics``) as it is discovered, or the
+``topics`` list.
 Each subscription is raw (``raw=True``: no deserialisation) with the publishers' reliability and
 durability (as rosbag2's adaptive QoS does), so latched goals and episode results are captured.
 
@@ -35,7 +36,7 @@ from pathlib import Path
 from typing import Optional
 
 #: Topics the node records by default (full names).
-DEFAULT_INCLUDE = r"^/(robot_\d+/.*|episode_summary|clock|tf|tf_static|markers)$"
+DEFAULT_INCLUDE = r"^/(robot_\d+/.*|episode_summary|clock|tf|tf_static|markers|diagnostics)$"
 _PRIMITIVES = {"bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16",
                "int32", "uint32", "int64", "uint64", "string", "wstring"}
 _SEP = "=" * 80
