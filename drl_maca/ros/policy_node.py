@@ -537,18 +537,22 @@ class PolicyNode(Node):
         try:
             if self._last_cmd == (0.0, 0.0):
                 return
-            now = self._now()
-            stale = []
-            if now - self._scan_rx > self._params["scan_timeout"]:
-                stale.append(f"scan {now - self._scan_rx:.3f} s old")
-            if now - self._odom_rx > self._params["odom_timeout"]:
-                stale.append(f"odometry {now - self._odom_rx:.3f} s old")
+            stale = self._stale_inputs(self._now())
             if stale:
                 self.stats["watchdog_stops"] += 1
                 self._warn("watchdog", f"stale input ({', '.join(stale)}); stopping")
                 self._publish(0.0, 0.0, "stale input")
         except Exception as exc:  # noqa: BLE001
             self._warn("watchdog-exc", f"watchdog failed: {exc}", "error")
+
+    def _stale_inputs(self, now: float) -> list:
+        """The inputs older than their time-out, e.g. ``["scan 0.812 s old"]`` (``"no scan yet"``
+        before the first)."""
+        stale = []
+        for what, rx, key in (("scan", self._scan_rx, "scan_timeout"), ("odometry", self._odom_rx, "odom_timeout")):
+            if now - rx > self._params[key]:
+                stale.append(f"no {what} yet" if rx == -math.inf else f"{what} {now - rx:.3f} s old")
+        return stale
 
     def stalled_for(self, now: float) -> float:
         """Seconds the robot has driven towards its goal without getting ``stall_distance``
@@ -564,11 +568,8 @@ class PolicyNode(Node):
         timeout = self._params["stall_timeout"]
         stalled = timeout > 0 and stall >= timeout
         reason = self._reason
-        stale = []  # inputs a robot with a goal waits for (the watchdog acts only on a moving one)
-        if self._goal is not None and not self._goal_reached:
-            for what, rx, key in (("scan", self._scan_rx, "scan_timeout"), ("odometry", self._odom_rx, "odom_timeout")):
-                if now - rx > self._params[key]:
-                    stale.append(f"no {what} yet" if rx == -math.inf else f"{what} {now - rx:.1f} s old")
+        # inputs a robot with a goal waits for (the watchdog acts only on a moving one)
+        stale = self._stale_inputs(now) if self._goal is not None and not self._goal_reached else []
         if stale:
             level, message = 2, f"stopped: {', '.join(stale)}"
         elif reason in STOP_ERRORS:

@@ -30,6 +30,7 @@ import numpy as np
 from . import geodesic, kernels
 from .config import SimConfig
 from .scenario import MAX_POLY_VERTICES, Scenario, ScenarioError
+from .scenarios import _wrap
 
 OUTCOME_NONE, OUTCOME_ARRIVED, OUTCOME_ROBOT_COLLISION, OUTCOME_OBSTACLE_COLLISION, OUTCOME_TIMEOUT = range(5)
 OUTCOME_NAMES = ("none", "arrived", "robot_collision", "obstacle_collision", "timeout")
@@ -413,7 +414,7 @@ class MultiRobotSim:
         if cfg.w_keep_right < 0:
             rows = np.flatnonzero(driven)
             d = st.goal[rows] - st.pos[rows]
-            a = np.remainder(st.theta[rows] - np.arctan2(d[:, 1], d[:, 0]) + np.pi, 2.0 * np.pi) - np.pi
+            a = _wrap(st.theta[rows] - np.arctan2(d[:, 1], d[:, 0]))
             pen = cfg.w_keep_right * (cmd[rows, 0] / cfg.v_max) * np.clip(a, 0.0, 0.5 * np.pi)
             terms["keep_right"][rows] = pen
             reward[rows] += pen.astype(np.float32)
