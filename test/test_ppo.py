@@ -135,6 +135,7 @@ def test_paper_mode_early_stop_when_kl_exceeds_four_targets():
     st = learner.update(b, np.random.default_rng(0))
     assert st["early_stop"] == 1.0
     assert 1 <= st["policy_epochs"] < 20
+    assert st["policy_steps"] == st["policy_epochs"]  # one full-batch step per epoch
     assert st["kl"] > 4 * cfg.kl_target          # the KL that triggered the stop (no step after)
     assert learner.beta == pytest.approx(1.5)     # and the rule raised beta
 
@@ -196,7 +197,7 @@ def test_fast_mode_clip_objective_learns_and_stops_on_kl():
                     lr_policy=1e-3, max_grad_norm=0.5, fast_kl_stop=10.0)
     learner = PPOLearner(pol, val, cfg)
     st = learner.update(b, np.random.default_rng(0))
-    assert st["policy_epochs"] == 4 and st["early_stop"] == 0
+    assert st["policy_epochs"] == 4 and st["policy_steps"] == 16 and st["early_stop"] == 0
     assert st["kl"] > 0 and st["beta"] == 1.0  # fast mode leaves beta alone
     # the mean of w moved towards the goal angle (the advantage rewards w * angle)
     with torch.no_grad():
@@ -206,7 +207,7 @@ def test_fast_mode_clip_objective_learns_and_stops_on_kl():
     # sees pi == pi_old (KL ~ 0) and steps, the next one is past the bound and does not
     pol2, val2 = nets()
     st2 = PPOLearner(pol2, val2, cfg.replace(fast_kl_stop=1e-9)).update(b, np.random.default_rng(0))
-    assert st2["policy_epochs"] == 0.25 and st2["early_stop"] == 1
+    assert st2["policy_epochs"] == 0.25 and st2["policy_steps"] == 1 and st2["early_stop"] == 1
 
 
 def test_preact_penalty_pulls_a_saturated_sigmoid_back():

@@ -537,33 +537,40 @@ def test_train_lane_block_puts_every_robot_in_a_blocks_lane():
         S.get_generator("train_lane_block", depth=(0.3, 0.5))
 
 
+def _check_squeeze_group(sc, group, spacings):
+    """One group of a squeeze scenario: abreast 0.5-1 m from one end, the outer robot in the lane
+    of the block it meets first, the others spaced towards the other wall, goals mirrored."""
+    seg = np.asarray(sc.segments, float)
+    hl, hw = seg[:, [0, 2]].max(), seg[:, [1, 3]].max()
+    blocks = [np.asarray(p, float) for p in sc.polygons]
+    for b in blocks:
+        assert 2 * hw - np.ptp(b[:, 1]) >= S.LANE_BLOCK_MIN_PASSAGE - 1e-9
+    xs = np.array([r.start[0] for r in group])
+    ys = np.array([r.start[1] for r in group])
+    assert np.all(np.sign(xs) == np.sign(xs[0])) and np.ptp(xs) < 0.5  # abreast at one end
+    assert np.all((hl - np.abs(xs) > 0.25) & (hl - np.abs(xs) < 1.25))  # 0.5-1 m from it
+    first = min(blocks, key=lambda b: abs(b[:, 0].mean() - xs[0]))  # the block it meets first
+    top = bool(np.isclose(first[:, 1].max(), hw))
+    outer = int(np.argmax(ys) if top else np.argmin(ys))
+    assert outer == 0
+    edge = first[:, 1].min() if top else first[:, 1].max()
+    assert abs(ys[0]) + group[0].radius > abs(edge)  # the outer robot's disc is in the block's lane
+    gaps = np.abs(np.diff(ys))
+    assert np.all(gaps >= 2 * group[0].radius + 0.1 - 1e-9) and np.all(gaps <= 0.7 + 1e-9)
+    spacings.append(gaps[0])
+    for r in group:
+        assert np.allclose(r.goal, (-r.start[0], r.start[1]))  # the mirror at the other end
+        assert hw - abs(r.start[1]) >= r.radius + S.OBSTACLE_MARGIN
+
+
 def test_train_squeeze_corridor_groups_abreast_with_the_outer_lane_blocked():
     spacings = []
     for seed in range(20):
         sc = S.get_generator("train_squeeze_corridor")(rng(seed))
         assert sc.num_robots == 6 and len(sc.polygons) == 2
-        seg = np.asarray(sc.segments, float)
-        hl, hw = seg[:, [0, 2]].max(), seg[:, [1, 3]].max()
-        blocks = [np.asarray(p, float) for p in sc.polygons]
-        for b in blocks:
-            assert 2 * hw - np.ptp(b[:, 1]) >= S.LANE_BLOCK_MIN_PASSAGE - 1e-9
         for group in (sc.robots[:3], sc.robots[3:]):
-            xs = np.array([r.start[0] for r in group])
-            ys = np.array([r.start[1] for r in group])
-            assert np.all(np.sign(xs) == np.sign(xs[0])) and np.ptp(xs) < 0.5  # abreast at one end
-            assert np.all((hl - np.abs(xs) > 0.25) & (hl - np.abs(xs) < 1.25))  # 0.5-1 m from it
-            first = min(blocks, key=lambda b: abs(b[:, 0].mean() - xs[0]))  # the block it meets first
-            top = bool(np.isclose(first[:, 1].max(), hw))
-            outer = int(np.argmax(ys) if top else np.argmin(ys))
-            assert outer == 0
-            edge = first[:, 1].min() if top else first[:, 1].max()
-            assert abs(ys[0]) + group[0].radius > abs(edge)  # the outer robot's disc is in the block's lane
-            gaps = np.abs(np.diff(ys))
-            assert np.all(gaps >= 2 * group[0].radius + 0.1 - 1e-9) and np.all(gaps <= 0.7 + 1e-9)
-            spacings.append(gaps[0])
-            for r in group:
-                assert np.allclose(r.goal, (-r.start[0], r.start[1]))  # the mirror at the other end
-                assert hw - abs(r.start[1]) >= r.radius + S.OBSTACLE_MARGIN
+            _check_squeeze_group(sc, group, spacings)
+        assert np.sign(sc.robots[0].start[0]) != np.sign(sc.robots[3].start[0])  # one group per end
         sc.validate()
     assert max(spacings) - min(spacings) > 0.05
     S.get_generator("train_squeeze_corridor", 8)(rng(0)).validate()
@@ -571,6 +578,21 @@ def test_train_squeeze_corridor_groups_abreast_with_the_outer_lane_blocked():
         S.get_generator("train_squeeze_corridor", 10)
     with pytest.raises(ValueError, match="spacing"):
         S.get_generator("train_squeeze_corridor", spacing=(0.2, 0.5))
+
+
+def test_train_squeeze_flow_one_group_from_either_end():
+    spacings, ends = [], set()
+    for seed in range(20):
+        sc = S.get_generator("train_squeeze_flow")(rng(seed))
+        assert sc.name == "train_squeeze_flow" and sc.num_robots == 3 and len(sc.polygons) == 2
+        _check_squeeze_group(sc, sc.robots, spacings)  # all robots in one group
+        ends.add(float(np.sign(sc.robots[0].start[0])))
+        sc.validate()
+    assert ends == {-1.0, 1.0}  # the end is drawn
+    assert max(spacings) - min(spacings) > 0.05
+    assert S.get_generator("train_squeeze_flow", 4)(rng(0)).num_robots == 4
+    with pytest.raises(ValueError, match="train_squeeze_flow: 5 robots per group do not fit abreast.*at most 4"):
+        S.get_generator("train_squeeze_flow", 5)
 
 
 def test_train_random_obstacles_redrawn_and_spread():

@@ -290,6 +290,38 @@ def test_same_seed_identical_first_two_iterations(tmp_path, mode):
     assert not torch.equal(other.policy.state_dict()["head.weight"], runs[0][1]["head.weight"])
 
 
+def test_kl_starvation_warns_once_after_ten_one_step_updates(tmp_path):
+    """A KL bound so tight that every update stops after its first minibatch step: the trainer
+    says so (log line and RuntimeWarning) at the 10th such iteration in a row, not before and
+    not again; an iteration with more steps restarts the count."""
+    from drl_maca.rl import trainer as T
+
+    log = io.StringIO()
+    cfg = PPOConfig(**{**SMALL_FAST, "t_max": 256, "epochs_policy": 2, "epochs_value": 1,
+                       "fast_kl_stop": 1e-12})
+    tr = Trainer(cfg, 1, tmp_path, generators=[open_area(2)], tensorboard=False, stream=log)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no warning during the first 9
+        for _ in range(T.KL_STARVED_ITERATIONS - 1):
+            row = tr.iterate()
+            assert row["early_stop"] == 1.0 and row["policy_steps"] == 1.0
+    with pytest.warns(RuntimeWarning, match=r"KL bound \(fast_kl_stop 1e-12\) stopped the policy"):
+        tr.iterate()
+    assert log.getvalue().count("warning: the KL bound") == 1
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        tr.iterate()  # the 11th in a row: no second warning
+    # the rule on rows: a two-step update in between restarts the count
+    tr2 = Trainer(cfg, 1, tmp_path / "b", generators=[open_area(2)], tensorboard=False, stream=None)
+    one = {"early_stop": 1.0, "policy_steps": 1.0, "iteration": 0, "std_v": 0.1, "std_w": 0.1}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for k in range(2 * T.KL_STARVED_ITERATIONS - 1):
+            tr2._check_kl_starvation(dict(one, policy_steps=2.0) if k == T.KL_STARVED_ITERATIONS - 1 else one)
+    with pytest.warns(RuntimeWarning, match="std now v 0.1"):
+        tr2._check_kl_starvation(one)
+
+
 def test_paper_mode_stage1_iteration_obeys_early_stop(tmp_path):
     """One Algorithm-1 iteration on the real stage-1 scenario (20 robots), with a learning
     rate large enough that the KL passes 4 KL_target within the 20 epochs."""
@@ -369,8 +401,12 @@ def test_stage2_init_from_stage1_model(tmp_path):
     assert s3.sim.num_robots == 88 and len(s3.sim.group_names) == 9
     assert s3.sim.group_names[7:] == ["train_circle_even"] * 2
     # init_std_scale: the --init model's std times the factor at the start, not on --resume
+    said = io.StringIO()
     s4 = Trainer(dataclasses.replace(cfg, init_std_scale=0.5), 2, tmp_path / "s4",
-                 init_model=tmp_path / "s1" / "model", tensorboard=False, stream=None)
+                 init_model=tmp_path / "s1" / "model", tensorboard=False, stream=said)
+    v0, w0 = torch.exp(m.policy.log_std.detach()).tolist()
+    assert f"policy std (v {v0:.3g} m/s, w {w0:.3g} rad/s) x init_std_scale 0.5 -> (v {0.5 * v0:.3g}, " \
+        in said.getvalue()
     want = m.policy.log_std.detach() + np.log(0.5)
     torch.testing.assert_close(s4.policy.log_std.detach(), want, rtol=0, atol=1e-6)
     torch.testing.assert_close(torch.exp(s4.policy.log_std.detach()),

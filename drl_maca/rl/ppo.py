@@ -207,7 +207,8 @@ class PPOLearner:
         policy, its optimiser and beta are left as they are (policy_epochs 0, kl 0).
 
         Keys: policy_loss, value_loss, kl, beta (after the rule), entropy, std_v, std_w,
-        explained_variance, policy_epochs, value_epochs, clip_fraction, early_stop (0/1),
+        explained_variance, policy_epochs, policy_steps (optimiser steps of the policy),
+        value_epochs, clip_fraction, early_stop (0/1),
         samples; with ``PPOConfig.anchor_kl``, anchor_kl (the mean KL from the anchor to the
         updated policy on the batch); with ``PPOConfig.shield_imitation``, shield_labelled (the
         fraction of samples the shield corrects) and shield_imitation (the term's mean over
@@ -233,7 +234,7 @@ class PPOLearner:
             anchor = (self._all_means(batch, self.anchor), self.anchor.log_std.detach())
         if not update_policy:
             stats = {"policy_loss": float("nan"), "surrogate": float("nan"),
-                     "policy_epochs": 0.0, "early_stop": 0.0}
+                     "policy_epochs": 0.0, "policy_steps": 0.0, "early_stop": 0.0}
         elif cfg.mode == "paper":
             stats = self._policy_paper(batch, adv, old_mean, old_log_std, old_logp)
         else:
@@ -311,7 +312,7 @@ class PPOLearner:
             loss_val = float(loss.detach())
             surr_val = float(surr.detach())
         return {"policy_loss": loss_val, "surrogate": surr_val, "policy_epochs": float(epochs),
-                "early_stop": float(early)}
+                "policy_steps": float(epochs), "early_stop": float(early)}
 
     def _policy_fast(self, batch, adv, old_mean, old_log_std, old_logp, rng,
                      anchor=None) -> Dict[str, float]:
@@ -373,7 +374,8 @@ class PPOLearner:
                 break
         stats = {"policy_loss": float(np.mean(losses)) if losses else float("nan"),
                  "surrogate": -float(np.mean(losses)) if losses else float("nan"),
-                 "policy_epochs": steps / per_epoch, "early_stop": float(early)}
+                 "policy_epochs": steps / per_epoch, "policy_steps": float(steps),
+                 "early_stop": float(early)}
         if imitation:
             stats["shield_imitation"] = float(np.mean(imitation))
         return stats

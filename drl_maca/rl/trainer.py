@@ -52,6 +52,9 @@ DEFAULT_ITERATIONS = {1: 200, 2: 400}
 MODEL_SUBDIR = "model"
 SNAPSHOT_SUBDIR = "snapshots"
 PROGRESS_CSV = "progress.csv"
+#: Consecutive iterations whose policy update the KL bound ended after at most one optimiser
+#: step before the trainer warns (:meth:`Trainer._check_kl_starvation`).
+KL_STARVED_ITERATIONS = 10
 TB_SUBDIR = "tb"
 
 
@@ -167,6 +170,7 @@ class Trainer:
             raise ValueError(f"snapshot_every must be >= 0 iterations (0 = off), "
                              f"got {snapshot_every}")
         self.snapshot_every = int(snapshot_every)
+        self._kl_starved = 0  # consecutive iterations the KL bound stopped after <= 1 step
 
         self.out, self.ckpt_path, saved = open_run_dir(out_dir, stage, resume)
         self.stream = stream
@@ -250,8 +254,14 @@ class Trainer:
             for p in self.policy.parameters():
                 p.requires_grad_(True)
             if cfg.init_std_scale != 1.0:
+                before = torch.exp(self.policy.log_std.detach()).tolist()
                 with torch.no_grad():
                     self.policy.log_std.add_(math.log(cfg.init_std_scale))
+                after = torch.exp(self.policy.log_std.detach()).tolist()
+                # a model that was itself trained with a scaled std is scaled again: say so
+                self._say(f"--init model {init_model}: policy std (v {before[0]:.3g} m/s, w "
+                          f"{before[1]:.3g} rad/s) x init_std_scale {cfg.init_std_scale:g} -> "
+                          f"(v {after[0]:.3g}, w {after[1]:.3g})")
             critic, source = loaded.value, f"--init model {init_model}"
             if init_value:  # the critic of another run (e.g. for a shipped, critic-less model)
                 critic, source = load_model(init_value).value, f"--init-value model {init_value}"
@@ -511,7 +521,28 @@ class Trainer:
         self._write_logs(row)
         self.save_checkpoint()
         self._say(self.progress_line(row))
+        self._check_kl_starvation(row)
         return row
+
+    def _check_kl_starvation(self, row: dict) -> None:
+        """Warn once per run when the KL bound has ended the policy update after at most one
+        optimiser step in each of the last :data:`KL_STARVED_ITERATIONS` iterations: the policy
+        then moves by one minibatch's gradient per batch, noise more than signal
+        (docs/experiments.md, session 24: every continuation of the ninth release with its own
+        recipe did that)."""
+        starved = row["early_stop"] == 1.0 and row["policy_steps"] <= 1
+        self._kl_starved = self._kl_starved + 1 if starved else 0
+        if self._kl_starved == KL_STARVED_ITERATIONS:
+            bound = (f"fast_kl_stop {self.cfg.fast_kl_stop:g}" if self.cfg.mode == "fast"
+                     else f"4 x kl_target {4 * self.cfg.kl_target:g}")
+            msg = (f"the KL bound ({bound}) stopped the policy update after at most one step in "
+                   f"each of the last {KL_STARVED_ITERATIONS} iterations (iteration "
+                   f"{row['iteration']}): each batch moves the policy by one minibatch's gradient. "
+                   f"Lower the policy's learning rate (lr_policy / lr_policy_stage2) or raise the "
+                   f"bound; the KL of a step grows with 1/std^2 (std now v {row['std_v']:.3g}, "
+                   f"w {row['std_w']:.3g}; see init_std_scale)")
+            self._say("warning: " + msg)
+            warnings.warn(msg, RuntimeWarning, stacklevel=2)
 
     def _row(self, ro, stats: Dict[str, float], collect_s, batch_s, update_s, elapsed) -> dict:
         es = ro.stats
@@ -538,8 +569,8 @@ class Trainer:
         for term, total in (ro.term_sums or {}).items():  # mean per sample of each reward term
             row[f"reward/{term}"] = total / ro.num_samples if ro.num_samples else float("nan")
         for k in ("policy_loss", "value_loss", "kl", "beta", "entropy", "std_v", "std_w",
-                  "explained_variance", "policy_epochs", "value_epochs", "clip_fraction",
-                  "early_stop"):
+                  "explained_variance", "policy_epochs", "policy_steps", "value_epochs",
+                  "clip_fraction", "early_stop"):
             row[k] = float(stats[k])
         if self.anchor is not None:  # (absent in the value warm-up's rows)
             row["anchor_kl"] = float(stats.get("anchor_kl", float("nan")))

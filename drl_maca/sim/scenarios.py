@@ -627,11 +627,15 @@ def make_train_lane_block(num_robots=None, *, radius=DEFAULT_RADIUS, length=(9.0
     return NamedGenerator("train_lane_block", _build_train_lane_block, n, n=n, radius=radius, **a)
 
 
-def _build_train_squeeze_corridor(rng, *, n, radius, length, width, depth, spacing):
+def _build_train_squeeze_corridor(rng, *, n, radius, length, width, depth, spacing, flows=2, name="train_squeeze_corridor"):
     hl, hw, polygons, left_on_top, (lo_y, hi_y) = _lane_block_layout(rng, radius, length, width, depth)
-    k_left = (n + 1) // 2
+    if flows == 2:
+        k_left = (n + 1) // 2
+        groups = ((-1.0, k_left, left_on_top), (1.0, n - k_left, not left_on_top))
+    else:  # one group from an end drawn at random (its first block: that end's)
+        groups = ((-1.0, n, left_on_top),) if rng.random() < 0.5 else ((1.0, n, not left_on_top),)
     robots = []
-    for side, k, top in ((-1.0, k_left, left_on_top), (1.0, n - k_left, not left_on_top)):
+    for side, k, top in groups:
         # abreast, the outer robot in the lane of the first block its group meets, the others
         # ``spacing`` apart towards the other wall
         outer = float(rng.uniform(lo_y, hi_y))
@@ -646,7 +650,7 @@ def _build_train_squeeze_corridor(rng, *, n, radius, length, width, depth, spaci
             heading = (0.0 if side < 0 else math.pi) + float(rng.normal(0.0, 0.2))
             robots.append(_disc((x, y, _wrap(heading)), (-x, y), radius))
     lengths = [_dist(rb.start, rb.goal) for rb in robots]
-    return Scenario("train_squeeze_corridor", robots, segments=_box(-hl, hl, -hw, hw), polygons=polygons,
+    return Scenario(name, robots, segments=_box(-hl, hl, -hw, hw), polygons=polygons,
                     time_limit=time_limit_for(lengths, train=True))
 
 
@@ -661,18 +665,39 @@ def make_train_squeeze_corridor(num_robots=None, *, radius=DEFAULT_RADIUS, lengt
     scenarios: the layout of the evaluation corridor (``corridor``, 3 + 3 robots 0.6 m apart,
     fixed blocks) redrawn every episode (docs/experiments.md, session 23)."""
     n = 6 if num_robots is None else num_robots
-    a = _check_lane_block_args("train_squeeze_corridor", radius, length=length, width=width, depth=depth,
-                               spacing=spacing)
+    a = _check_squeeze_args("train_squeeze_corridor", n, 2, radius, length, width, depth, spacing)
+    return NamedGenerator("train_squeeze_corridor", _build_train_squeeze_corridor, n, n=n, radius=radius, **a)
+
+
+def _check_squeeze_args(name, n, flows, radius, length, width, depth, spacing):
+    """The checked ranges of a squeeze scenario with ``n`` robots in ``flows`` groups;
+    ValueError naming ``name`` for a spacing below the robot diameter + 0.1 m or a group that
+    does not fit abreast beside a block."""
+    a = _check_lane_block_args(name, radius, length=length, width=width, depth=depth, spacing=spacing)
     if a["spacing"][0] < 2.0 * radius + 0.1:
-        raise ValueError(f"train_squeeze_corridor: spacing {a['spacing']} must be >= the robot diameter + 0.1 m "
+        raise ValueError(f"{name}: spacing {a['spacing']} must be >= the robot diameter + 0.1 m "
                          f"({2.0 * radius + 0.1:.2f} m)")
-    per_group = (n + 1) // 2
+    per_group = (n + flows - 1) // flows
     span = LANE_BLOCK_MIN_PASSAGE - 0.5 * radius - OBSTACLE_MARGIN - 0.05  # least room across a group
     if per_group > 1 and span / (per_group - 1) < 2.0 * radius + 0.1:
-        raise ValueError(f"train_squeeze_corridor: {per_group} robots per group do not fit abreast "
+        raise ValueError(f"{name}: {per_group} robots per group do not fit abreast "
                          f"(at least {2.0 * radius + 0.1:.2f} m apart across {span:.2f} m); give at most "
-                         f"{2 * (1 + int(span // (2.0 * radius + 0.1)))} robots")
-    return NamedGenerator("train_squeeze_corridor", _build_train_squeeze_corridor, n, n=n, radius=radius, **a)
+                         f"{flows * (1 + int(span // (2.0 * radius + 0.1)))} robots")
+    return a
+
+
+def make_train_squeeze_flow(num_robots=None, *, radius=DEFAULT_RADIUS, length=(9.0, 12.0),
+                            width=(2.0, 2.6), depth=(0.5, 0.8), spacing=(0.55, 0.7)):
+    """One group of :func:`make_train_squeeze_corridor` (default 3 robots abreast) from an end
+    drawn at random, nobody coming the other way: the outer robot meets the block in its lane
+    beside its neighbour and must tuck in behind it, then the robot on the other side meets the
+    second block. The within-flow give-way of the evaluation corridor without the two flows
+    that, trained on together, learned to wait for each other (docs/experiments.md, sessions 23
+    and 24). Not one of the paper's Fig. 6 scenarios."""
+    n = 3 if num_robots is None else num_robots
+    a = _check_squeeze_args("train_squeeze_flow", n, 1, radius, length, width, depth, spacing)
+    return NamedGenerator("train_squeeze_flow", _build_train_squeeze_corridor, n, n=n, radius=radius, flows=1,
+                          name="train_squeeze_flow", **a)
 
 
 #: The 12 short walls of ``train_cluttered`` (room 10 x 14 m); every gap between two of them or
@@ -1036,6 +1061,7 @@ SCENARIOS: dict = {
     "train_blocked_corridor": make_train_blocked_corridor,
     "train_lane_block": make_train_lane_block,
     "train_squeeze_corridor": make_train_squeeze_corridor,
+    "train_squeeze_flow": make_train_squeeze_flow,
     "train_arrival": make_train_arrival,
     "train_converge": make_train_converge,
     "train_cluttered": make_train_cluttered,
@@ -1062,7 +1088,8 @@ SCENARIO_KIND: dict = {
 DEFAULT_NUM_ROBOTS: dict = {
     "random_open": 20, "train_crossing": 8, "train_narrow_room": 6, "train_wall_gap": 8,
     "train_circle": 12, "train_circle_even": 20, "train_swap_corridor": 6, "train_blocked_corridor": 6,
-    "train_lane_block": 4, "train_squeeze_corridor": 6, "train_arrival": 10, "train_converge": 12,
+    "train_lane_block": 4, "train_squeeze_corridor": 6,
+    "train_squeeze_flow": 3, "train_arrival": 10, "train_converge": 12,
     "train_cluttered": 8, "train_random": 10,
     "circle": 20, "random_eval": 15, "group_swap": 12, "group_crossing": 12, "corridor": 6,
     "heterogeneous": 8, "noncooperative": 8, "circle100": 100,
