@@ -627,7 +627,8 @@ def make_train_lane_block(num_robots=None, *, radius=DEFAULT_RADIUS, length=(9.0
     return NamedGenerator("train_lane_block", _build_train_lane_block, n, n=n, radius=radius, **a)
 
 
-def _build_train_squeeze_corridor(rng, *, n, radius, length, width, depth, spacing, flows=2, name="train_squeeze_corridor"):
+def _build_train_squeeze_corridor(rng, *, n, radius, length, width, depth, spacing, flows=2,
+                                  name="train_squeeze_corridor"):
     hl, hw, polygons, left_on_top, (lo_y, hi_y) = _lane_block_layout(rng, radius, length, width, depth)
     if flows == 2:
         k_left = (n + 1) // 2
@@ -690,8 +691,8 @@ def make_train_squeeze_flow(num_robots=None, *, radius=DEFAULT_RADIUS, length=(9
                             width=(2.0, 2.6), depth=(0.5, 0.8), spacing=(0.55, 0.7)):
     """One group of :func:`make_train_squeeze_corridor` (default 3 robots abreast) from an end
     drawn at random, nobody coming the other way: the outer robot meets the block in its lane
-    beside its neighbour and must tuck in behind it, then the robot on the other side meets the
-    second block. The within-flow give-way of the evaluation corridor without the two flows
+    beside its neighbour and must tuck in behind it, then the group meets the second block on
+    the other wall. The within-flow give-way of the evaluation corridor without the two flows
     that, trained on together, learned to wait for each other (docs/experiments.md, sessions 23
     and 24). Not one of the paper's Fig. 6 scenarios."""
     n = 3 if num_robots is None else num_robots
