@@ -72,7 +72,7 @@ def test_fleet_bag_is_rosbag2_mcap_readable_by_mcap_ros2_and_rosbags(circle_run)
         assert counts[f"/robot_{i}/scan"] > 0 and counts[f"/robot_{i}/odom"] > 0
         assert counts[f"/robot_{i}/episode"] == 1 and counts[f"/robot_{i}/goal_pose"] >= 1
     assert counts["/episode_summary"] == 1
-    assert counts["/diagnostics"] >= 3  # the policy nodes' status (1 Hz each)
+    assert counts["/diagnostics"] >= 3  # the policy nodes' status (at their first command, then 1 Hz)
     assert len(scan.ranges) == 512
     assert summary.statistics.message_count == sum(counts.values())
 
@@ -93,6 +93,8 @@ def test_fleet_bag_is_rosbag2_mcap_readable_by_mcap_ros2_and_rosbags(circle_run)
             n += 1
         assert n == counts["/robot_1/scan"]
         assert conns["/diagnostics"].msgtype == "diagnostic_msgs/msg/DiagnosticArray"
+        dq = conns["/diagnostics"].ext.offered_qos_profiles
+        assert dq and all(q.durability.value == 1 for q in dq)  # transient local: late readers get it
         ids = set()
         for c, _t, raw in r.messages(connections=[conns["/diagnostics"]]):
             for st in r.deserialize(raw, c.msgtype).status:

@@ -494,6 +494,43 @@ def test_diagnostics_report_driving_stalled_stale_and_arrived(rig, tmp_path):
         bad.stop()
 
 
+def test_diagnostics_on_state_change_and_latched_for_late_readers(rig, tmp_path):
+    """A state change (no goal -> driving -> goal reached) is reported at once, not at the next
+    period (here 100 s, never reached); a reader that subscribes later still gets the latest
+    status (transient local), so a short fleet run's bag holds every robot's status."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from drl_maca.ros import qos
+
+    ns = "/diag_now"
+    args = ["-r", f"__ns:={ns}", "-p", f"model:={rig.model_dir}", "-p", "diagnostics_period:=100.0"]
+    node = NodeProcess("drl_maca.ros.policy_node", args, tmp_path / "diag_now.log")
+    side = Rig(rig.bus, ns=ns)
+    early, late = [], []
+
+    def keep(into):
+        return lambda msg: into.extend(st.message for st in msg.status if st.hardware_id == ns)
+
+    subs = [rig.bus.node.create_subscription(DiagnosticArray, "/diagnostics", keep(early), qos.DIAGNOSTICS)]
+    try:
+        assert rig.bus.spin_until(lambda: side.cmds, 90, every=side.send), f"no answer:\n{node.text()}"
+        assert early == []  # "no goal" from the start: no change, no status before the period
+        side.pose = (0.0, 0.0, 0.0, 0.0, 0.0)
+        side.goal(20.0, 0.0)
+        side.drive(0.8)
+        assert early == ["driving"]  # once, at the first command towards the goal
+        subs.append(rig.bus.node.create_subscription(DiagnosticArray, "/diagnostics", keep(late), qos.DIAGNOSTICS))
+        assert rig.bus.spin_until(lambda: late, 10), "a late reader got no stored status"
+        assert late == ["driving"]
+        side.pose = (19.95, 0.0, 0.0, 0.0, 0.0)
+        side.drive(0.8)
+        assert early == ["driving", "goal reached"] and late == ["driving", "goal reached"]
+    finally:
+        for sub in subs:
+            rig.bus.node.destroy_subscription(sub)
+        node.stop()
+
+
 def test_shutdown_publishes_zero_and_exits_cleanly(rig):
     rig.goal(4.0, -0.5)
     assert rig.drive(0.6)[-1][1] > 0

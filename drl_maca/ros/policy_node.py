@@ -16,7 +16,9 @@ Topics (relative, so inside the namespace):
 * ``cmd_vel`` (geometry_msgs/Twist) -- published exactly once per received scan (plus zero
   commands from the watchdog and at shutdown).
 * ``/diagnostics`` (diagnostic_msgs/DiagnosticArray, absolute: the topic every ROS diagnostic
-  tool reads) -- every ``diagnostics_period``: one status named after the node, its level
+  tool reads; transient-local, so a monitor or recorder that joins late gets the latest) --
+  every ``diagnostics_period`` and at once when the reason of the commands changes (no goal ->
+  driving -> goal reached, a stop for bad input, ...): one status named after the node, its level
   (OK: no goal, driving or arrived; WARN: *stalled*, no progress towards the goal by
   ``stall_distance`` for ``stall_timeout``; ERROR: stopped for unusable or stale input), the
   reason of the last command as its message, and the goal, its distance, the time without
@@ -374,8 +376,11 @@ class PolicyNode(Node):
         w = min(max(w, -self.max_w), self.max_w)
         self.cmd_pub.publish(twist(v, w, self._cmd_msg))
         self._last_cmd = (v, w)
+        changed = reason != self._reason
         self._reason = reason
         self.stats["commands"] += 1
+        if changed and self.diag_pub is not None and reason != "shutdown":
+            self._diagnostics()  # a state change is reported at once, not at the next period
 
     def _stamp_problem(self, stamp: float, now: float, timeout: float) -> Optional[str]:
         if not self._params["check_stamps"] or stamp <= 0.0 or now <= 0.0:

@@ -21,6 +21,8 @@ Rules (REP 2003 "Sensor Data and Map QoS Settings" and the nav2 conventions):
 * **Episode results** (``robot_<i>/episode``, ``episode_summary``): reliable transient-local
   depth 1, so a monitor that connects late still gets the last result.
 * **Per-step information** (``robot_<i>/step_info``): reliable keep-last-100.
+* **/diagnostics**: reliable transient-local keep-last-10 (diagnostic_updater's depth; latched
+  so that a late monitor or recorder gets every node's latest status; volatile readers match).
 * **Markers**: reliable keep-last-5 (RViz's default reliable reader connects).
 * **Training** (``sim_info``, ``train_step``): reliable transient-local depth 1 (a trainer that
   starts or restarts later gets the current one); trainer_node reads scan and odom *reliably*
@@ -53,8 +55,10 @@ GOAL_VOLATILE = _profile(1)
 CMD = _profile(10)
 #: /clock publisher.
 CLOCK = _profile(1)
-#: /diagnostics publisher (diagnostic_msgs/DiagnosticArray; diagnostic_updater's default depth).
-DIAGNOSTICS = _profile(10)
+#: /diagnostics publisher (diagnostic_msgs/DiagnosticArray; diagnostic_updater's depth 10),
+#: transient-local: a monitor or recorder that joins late gets each node's latest statuses
+#: (volatile readers such as diagnostic_aggregator still match).
+DIAGNOSTICS = _profile(10, latched=True)
 #: /tf publisher.
 TF = _profile(100)
 #: /tf_static publisher.
