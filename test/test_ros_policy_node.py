@@ -407,6 +407,18 @@ def test_the_shield_slows_and_turns_the_policy_near_a_wall(rig, reference):
     assert tuple(free) == (1.0, 0.3) and not info["slowed"][0]
 
 
+def refused_at_start(rig, args, log, text):
+    """A policy_node started with ``args`` exits with an error status at start-up and its log
+    says ``text``."""
+    bad = NodeProcess("drl_maca.ros.policy_node", args, log)
+    try:
+        rig.bus.spin_until(lambda: not bad.alive(), 60)
+        assert not bad.alive() and bad.proc.returncode != 0
+        assert text in bad.text(), bad.text()
+    finally:
+        bad.stop()
+
+
 def test_shield_off_publishes_the_policy_and_bad_footprints_are_refused(rig, model_dir, reference, tmp_path):
     """shield:=false: the policy's own command at the same wall; a negative robot_radius stops
     the node at start-up with a message that names it."""
@@ -415,15 +427,8 @@ def test_shield_off_publishes_the_policy_and_bad_footprints_are_refused(rig, mod
     assert "safety shield off" in text
     want = expected(reference, wall, 3.0, 0.2, r3.pose)
     assert cmds and cmds[-1][1:] == pytest.approx((float(want[0]), float(want[1])), abs=1e-5)
-    bad = NodeProcess("drl_maca.ros.policy_node",
-                      ["-r", "__ns:=/r4", "-p", f"model:={model_dir}", "-p", "robot_radius:=-0.1"],
-                      tmp_path / "r4.log")
-    try:
-        rig.bus.spin_until(lambda: not bad.alive(), 60)
-        assert not bad.alive() and bad.proc.returncode != 0
-        assert "Footprint.radius" in bad.text(), bad.text()
-    finally:
-        bad.stop()
+    refused_at_start(rig, ["-r", "__ns:=/r4", "-p", f"model:={model_dir}", "-p", "robot_radius:=-0.1"],
+                     tmp_path / "r4.log", "Footprint.radius")
 
 
 def test_diagnostics_report_driving_stalled_stale_and_arrived(rig, tmp_path):
@@ -484,14 +489,8 @@ def test_diagnostics_report_driving_stalled_stale_and_arrived(rig, tmp_path):
     finally:
         rig.bus.node.destroy_subscription(sub)
         node.stop()
-    bad = NodeProcess("drl_maca.ros.policy_node", ["-r", "__ns:=/diag_bad", "-p", f"model:={rig.model_dir}",
-                                                   "-p", "stall_timeout:=-1.0"], tmp_path / "bad.log")
-    try:
-        rig.bus.spin_until(lambda: not bad.alive(), 60)
-        assert not bad.alive() and bad.proc.returncode != 0
-        assert "stall_timeout must be a number >= 0" in bad.text(), bad.text()
-    finally:
-        bad.stop()
+    refused_at_start(rig, ["-r", "__ns:=/diag_bad", "-p", f"model:={rig.model_dir}", "-p", "stall_timeout:=-1.0"],
+                     tmp_path / "bad.log", "stall_timeout must be a number >= 0")
 
 
 def test_diagnostics_on_state_change_and_latched_for_late_readers(rig, tmp_path):

@@ -475,19 +475,26 @@ def test_train_circle_even_is_evenly_spaced_facing_the_centre_and_antipodal():
     with pytest.raises(ValueError, match="must be >= 0 rad"):
         S.get_generator("train_circle_even", 10, heading_noise=-0.1)
 
+def _walled_corridor(sc):
+    """``(hl, hw, blocks)`` of a closed corridor scenario with two blocks: half length and half
+    width [m] and the block polygons; asserts one block stands on each wall."""
+    seg = np.asarray(sc.segments, float)
+    hl, hw = seg[:, [0, 2]].max(), seg[:, [1, 3]].max()
+    blocks = [np.asarray(p, float) for p in sc.polygons]
+    on_top = [bool(np.isclose(b[:, 1].max(), hw)) for b in blocks]
+    on_bottom = [bool(np.isclose(b[:, 1].min(), -hw)) for b in blocks]
+    assert sorted(on_top) == [False, True] and sorted(on_bottom) == [False, True]
+    return hl, hw, blocks
+
+
 def test_train_blocked_corridor_leaves_a_passage_and_swaps_ends():
     widths = []
     for seed in range(20):
         sc = S.get_generator("train_blocked_corridor")(rng(seed))
         assert sc.num_robots == 6 and len(sc.polygons) == 2
-        seg = np.asarray(sc.segments, float)
-        hl, hw = seg[:, [0, 2]].max(), seg[:, [1, 3]].max()
+        hl, hw, blocks = _walled_corridor(sc)  # one block on each wall,
         assert 5.0 <= hl <= 6.0 and 1.0 <= hw <= 1.3
-        blocks = [np.asarray(p, float) for p in sc.polygons]
-        # one block on each wall, each leaving a 1.4-1.8 m passage
-        on_top = [bool(np.isclose(b[:, 1].max(), hw)) for b in blocks]
-        on_bottom = [bool(np.isclose(b[:, 1].min(), -hw)) for b in blocks]
-        assert sorted(on_top) == [False, True] and sorted(on_bottom) == [False, True]
+        # each leaving a 1.4-1.8 m passage
         for b in blocks:
             passage = 2 * hw - np.ptp(b[:, 1])
             assert 1.4 - 1e-9 <= passage <= 1.8 + 1e-9
@@ -510,13 +517,8 @@ def test_train_lane_block_puts_every_robot_in_a_blocks_lane():
     for seed in range(20):
         sc = S.get_generator("train_lane_block")(rng(seed))
         assert sc.num_robots == 4 and len(sc.polygons) == 2
-        seg = np.asarray(sc.segments, float)
-        hl, hw = seg[:, [0, 2]].max(), seg[:, [1, 3]].max()
+        hl, hw, blocks = _walled_corridor(sc)
         assert 4.5 <= hl <= 6.0 and 1.0 <= hw <= 1.3
-        blocks = [np.asarray(p, float) for p in sc.polygons]
-        on_top = [bool(np.isclose(b[:, 1].max(), hw)) for b in blocks]
-        on_bottom = [bool(np.isclose(b[:, 1].min(), -hw)) for b in blocks]
-        assert sorted(on_top) == [False, True] and sorted(on_bottom) == [False, True]
         for b in blocks:
             assert 2 * hw - np.ptp(b[:, 1]) >= S.LANE_BLOCK_MIN_PASSAGE - 1e-9
             assert 0.6 - 1e-9 <= np.ptp(b[:, 0]) <= 1.0 + 1e-9
@@ -540,9 +542,7 @@ def test_train_lane_block_puts_every_robot_in_a_blocks_lane():
 def _check_squeeze_group(sc, group, spacings):
     """One group of a squeeze scenario: abreast 0.5-1 m from one end, the outer robot in the lane
     of the block it meets first, the others spaced towards the other wall, goals mirrored."""
-    seg = np.asarray(sc.segments, float)
-    hl, hw = seg[:, [0, 2]].max(), seg[:, [1, 3]].max()
-    blocks = [np.asarray(p, float) for p in sc.polygons]
+    hl, hw, blocks = _walled_corridor(sc)
     for b in blocks:
         assert 2 * hw - np.ptp(b[:, 1]) >= S.LANE_BLOCK_MIN_PASSAGE - 1e-9
     xs = np.array([r.start[0] for r in group])
