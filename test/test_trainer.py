@@ -142,6 +142,11 @@ def test_shipped_configs_load_and_stage_files_are_table_one():
     zt = PPOConfig().with_yaml(str(train_cli.resolve_config_path("fast_stage2zt")))
     assert dataclasses.replace(zt, shield_imitation_turn=1.0) == z
     assert zt.shield_imitation_turn == 0.3
+    # the direct recipe (session 25, not a release): 2y's settings in one run straight from the
+    # stage-1 model (no critic: a warm-up), with bf16
+    direct = PPOConfig().with_yaml(str(train_cli.resolve_config_path("fast_stage2_direct")))
+    assert dataclasses.replace(direct, value_warmup=0, bf16=False) == y
+    assert (direct.value_warmup, direct.bf16, direct.shield_imitation) == (20, True, 0.0)
     with pytest.raises(ConfigError, match="stage2_mix: unknown stage-2 mix 'dense'; valid: paper, circles, circles_corridor, circles_dense, circles_arrival, circles_dense_arrival, circles_arrival_converge, circles_arrival_corridor, circles_arrival_obstacles, or a custom mix 'scenario:robots,"):
         PPOConfig(stage2_mix="dense")
     # a custom mix is checked at construction, down to the generators' robot counts
