@@ -5,7 +5,8 @@
 # pre-activation margin and its penalty, the speed gain, the laser 0.04 m ahead; a critic
 # warm-up (the shipped stage-1 model has no value network) and bf16 (a CPU with bfloat16).
 # Session 25's run H3 (seed 69, 1,481 iterations, 5,990 s): validation A 0.81-0.88 over its
-# snapshots, the 100-robot circle 0.77-0.86 (docs/experiments.md, "Session 25"). With 2zt's
+# snapshots, the 100-robot circle 0.77-0.86 (docs/experiments.md, "Session 25"); session 26's
+# H7 (seed 73, 1,200 iterations, 4,888 s): 0.82 at 1,200, 0.87-0.88 after 2zt's step. With 2zt's
 # imitation term from the start (shield_imitation 20, turn 0.3; run H2) the crossing and the
 # corridors turned into waits (timeouts) within 130 iterations. Not in the paper: the mix, the
 # gain, the margin:
