@@ -39,7 +39,7 @@ $(info note: ROS_DISTRO=$(ROS_DISTRO) is sourced in this shell; make uses the ve
 unexport PYTHONPATH LD_LIBRARY_PATH CMAKE_PREFIX_PATH COLCON_PREFIX_PATH
 endif
 
-.PHONY: help venv test demo bench reproduce clean distclean
+.PHONY: help venv test demo bench reproduce reproduce-direct clean distclean
 
 help:
 	@echo "make demo    run the demo (creates .venv on first use)"
@@ -47,6 +47,7 @@ help:
 	@echo "make venv    create/update .venv from requirements*.txt and install drl_maca (editable)"
 	@echo "make bench   simulator benchmark: drl-maca bench sim --robots 58 --json"
 	@echo "make reproduce  train stage 1 then stage 2 from scratch into runs/ (recipe of models/)"
+	@echo "make reproduce-direct  the 2-hour recipe of models/stage2_direct (stage 1, one run, two steps)"
 	@echo "make clean   remove build outputs (build/ install/ log/ out/ caches); keeps .venv"
 	@echo "make distclean  clean and also remove .venv"
 
@@ -135,6 +136,32 @@ reproduce: $(STAMP)
 	cp config/ppo_fast.yaml runs/shipped/stage1/config.yaml
 	cp config/ppo_fast_stage2zt.yaml runs/shipped/stage2/config.yaml
 	@echo "trained; to ship: cp -r runs/shipped/stage1 runs/shipped/stage2 models/"
+
+# The 2-hour recipe of models/stage2_direct (not the default model; README, "The shipped
+# models"): stage 1 as above (shared with `make reproduce`), one stage-2 run straight from the
+# shipped stage-1 model (no critic: the config warms one up) with the settings the chain ended
+# with (config/ppo_fast_stage2_direct.yaml), then two steps with 2zt's settings (half the
+# noise, the imitation term towards the shield; config/ppo_fast_stage2_direct_step.yaml), each
+# from the one before. The shipped copy was trained as the runs H3 (stopped at iteration 1,481;
+# the next step started from its iteration 1,200, and no setting depends on a run's length), H4
+# and H11 (docs/experiments.md, "Session 25"-"Session 27"): 6,535 s on this 2-core machine.
+# Another seed of the long run (session 26, seed 73) reached only validation A 0.88 after one
+# step: the result depends on the seeds.
+STAGE2_DIRECT_ITERATIONS ?= 1200
+STAGE2_DIRECT_STEP_ITERATIONS ?= 50
+reproduce-direct: $(STAMP)
+	"$(VENV)/bin/drl-maca" train --stage 1 --out runs/stage1 --config fast --seed 0 \
+	  --iterations $(STAGE1_ITERATIONS) --resume $(TRAIN_ARGS)
+	"$(VENV)/bin/drl-maca" ship-model runs/stage1 runs/shipped/stage1    # = models/stage1 (no critic)
+	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/shipped/stage1 --out runs/stage2_direct \
+	  --config fast_stage2_direct --seed 69 --iterations $(STAGE2_DIRECT_ITERATIONS) --resume $(TRAIN_ARGS)
+	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/stage2_direct/model --out runs/stage2_direct_s1 \
+	  --config fast_stage2_direct_step --seed 70 --iterations $(STAGE2_DIRECT_STEP_ITERATIONS) --resume $(TRAIN_ARGS)
+	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/stage2_direct_s1/model --out runs/stage2_direct_s2 \
+	  --config fast_stage2_direct_step --seed 77 --iterations $(STAGE2_DIRECT_STEP_ITERATIONS) --resume $(TRAIN_ARGS)
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2_direct_s2 runs/shipped/stage2_direct --keep-value
+	cp config/ppo_fast_stage2_direct_step.yaml runs/shipped/stage2_direct/config.yaml
+	@echo "trained; to ship: cp -r runs/shipped/stage2_direct models/"
 
 clean:
 	rm -rf build install log out .pytest_cache *.egg-info

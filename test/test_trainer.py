@@ -147,6 +147,9 @@ def test_shipped_configs_load_and_stage_files_are_table_one():
     direct = PPOConfig().with_yaml(str(train_cli.resolve_config_path("fast_stage2_direct")))
     assert dataclasses.replace(direct, value_warmup=0, bf16=False) == y
     assert (direct.value_warmup, direct.bf16, direct.shield_imitation) == (20, True, 0.0)
+    # its step (session 27, models/stage2_direct's last two runs): 2zt's settings with bf16
+    step = PPOConfig().with_yaml(str(train_cli.resolve_config_path("fast_stage2_direct_step")))
+    assert dataclasses.replace(step, bf16=False) == zt and step.bf16
     with pytest.raises(ConfigError, match="stage2_mix: unknown stage-2 mix 'dense'; valid: paper, circles, circles_corridor, circles_dense, circles_arrival, circles_dense_arrival, circles_arrival_converge, circles_arrival_corridor, circles_arrival_obstacles, or a custom mix 'scenario:robots,"):
         PPOConfig(stage2_mix="dense")
     # a custom mix is checked at construction, down to the generators' robot counts
@@ -155,6 +158,34 @@ def test_shipped_configs_load_and_stage_files_are_table_one():
         PPOConfig(stage2_mix="corridor:6")
     with pytest.raises(ConfigError, match="stage2_mix: .*need >= 0.6 m"):
         PPOConfig(stage2_mix="train_circle_even:200")
+
+def test_shipped_direct_model_is_what_make_reproduce_direct_repeats():
+    """models/stage2_direct (the 2-hour recipe, session 27) records the runs that the
+    Makefile's `reproduce-direct` repeats: stage 1, one fast_stage2_direct run, two steps with
+    fast_stage2_direct_step, with the recipe's iterations and its last seed; the critic kept
+    (to continue from it) and the laser where it was trained."""
+    import re
+    from drl_maca.rl.model_io import load_model
+    make = (ROOT / "Makefile").read_text()
+    var = {k: int(v) for k, v in re.findall(r"^(STAGE\w+_ITERATIONS) \?= (\d+)$", make, re.M)}
+    recipe = make[make.index("\nreproduce-direct:"):]
+    recipe = recipe[:recipe.index("\n\n")]
+    seeds = [int(x) for x in re.findall(r"--seed (\d+)", recipe)]
+    configs = re.findall(r"--config (\w+)", recipe)
+    assert configs == ["fast", "fast_stage2_direct", "fast_stage2_direct_step", "fast_stage2_direct_step"]
+    m = load_model(ROOT / "models" / "stage2_direct")
+    lineage = m.meta["lineage"]  # newest first
+    assert [(x["stage"], x["iterations"]) for x in lineage] == [
+        (2, var["STAGE2_DIRECT_STEP_ITERATIONS"]), (2, var["STAGE2_DIRECT_STEP_ITERATIONS"]),
+        (2, var["STAGE2_DIRECT_ITERATIONS"]), (1, var["STAGE1_ITERATIONS"])]
+    assert lineage[-1]["model"] == "models/stage1"
+    assert m.meta["lineage_total"]["robot_steps"] == sum(x["robot_steps"] for x in lineage)
+    step = PPOConfig().with_yaml(str(train_cli.resolve_config_path("fast_stage2_direct_step")))
+    assert PPOConfig.from_dict(m.meta["config"]) == dataclasses.replace(step, seed=seeds[-1])
+    assert m.value is not None and m.laser["offset"] == step.laser_offset == 0.04
+    assert (ROOT / "models" / "stage2_direct" / "config.yaml").read_text() == \
+        train_cli.resolve_config_path("fast_stage2_direct_step").read_text()
+
 
 def test_config_errors_name_the_key(tmp_path):
     bad = tmp_path / "bad.yaml"
