@@ -39,7 +39,7 @@ $(info note: ROS_DISTRO=$(ROS_DISTRO) is sourced in this shell; make uses the ve
 unexport PYTHONPATH LD_LIBRARY_PATH CMAKE_PREFIX_PATH COLCON_PREFIX_PATH
 endif
 
-.PHONY: help venv test demo bench reproduce reproduce-direct clean distclean
+.PHONY: help venv test demo bench reproduce reproduce-stage1 reproduce-direct clean distclean
 
 help:
 	@echo "make demo    run the demo (creates .venv on first use)"
@@ -105,9 +105,12 @@ STAGE2ZT_ITERATIONS ?= 50
 # of the configs that ask for it is emulated, 11-13x slower than fp32 (README, "Benchmarks");
 # empty where the CPU has it. Evaluated when the recipe runs, after the venv is built.
 TRAIN_ARGS ?= $(shell "$(VPY)" -c 'from drl_maca.bench import cpu_has_native_bf16 as f; print("--set bf16=false" if f() is False else "")')
-reproduce: $(STAMP)
+# Stage 1, shared by both recipes, and its deployable copy (policy + normaliser + curve, no critic).
+reproduce-stage1: $(STAMP)
 	"$(VENV)/bin/drl-maca" train --stage 1 --out runs/stage1 --config fast --seed 0 \
 	  --iterations $(STAGE1_ITERATIONS) --resume $(TRAIN_ARGS)
+	"$(VENV)/bin/drl-maca" ship-model runs/stage1 runs/shipped/stage1    # = models/stage1
+reproduce: reproduce-stage1
 	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/stage1/model --out runs/stage2 \
 	  --config fast_stage2 --seed 0 --iterations $(STAGE2_ITERATIONS) --resume $(TRAIN_ARGS)
 	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/stage2/model --out runs/stage2b \
@@ -122,7 +125,6 @@ reproduce: $(STAMP)
 	"$(VENV)/bin/drl-maca" ship-model runs/stage2e runs/shipped/stage2e    # = the third release's models/stage2
 	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/shipped/stage2e --out runs/stage2m \
 	  --config fast_stage2m --seed 13 --iterations $(STAGE2M_ITERATIONS) --resume $(TRAIN_ARGS)
-	"$(VENV)/bin/drl-maca" ship-model runs/stage1 runs/shipped/stage1
 	"$(VENV)/bin/drl-maca" ship-model runs/stage2m runs/shipped/stage2m --keep-value --laser-offset 0.04    # = the fifth release
 	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/shipped/stage2m --out runs/stage2x \
 	  --config fast_stage2x --seed 24 --iterations $(STAGE2X_ITERATIONS) --resume $(TRAIN_ARGS)
@@ -138,21 +140,18 @@ reproduce: $(STAMP)
 	@echo "trained; to ship: cp -r runs/shipped/stage1 runs/shipped/stage2 models/"
 
 # The 2-hour recipe of models/stage2_direct (not the default model; README, "The shipped
-# models"): stage 1 as above (shared with `make reproduce`), one stage-2 run straight from the
-# shipped stage-1 model (no critic: the config warms one up) with the settings the chain ended
-# with (config/ppo_fast_stage2_direct.yaml), then two steps with 2zt's settings (half the
-# noise, the imitation term towards the shield; config/ppo_fast_stage2_direct_step.yaml), each
-# from the one before. The shipped copy was trained as the runs H3 (stopped at iteration 1,481;
-# the next step started from its iteration 1,200, and no setting depends on a run's length), H4
-# and H11 (docs/experiments.md, "Session 25"-"Session 27"): 6,535 s on this 2-core machine.
-# Another seed of the long run (session 26, seed 73) reached only validation A 0.88 after one
-# step: the result depends on the seeds.
+# models"): stage 1 (reproduce-stage1, shared with `make reproduce`), one stage-2 run straight
+# from the shipped stage-1 model (no critic: the config warms one up) with the settings the
+# chain ended with (config/ppo_fast_stage2_direct.yaml), then two steps with 2zt's settings
+# (half the noise, the imitation term towards the shield; config/ppo_fast_stage2_direct_step.yaml),
+# each from the one before. The shipped copy was trained as the runs H3 (stopped at iteration
+# 1,481; the next step started from its iteration 1,200, and no setting depends on a run's
+# length), H4 and H11 (docs/experiments.md, "Session 25"-"Session 27"): 6,535 s on this 2-core
+# machine. Another seed of the long run (session 26, seed 73) reached only validation A 0.88
+# after one step: the result depends on the seeds.
 STAGE2_DIRECT_ITERATIONS ?= 1200
 STAGE2_DIRECT_STEP_ITERATIONS ?= 50
-reproduce-direct: $(STAMP)
-	"$(VENV)/bin/drl-maca" train --stage 1 --out runs/stage1 --config fast --seed 0 \
-	  --iterations $(STAGE1_ITERATIONS) --resume $(TRAIN_ARGS)
-	"$(VENV)/bin/drl-maca" ship-model runs/stage1 runs/shipped/stage1    # = models/stage1 (no critic)
+reproduce-direct: reproduce-stage1
 	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/shipped/stage1 --out runs/stage2_direct \
 	  --config fast_stage2_direct --seed 69 --iterations $(STAGE2_DIRECT_ITERATIONS) --resume $(TRAIN_ARGS)
 	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/stage2_direct/model --out runs/stage2_direct_s1 \

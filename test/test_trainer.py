@@ -164,12 +164,16 @@ def test_shipped_direct_model_is_what_make_reproduce_direct_repeats():
     Makefile's `reproduce-direct` repeats: stage 1, one fast_stage2_direct run, two steps with
     fast_stage2_direct_step, with the recipe's iterations and its last seed; the critic kept
     (to continue from it) and the laser where it was trained."""
+    import itertools
     import re
     from drl_maca.rl.model_io import load_model
     make = (ROOT / "Makefile").read_text()
     var = {k: int(v) for k, v in re.findall(r"^(STAGE\w+_ITERATIONS) \?= (\d+)$", make, re.M)}
-    recipe = make[make.index("\nreproduce-direct:"):]
-    recipe = recipe[:recipe.index("\n\n")]
+    def recipe_of(target):  # the tab-indented lines under the target's rule
+        lines = make[make.index(f"\n{target}:") + 1:].splitlines()[1:]
+        return "\n".join(itertools.takewhile(lambda line: line.startswith("\t"), lines))
+    recipe = recipe_of("reproduce-stage1") + recipe_of("reproduce-direct")
+    assert "\nreproduce-direct: reproduce-stage1\n" in make
     seeds = [int(x) for x in re.findall(r"--seed (\d+)", recipe)]
     configs = re.findall(r"--config (\w+)", recipe)
     assert configs == ["fast", "fast_stage2_direct", "fast_stage2_direct_step", "fast_stage2_direct_step"]
