@@ -110,6 +110,7 @@ reproduce-stage1: $(STAMP)
 	"$(VENV)/bin/drl-maca" train --stage 1 --out runs/stage1 --config fast --seed 0 \
 	  --iterations $(STAGE1_ITERATIONS) --resume $(TRAIN_ARGS)
 	"$(VENV)/bin/drl-maca" ship-model runs/stage1 runs/shipped/stage1    # = models/stage1
+	cp config/ppo_fast.yaml runs/shipped/stage1/config.yaml
 reproduce: reproduce-stage1
 	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/stage1/model --out runs/stage2 \
 	  --config fast_stage2 --seed 0 --iterations $(STAGE2_ITERATIONS) --resume $(TRAIN_ARGS)
@@ -135,7 +136,6 @@ reproduce: reproduce-stage1
 	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/shipped/stage2y --out runs/stage2zt \
 	  --config fast_stage2zt --seed 48 --iterations $(STAGE2ZT_ITERATIONS) --resume $(TRAIN_ARGS)
 	"$(VENV)/bin/drl-maca" ship-model runs/stage2zt runs/shipped/stage2 --keep-value
-	cp config/ppo_fast.yaml runs/shipped/stage1/config.yaml
 	cp config/ppo_fast_stage2zt.yaml runs/shipped/stage2/config.yaml
 	@echo "trained; to ship: cp -r runs/shipped/stage1 runs/shipped/stage2 models/"
 

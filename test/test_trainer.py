@@ -4,8 +4,10 @@ import copy
 import dataclasses
 import csv
 import io
+import itertools
 import json
 import math
+import re
 import time
 import warnings
 from pathlib import Path
@@ -16,6 +18,7 @@ import torch
 
 from drl_maca.rl import train_cli
 from drl_maca.rl.config import ConfigError, PPOConfig
+from drl_maca.rl.model_io import load_model
 from drl_maca.rl.trainer import Trainer
 from drl_maca.sim import MultiRobotSim, RobotSpec, Scenario, SimConfig
 from drl_maca.sim.scenarios import stage2_mix_entries
@@ -164,9 +167,6 @@ def test_shipped_direct_model_is_what_make_reproduce_direct_repeats():
     Makefile's `reproduce-direct` repeats: stage 1, one fast_stage2_direct run, two steps with
     fast_stage2_direct_step, with the recipe's iterations and its last seed; the critic kept
     (to continue from it) and the laser where it was trained."""
-    import itertools
-    import re
-    from drl_maca.rl.model_io import load_model
     make = (ROOT / "Makefile").read_text()
     var = {k: int(v) for k, v in re.findall(r"^(STAGE\w+_ITERATIONS) \?= (\d+)$", make, re.M)}
     def recipe_of(target):  # the tab-indented lines under the target's rule
@@ -248,7 +248,6 @@ def test_cli_usage_errors(tmp_path, capsys):
 
 # ---------------------------------------------------------------------------- outputs
 def test_two_iterations_write_csv_tensorboard_model_checkpoint(tmp_path):
-    from drl_maca.rl.model_io import load_model
     from drl_maca.rl.policy import LearnedPolicy
 
     cfg = PPOConfig(**{**SMALL_FAST, "t_max": 200, "epochs_policy": 2, "epochs_value": 2,
@@ -415,7 +414,6 @@ def test_small_learning_run_success_rises_to_ninety_percent(tmp_path):
 def test_stage2_init_from_stage1_model(tmp_path):
     """--init: stage 2 starts from a stage-1 model's weights and normaliser, lr_theta 2e-5,
     on the 58 robots of the 7 stage-2 scenarios."""
-    from drl_maca.rl.model_io import load_model
 
     s1 = Trainer(PPOConfig(**{**SMALL_FAST, "t_max": 200, "epochs_policy": 1, "epochs_value": 1}),
                  1, tmp_path / "s1", generators=[open_area(2)] * 2, tensorboard=False, stream=None)
@@ -498,7 +496,6 @@ def test_anchor_kl_anchors_to_the_init_policy_and_resumes_with_it(tmp_path):
     """PPOConfig.anchor_kl: the anchor is the --init policy (frozen), the log carries the KL
     from it, and a resumed run (even one resumed without --init) keeps the same anchor; a run
     without --init, or a run started without an anchor resumed with one, is refused."""
-    from drl_maca.rl.model_io import load_model
 
     s1 = Trainer(PPOConfig(**{**SMALL_FAST, "t_max": 200, "epochs_policy": 1, "epochs_value": 1}),
                  1, tmp_path / "s1", generators=[open_area(2)] * 2, tensorboard=False, stream=None)
@@ -533,7 +530,6 @@ def test_v_gain_trains_the_init_model_with_the_run_gain_and_resumes_with_it(tmp_
     """PPOConfig.v_gain: a run from scratch builds its policy with it; a run with --init trains
     the model with the run's gain (also its anchor), saves it in the model and keeps it when
     resumed without --init; paper mode refuses a gain."""
-    from drl_maca.rl.model_io import load_model
 
     small = {**SMALL_FAST, "t_max": 200, "epochs_policy": 1, "epochs_value": 1}
     s1 = Trainer(PPOConfig(**{**small, "v_gain": 0.9}), 1, tmp_path / "s1", generators=[open_area(2)],
@@ -563,7 +559,6 @@ def test_init_model_widened_to_more_frames_trains_saves_and_evaluates(tmp_path):
     run trains, saves a 5-frame model, resumes, and the evaluation stacks 5 scans for it."""
     from drl_maca.eval.policies import LearnedController
     from drl_maca.eval.runner import run_episode
-    from drl_maca.rl.model_io import load_model
 
     small = {**SMALL_FAST, "t_max": 200, "epochs_policy": 1, "epochs_value": 1}
     s1 = Trainer(PPOConfig(**small), 1, tmp_path / "s1", generators=[open_area(2)],
@@ -653,7 +648,6 @@ def test_value_warmup_holds_the_policy_for_its_iterations_across_resume(tmp_path
     assert row["iteration"] == 3 and row["policy_epochs"] > 0 and row["kl"] > 0
     assert any(not torch.equal(t, start[k]) for k, t in back.policy.state_dict().items())
     # snapshot_every 2: the model of iteration 2 (the warm-up's policy, its fitted critic) is kept
-    from drl_maca.rl.model_io import load_model
 
     assert sorted(p.name for p in (tmp_path / "run" / "snapshots").iterdir()) == ["it000002"]
     snap = load_model(tmp_path / "run" / "snapshots" / "it000002")
