@@ -50,7 +50,7 @@ def mcap_summary(path: Path):
 
 
 def test_fleet_bag_is_rosbag2_mcap_readable_by_mcap_ros2_and_rosbags(circle_run):
-    bag, _ = circle_run
+    bag, run = circle_run
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
@@ -59,7 +59,7 @@ def test_fleet_bag_is_rosbag2_mcap_readable_by_mcap_ros2_and_rosbags(circle_run)
     with open(bag, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         assert reader.get_header().profile == "ros2"
-        counts, scan = {}, None
+        counts, scan, first_stamp = {}, None, {}
         for schema, channel, message, msg in reader.iter_decoded_messages():
             assert schema.encoding == "ros2msg" and channel.message_encoding == "cdr"
             assert "offered_qos_profiles" in channel.metadata
@@ -68,9 +68,16 @@ def test_fleet_bag_is_rosbag2_mcap_readable_by_mcap_ros2_and_rosbags(circle_run)
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
             if channel.topic == "/robot_0/scan" and scan is None:
                 scan = msg
+            if channel.topic.endswith("/scan"):
+                first_stamp.setdefault(channel.topic, msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec)
+    steps = {r["robot"]: r["steps"] for r in run["json"]["summary"]["robots"]}
     for i in range(3):
         assert counts[f"/robot_{i}/scan"] > 0 and counts[f"/robot_{i}/odom"] > 0
         assert counts[f"/robot_{i}/episode"] == 1 and counts[f"/robot_{i}/goal_pose"] >= 1
+        # the whole run, also when it lasts a fraction of a second (lockstep): the first
+        # observation (sim time 0) and a command for every step the robot drove
+        assert first_stamp[f"/robot_{i}/scan"] == 0.0
+        assert steps[i] > 0 and counts[f"/robot_{i}/cmd_vel"] >= steps[i], (i, steps, counts)
     assert counts["/episode_summary"] == 1
     assert counts["/diagnostics"] >= 3  # the policy nodes' status (at their first command, then 1 Hz)
     assert len(scan.ranges) == 512

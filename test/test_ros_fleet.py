@@ -174,3 +174,22 @@ def test_a_fleet_whose_robots_carry_another_scanner_reprojects_it(tmp_path):
         r = subprocess.run(fleet_cmd("--controller", "straight", *bad, limit=60), env=ros_env(), cwd=ROOT,
                            capture_output=True, text=True, timeout=90)
         assert r.returncode == 2 and "--scanner" in r.stderr, r.stderr
+
+
+def test_a_recorded_fleet_holds_the_simulator_until_the_recorder_reads_everything():
+    """With --record the simulator gets wait_for_readers:=1 (its first step waits for the
+    recorder on every scan and odom); the fleet reads the recorder's "matched" lines (the
+    largest count per topic) before it starts the simulator."""
+    from drl_maca.ros import fleet
+
+    rec = fleet.build_parser().parse_args(["--record", "x.mcap"])
+    assert "wait_for_readers:=1" in fleet.sim_command(rec, 3, None)
+    off = fleet.build_parser().parse_args(["--no-record"])
+    off.record = None  # what main() makes of --no-record
+    assert not any(a.startswith("wait_for_readers") for a in fleet.sim_command(off, 3, None))
+    log = ("[INFO] [1.0] [recorder]: recording /diagnostics (diagnostic_msgs/msg/DiagnosticArray)\n"
+           "[INFO] [1.1] [recorder]: matched 2 publisher(s) on /diagnostics\n"
+           "[INFO] [1.2] [recorder]: matched 1 publisher(s) on /robot_0/cmd_vel\n"
+           "[INFO] [1.5] [recorder]: matched 3 publisher(s) on /diagnostics\n")
+    assert fleet.recorder_matches(log) == {"/diagnostics": 3, "/robot_0/cmd_vel": 1}
+    assert fleet.recorder_matches("recording /robot_0/scan (sensor_msgs/msg/LaserScan)") == {}

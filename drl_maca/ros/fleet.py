@@ -15,8 +15,10 @@ the kernel to be terminated if this process dies (``DRL_MACA_PARENT_PID``), so n
 behind. Their output goes to ``<log dir>/<name>.log`` (a temporary directory unless
 ``--log-dir``).
 
-The run is recorded by default (:mod:`drl_maca.ros.recorder`, a separate process started before
-the simulator and stopped after it) into ``out/fleet_<timestamp>.mcap`` or ``--record FILE``;
+The run is recorded by default (:mod:`drl_maca.ros.recorder`, a separate process started first
+and stopped last; the simulator starts once the recorder has matched every policy node's
+publishers and holds its first step until the recorder reads every robot's scan and odometry,
+so the bag holds the whole run) into ``out/fleet_<timestamp>.mcap`` or ``--record FILE``;
 the end of the run prints where the bag is and the ``drl-maca replay`` command that scores it.
 ``--no-record`` turns recording off.
 
@@ -29,6 +31,7 @@ import argparse
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -123,6 +126,8 @@ def sim_command(args, num_robots: int, laser_offset: Optional[float] = None) -> 
            "-p", f"seed:={args.seed}", "-p", f"mode:={args.mode}",
            "-p", f"start_timeout:={float(args.start_timeout)}",
            "-p", f"lockstep_timeout:={float(args.lockstep_timeout)}", "-p", "episodes:=1"]
+    if getattr(args, "record", None):  # the first step waits until the recorder reads every robot
+        cmd += ["-p", "wait_for_readers:=1"]
     from drl_maca.eval.policies import scanner_from_args
 
     scanner = scanner_from_args(args)
@@ -147,6 +152,32 @@ def wait_for_log(children: "Children", name: str, texts: list, timeout: float, s
         if all(t in log for t in texts):
             return True
         if name in children.dead() or (stop and stop.get("signal") is not None):
+            return False
+        time.sleep(0.05)
+    return False
+
+
+_MATCHED = re.compile(r"matched (\d+) publisher\(s\) on (\S+)")
+
+
+def recorder_matches(log: str) -> dict:
+    """``{topic: publishers}``: the largest matched-publisher count the recorder logged per topic
+    (its ``matched <n> publisher(s) on <topic>`` lines)."""
+    out: dict = {}
+    for n, topic in _MATCHED.findall(log):
+        out[topic] = max(out.get(topic, 0), int(n))
+    return out
+
+
+def wait_for_matches(children: "Children", name: str, want: dict, timeout: float, stop=None) -> bool:
+    """Wait until the recorder ``name`` has matched at least ``want[topic]`` publishers on every
+    topic of ``want`` (False: a node died, a signal came or ``timeout`` s passed first)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        got = recorder_matches(children.tail(name, 1_000_000))
+        if all(got.get(t, 0) >= n for t, n in want.items()):
+            return True
+        if children.dead() or (stop and stop.get("signal") is not None):
             return False
         time.sleep(0.05)
     return False
@@ -363,19 +394,25 @@ def main(argv: Optional[list] = None) -> int:
         _say(f"{sc.name}: {sc.num_robots} robots ({len(controlled)} policy-driven), mode {args.mode}, "
              f"controller {args.controller}" + (f" {model_dir}" if model_dir else "")
              + f", ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}, logs in {log_dir}")
-        if args.record:  # first, so that it discovers the simulator's topics before the first step
+        # Order: recorder, policy nodes, simulator. A lockstep run goes as fast as the policies
+        # answer and a volatile message sent before the recorder matched its publisher is not in
+        # the bag: the simulator starts once the recorder has matched every policy node's
+        # publishers, and (wait_for_readers) holds the first step until the recorder reads every
+        # robot's scan and odometry.
+        if args.record:
             Path(args.record).parent.mkdir(parents=True, exist_ok=True)
             children.start("recorder", recorder_command(args), env,
                            log_path=Path(args.record).with_suffix(".recorder.log"))
             wait_for_log(children, "recorder", ["recording to"], 15.0, stop)
-        children.start("sim_node", sim_command(args, sc.num_robots, model_laser_offset(model_dir)), env)
-        if args.record:  # lockstep runs as fast as the policies answer: they start once the
-            # recorder has subscribed to every robot's odometry and scan (the sim waits for them)
-            want = [f"recording /robot_{i}/{t} " for i in range(sc.num_robots) for t in ("odom", "scan")]
-            if not wait_for_log(children, "recorder", want + ["recording /episode_summary "], 30.0, stop):
-                _say("warning: the recorder has not subscribed to every robot topic yet; starting anyway")
         for i in controlled:
             children.start(f"policy_node_{i}", policy_command(args, i, model_dir, sc.robots[i]), env)
+        if args.record and len(controlled):
+            want = {f"/robot_{i}/cmd_vel": 1 for i in controlled}
+            want["/diagnostics"] = len(controlled)
+            if not wait_for_matches(children, "recorder", want, 60.0, stop):
+                _say("warning: the recorder has not matched every policy node's publishers yet "
+                     "(their first messages may be missing from the bag); starting anyway")
+        children.start("sim_node", sim_command(args, sc.num_robots, model_laser_offset(model_dir)), env)
         # rclpy only after the fork/exec of every child.
         import rclpy
         import rclpy.executors

@@ -14,7 +14,8 @@ Node::
 
 records every topic matching ``include_regex`` (default: ``robot_<i>/...``, ``/episode_summary``,
 ``/clock``, ``/tf``, ``/tf_static``, ``/markers``, ``/diagnostics``) as it is discovered, or the
-``topics`` list.
+``topics`` list. It logs ``matched <n> publisher(s) on <topic>`` each time a subscription has
+matched more publishers than before (polled every 0.2 s).
 Each subscription is raw (``raw=True``: no deserialisation) with the publishers' reliability and
 durability (as rosbag2's adaptive QoS does), so latched goals and episode results are captured.
 
@@ -277,11 +278,13 @@ def _make_node():
                 out = f"out/rec_{time.strftime('%Y%m%d_%H%M%S')}.mcap"
             self.recorder = McapRecorder(out, chunk_period=float(period))
             self.subs = {}
+            self.matched = {}
             self._poll()
             self.create_timer(0.2, self._poll)
             self.get_logger().info(f"recording to {self.recorder.path}")
 
         def _poll(self):
+            self._report_matches()
             for topic, types in self.get_topic_names_and_types():
                 if topic in self.subs or not types:
                     continue
@@ -308,6 +311,18 @@ def _make_node():
                 self.recorder.add_topic(topic, types[0], qos_yaml(offered))
                 self.subs[topic] = self.create_subscription(cls, topic, self._cb(topic), qos, raw=True)
                 self.get_logger().info(f"recording {topic} ({types[0]})")
+
+        def _report_matches(self):
+            # "matched <n> publisher(s) on <topic>" each time a subscription has more matched
+            # publishers than before: what a supervisor waits for before the run starts
+            # (drl_maca.ros.fleet), since a volatile message sent before the match is not recorded
+            for topic, sub in self.subs.items():
+                if sub is None:
+                    continue
+                n = sub.get_publisher_count()
+                if n > self.matched.get(topic, 0):
+                    self.matched[topic] = n
+                    self.get_logger().info(f"matched {n} publisher(s) on {topic}")
 
         def _cb(self, topic):
             rec = self.recorder

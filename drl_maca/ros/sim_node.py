@@ -51,7 +51,9 @@ Timing modes (``mode``):
 
 Before each episode's first step the node publishes the initial observation and, with
 ``wait_for_robots``, holds the world until every policy-driven robot has answered once (or
-``start_timeout`` passed). In eval mode robots that end freeze where they are; after
+``start_timeout`` passed). ``wait_for_readers`` (for a recorder) makes that gate first wait until
+every robot's ``scan`` and ``odom`` have that many matched readers besides its own policy node,
+so the bag holds the episode from its first observation. In eval mode robots that end freeze where they are; after
 ``episodes`` episodes (0 = forever) the world stays frozen and the node keeps publishing.
 
 Simulator modes (``sim_mode``): ``eval`` (the above) or ``train`` (for ``trainer_node``; needs
@@ -250,6 +252,10 @@ class SimNode(Node):
         p["wait_for_robots"] = declare(self, "wait_for_robots", True,
                                        "hold each episode's first step until every policy-driven "
                                        "robot has sent a command")
+        p["wait_for_readers"] = declare(self, "wait_for_readers", 0,
+                                        "with wait_for_robots: also hold the first step until every "
+                                        "robot's scan and odom have this many matched readers besides "
+                                        "its policy node (1: a recorder) [readers]")
         p["start_timeout"] = declare(self, "start_timeout", 60.0,
                                      "start anyway after this [s] (0: wait forever)")
         p["episodes"] = declare(self, "episodes", 1, "episodes to run (0: forever; sim_mode eval)")
@@ -391,7 +397,7 @@ class SimNode(Node):
         v = p["scan_dropout"]
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0 <= v < 1):
             raise ValueError(f"parameter scan_dropout must be a probability in [0, 1), got {v!r}")
-        for key in ("num_robots", "episodes", "trail_length"):
+        for key in ("num_robots", "episodes", "trail_length", "wait_for_readers"):
             if not (isinstance(p[key], int) and p[key] >= 0):
                 raise ValueError(f"parameter {key} must be an integer >= 0, got {p[key]!r}")
 
@@ -670,17 +676,31 @@ class SimNode(Node):
                 return False
         return True
 
+    def _readers_matched(self) -> bool:
+        """Every robot's scan and odom publishers have ``wait_for_readers`` matched readers
+        besides its policy node (policy-driven robots need one more)."""
+        extra = self._params["wait_for_readers"]
+        if extra == 0:
+            return True
+        for i in range(len(self.scan_pubs)):
+            need = extra + int(self.controlled[i])
+            if self.scan_pubs[i].get_subscription_count() < need or \
+                    self.odom_pubs[i].get_subscription_count() < need:
+                return False
+        return True
+
     def _start_gate(self) -> bool:
-        """True when the episode may start: every goal was delivered, then every policy-driven
-        robot answered an observation published after that (so its first command already knows
-        the goal); or ``start_timeout`` passed."""
+        """True when the episode may start: every goal was delivered (and every observation has
+        its ``wait_for_readers``), then every policy-driven robot answered an observation
+        published after that (so its first command already knows the goal); or
+        ``start_timeout`` passed."""
         now = time.monotonic()
         timeout = self._params["start_timeout"]
         if timeout > 0 and now - self._start_mono > timeout:
             self._begin_running()
             return True
         if not self._goals_acked:
-            if self._goals_delivered():
+            if self._goals_delivered() and self._readers_matched():
                 self._goals_acked = True
                 self._publish_observation()
                 self._mark_published()
