@@ -63,7 +63,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--timeout", type=float, default=0.0,
                     help="give up after this many wall-clock seconds (default: 120 + 3 x the time limit)")
     ap.add_argument("--start-timeout", type=float, default=120.0,
-                    help="the simulator starts without robots that have not answered after this [s]")
+                    help="the simulator starts without robots that have not answered after this [s]; "
+                         "also the longest wait for the recorder to match the policy nodes (0: no limit)")
     ap.add_argument("--lockstep-timeout", type=float, default=1.0,
                     help="lockstep: step without a missing command after this [s] (default 1)")
     ap.add_argument("--record", default=None, metavar="FILE",
@@ -409,7 +410,8 @@ def main(argv: Optional[list] = None) -> int:
         if args.record and len(controlled):
             want = {f"/robot_{i}/cmd_vel": 1 for i in controlled}
             want["/diagnostics"] = len(controlled)
-            if not wait_for_matches(children, "recorder", want, 60.0, stop):
+            limit = float(args.start_timeout) if args.start_timeout > 0 else math.inf  # 0: wait forever
+            if not wait_for_matches(children, "recorder", want, limit, stop):
                 _say("warning: the recorder has not matched every policy node's publishers yet "
                      "(their first messages may be missing from the bag); starting anyway")
         children.start("sim_node", sim_command(args, sc.num_robots, model_laser_offset(model_dir)), env)
