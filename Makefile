@@ -147,8 +147,8 @@ reproduce: reproduce-stage1
 # each from the one before. The shipped copy was trained as the runs H3 (stopped at iteration
 # 1,481; the next step started from its iteration 1,200, and no setting depends on a run's
 # length), H4 and H11 (docs/experiments.md, "Session 25"-"Session 27"): 6,535 s on this 2-core
-# machine. Another seed of the long run (session 26, seed 73) reached only validation A 0.88
-# after one step: the result depends on the seeds.
+# machine. Other seeds reached only validation A 0.88 (session 26, seed 73) and 0.87 (session
+# 28, seeds 85/86/87) after one step: the result depends on the seeds.
 STAGE2_DIRECT_ITERATIONS ?= 1200
 STAGE2_DIRECT_STEP_ITERATIONS ?= 50
 reproduce-direct: reproduce-stage1
