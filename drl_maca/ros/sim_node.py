@@ -51,10 +51,11 @@ Timing modes (``mode``):
 
 Before each episode's first step the node publishes the initial observation and, with
 ``wait_for_robots``, holds the world until every policy-driven robot has answered once (or
-``start_timeout`` passed). ``wait_for_readers`` (for a recorder) makes that gate first wait until
-every robot's ``scan`` and ``odom`` have that many matched readers besides its own policy node,
-so the bag holds the episode from its first observation. In eval mode robots that end freeze where they are; after
-``episodes`` episodes (0 = forever) the world stays frozen and the node keeps publishing.
+``start_timeout`` passed). ``wait_for_readers`` (for a recorder) makes that gate first wait
+until every robot's ``scan`` and ``odom`` have that many matched readers besides its own policy
+node, so the bag holds the episode from its first observation. In eval mode robots that end
+freeze where they are; after ``episodes`` episodes (0 = forever) the world stays frozen and the
+node keeps publishing.
 
 Simulator modes (``sim_mode``): ``eval`` (the above) or ``train`` (for ``trainer_node``; needs
 ``mode:=lockstep``): ``MultiRobotSim(mode="train")`` over ``groups`` copies of the scenario,
