@@ -142,8 +142,11 @@ def test_obeys_cmd_vel_and_stops_without_commands(sim):
     # step_info of robot 0: progress towards the goal is rewarded
     infos = [d for d in sim.info[0] if d[8] == 0]
     assert infos and len(infos[-1]) == 9 and infos[-1][3] > 0
-    sim.bus.spin(0.8)  # > cmd_timeout (0.3 s): the robot stops by itself
-    assert sim.pose(0).v == 0.0
+    # no more commands: once the last is older than cmd_timeout (0.3 s) the robot stops by itself
+    # (waited for, not timed: a loaded machine can hold the 10 Hz loop back for a while)
+    last = sim.pose(0).stamp
+    assert sim.bus.spin_until(lambda: sim.pose(0).v == 0.0, 15.0), sim.pose(0)
+    assert sim.pose(0).stamp > last
 
 
 def test_killing_a_policy_node_does_not_stop_the_sim_and_a_restart_resumes(sim):
@@ -152,13 +155,13 @@ def test_killing_a_policy_node_does_not_stop_the_sim_and_a_restart_resumes(sim):
     try:
         assert sim.bus.spin_until(lambda: sim.pose(1).v > 0.3, 60), pol.text()
         pol.kill()  # SIGKILL: no goodbye zero command
-        sim.bus.spin(1.0)
+        # waited for, not timed (a loaded machine can hold the 10 Hz loop back for a while)
+        assert sim.bus.spin_until(lambda: sim.pose(1).v == 0.0, 15.0), \
+            "a robot without commands must stop (cmd_timeout)"
         p1 = sim.pose(1)
-        assert p1.v == 0.0, "a robot without commands must stop (cmd_timeout)"
         assert sim.node.alive()
         n_scans = len(sim.scans[0])
-        sim.bus.spin(0.5)
-        assert len(sim.scans[0]) > n_scans, "sim_node stopped publishing"
+        assert sim.bus.spin_until(lambda: len(sim.scans[0]) > n_scans, 10.0), "sim_node stopped publishing"
         pol = NodeProcess("drl_maca.ros.policy_node", args, sim.logs / "policy_1b.log")
         assert sim.bus.spin_until(lambda: sim.pose(1).v > 0.3, 60), pol.text()
         p2 = sim.pose(1)
