@@ -144,15 +144,14 @@ def sim_command(args, num_robots: int, laser_offset: Optional[float] = None) -> 
     return cmd
 
 
-def wait_for_log(children: "Children", name: str, texts: list, timeout: float, stop=None) -> bool:
-    """Wait until ``name``'s log holds every one of ``texts`` (False: it died or ``timeout`` s
-    passed first)."""
+def wait_for_log(children: "Children", name: str, ready, timeout: float, stop=None) -> bool:
+    """Wait until ``ready(log)`` holds for the whole log of ``name`` (False: a node died, a
+    signal came or ``timeout`` s passed first)."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        log = children.tail(name, 10_000)
-        if all(t in log for t in texts):
+        if ready(children.text(name)):
             return True
-        if name in children.dead() or (stop and stop.get("signal") is not None):
+        if children.dead() or (stop and stop.get("signal") is not None):
             return False
         time.sleep(0.05)
     return False
@@ -168,20 +167,6 @@ def recorder_matches(log: str) -> dict:
     for n, topic in _MATCHED.findall(log):
         out[topic] = max(out.get(topic, 0), int(n))
     return out
-
-
-def wait_for_matches(children: "Children", name: str, want: dict, timeout: float, stop=None) -> bool:
-    """Wait until the recorder ``name`` has matched at least ``want[topic]`` publishers on every
-    topic of ``want`` (False: a node died, a signal came or ``timeout`` s passed first)."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        got = recorder_matches(children.tail(name, 1_000_000))
-        if all(got.get(t, 0) >= n for t, n in want.items()):
-            return True
-        if children.dead() or (stop and stop.get("signal") is not None):
-            return False
-        time.sleep(0.05)
-    return False
 
 
 def recorder_command(args) -> list:
@@ -266,12 +251,15 @@ class Children:
         for f in self._files:
             f.close()
 
-    def tail(self, name: str, lines: int = 15) -> str:
+    def text(self, name: str) -> str:
+        """The whole log of ``name`` ("" when it cannot be read)."""
         try:
-            text = getattr(self, "log_paths", {}).get(name, self.log_dir / f"{name}.log").read_text(errors="replace")
+            return getattr(self, "log_paths", {}).get(name, self.log_dir / f"{name}.log").read_text(errors="replace")
         except OSError:
             return ""
-        return "\n".join(text.splitlines()[-lines:])
+
+    def tail(self, name: str, lines: int = 15) -> str:
+        return "\n".join(self.text(name).splitlines()[-lines:])
 
 
 def compute_metrics(summary: dict) -> dict:
@@ -404,14 +392,19 @@ def main(argv: Optional[list] = None) -> int:
             Path(args.record).parent.mkdir(parents=True, exist_ok=True)
             children.start("recorder", recorder_command(args), env,
                            log_path=Path(args.record).with_suffix(".recorder.log"))
-            wait_for_log(children, "recorder", ["recording to"], 15.0, stop)
+            wait_for_log(children, "recorder", lambda log: "recording to" in log, 15.0, stop)
         for i in controlled:
             children.start(f"policy_node_{i}", policy_command(args, i, model_dir, sc.robots[i]), env)
         if args.record and len(controlled):
             want = {f"/robot_{i}/cmd_vel": 1 for i in controlled}
             want["/diagnostics"] = len(controlled)
             limit = float(args.start_timeout) if args.start_timeout > 0 else math.inf  # 0: wait forever
-            if not wait_for_matches(children, "recorder", want, limit, stop):
+
+            def matched(log):
+                got = recorder_matches(log)
+                return all(got.get(t, 0) >= n for t, n in want.items())
+
+            if not wait_for_log(children, "recorder", matched, limit, stop):
                 _say("warning: the recorder has not matched every policy node's publishers yet "
                      "(their first messages may be missing from the bag); starting anyway")
         children.start("sim_node", sim_command(args, sc.num_robots, model_laser_offset(model_dir)), env)
