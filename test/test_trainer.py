@@ -761,3 +761,97 @@ def test_shield_imitation_labels_the_rollout_logs_and_moves_the_policy(tmp_path)
         PPOConfig(mode="fast", shield_imitation=-1.0)
     with pytest.raises(ValueError, match="shield_imitation"):
         check_topic_config(PPOConfig(mode="fast", shield_imitation=1.0))
+
+
+def test_teacher_imitation_labels_the_chosen_groups_and_pulls_the_student_there(tmp_path):
+    """PPOConfig.teacher_imitation: after each rollout a saved teacher model labels the samples
+    of the robots in teacher_groups with the actions it would drive (its own normaliser, the
+    clipped mean: checked against reference_actions), the other samples are not labelled, the
+    log carries the labelled fraction, and the term moves the student's turn towards the
+    teacher's (a teacher whose head is biased to turn left at ~0.76 rad/s) much more than PPO
+    alone does. A teacher from another laser mount, a group the mix lacks, and the configs
+    that cannot run are refused."""
+    from drl_maca.rl.policy import reference_actions
+    from drl_maca.rl.teacher import Teacher
+    from drl_maca.ros.trainer_node import check_topic_config
+
+    gens = [open_area(3, side=4.0, name="open_a"), open_area(3, side=4.0, name="open_b")]
+    base = dict(SMALL_FAST, t_max=400, epochs_policy=2, epochs_value=1, lr_policy=1e-3)
+    tt = Trainer(PPOConfig(**dict(base, seed=5)), 1, tmp_path / "t", generators=gens,
+                 tensorboard=False, stream=None)
+    with torch.no_grad():
+        tt.policy.head.bias.copy_(torch.tensor([2.0, 1.0]))  # v ~0.88 m/s, w tanh(1) = 0.76 rad/s
+    tdir = tt.save_model(tmp_path / "teacher")
+    teacher = load_model(tdir)
+
+    taught = dict(base, teacher_model=str(tdir), teacher_imitation=50.0, teacher_groups="open_b")
+    t = Trainer(PPOConfig(**taught), 1, tmp_path / "s", generators=gens, tensorboard=False,
+                stream=None)
+    ro = t.collector.collect(400)
+    n = t.sim.num_robots
+    np.testing.assert_array_equal(ro.group[:n], t.sim.group)  # first step: every robot acts
+    tgt, mask = t.teachers[0].labels(ro.scans, ro.goal, ro.vel, ro.group)
+    np.testing.assert_array_equal(mask, ro.group == 1)
+    assert 0 < mask.sum() < len(mask)
+    ref = reference_actions(teacher.policy, teacher.normalizer, ro.scans, ro.goal, ro.vel)
+    np.testing.assert_allclose(tgt[mask], ref[mask], rtol=0, atol=1e-5)
+    assert np.all(tgt[~mask] == 0)
+    assert np.all(ref[mask, 1] > 0.7)  # the teacher turns left everywhere
+    with pytest.raises(ValueError, match="group"):  # some groups only: the samples' groups needed
+        t.teachers[0].labels(ro.scans, ro.goal, ro.vel)
+    every, every_mask = Teacher(tdir, t.sim.config, t.sim.group_names).labels(
+        ro.scans, ro.goal, ro.vel, ro.group)  # no groups: every sample
+    assert every_mask.all()
+    np.testing.assert_allclose(every, ref, rtol=0, atol=1e-5)
+    # teacher_others: a second teacher (turning right) labels the groups the first leaves out
+    with torch.no_grad():
+        tt.policy.head.bias.copy_(torch.tensor([2.0, -1.0]))
+    odir = tt.save_model(tmp_path / "other")
+    two = Trainer(PPOConfig(**dict(taught, teacher_others=str(odir))), 1, tmp_path / "two",
+                  generators=gens, tensorboard=False, stream=None)
+    two.collector.collect(400)
+    two_tgt, two_mask = two.teachers[1].labels(ro.scans, ro.goal, ro.vel, ro.group)
+    np.testing.assert_array_equal(two_mask, ~mask)
+    other = load_model(odir)
+    np.testing.assert_allclose(two_tgt[~mask], reference_actions(
+        other.policy, other.normalizer, ro.scans, ro.goal, ro.vel)[~mask], rtol=0, atol=1e-5)
+    row = two.iterate()
+    assert row["teacher_labelled"] == 1.0  # every sample has one teacher
+
+    def turn_gap(trainer):  # mean |w_student - w_teacher| on the labelled samples
+        means = trainer.collector._policy_mean(ro.scans[mask], ro.goal[mask], ro.vel[mask])
+        return float(np.mean(np.abs(np.clip(means[:, 1], -1, 1) - ref[mask, 1])))
+
+    gaps = {}
+    for w in (0.0, 50.0):
+        cfg = PPOConfig(**(taught if w else base))
+        tr = Trainer(cfg, 1, tmp_path / f"r{w}", generators=gens, tensorboard=False, stream=None)
+        before = turn_gap(tr)
+        rows = tr.train(3)
+        gaps[w] = (before, turn_gap(tr))
+        with open(tmp_path / f"r{w}" / "progress.csv") as f:
+            header = next(csv.reader(f))
+        assert ("teacher_labelled" in header) == (w > 0)
+        if w:
+            assert all(0.2 < r["teacher_labelled"] < 0.8 and r["teacher_imitation"] > 0
+                       for r in rows)
+    assert gaps[0.0][0] == pytest.approx(gaps[50.0][0])  # the same student at the start
+    assert gaps[50.0][1] < 0.8 * gaps[50.0][0]
+    assert gaps[50.0][1] < gaps[0.0][1] - 0.05
+
+    with pytest.raises(ValueError, match="teacher_groups"):
+        Trainer(PPOConfig(**dict(taught, teacher_groups="open_b,circle")), 1, tmp_path / "u",
+                generators=gens, tensorboard=False, stream=None)
+    with pytest.raises(ValueError, match="laser"):
+        Trainer(PPOConfig(**dict(taught, laser_offset=0.08)), 1, tmp_path / "v",
+                generators=gens, tensorboard=False, stream=None)
+    for bad in (dict(teacher_imitation=1.0), dict(teacher_model=str(tdir)),
+                dict(teacher_imitation=-1.0, teacher_model=str(tdir)),
+                dict(teacher_imitation=1.0, teacher_model=str(tdir), teacher_groups="a,,b"),
+                dict(teacher_imitation=1.0, teacher_model=str(tdir), teacher_others=str(tdir))):
+        with pytest.raises(ConfigError, match="teacher"):
+            PPOConfig(mode="fast", **bad)
+    with pytest.raises(ConfigError, match="teacher_imitation"):
+        PPOConfig(mode="paper", teacher_imitation=1.0, teacher_model=str(tdir))
+    with pytest.raises(ValueError, match="teacher_imitation"):
+        check_topic_config(PPOConfig(mode="fast", teacher_imitation=1.0, teacher_model=str(tdir)))

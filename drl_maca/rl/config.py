@@ -159,6 +159,34 @@ class PPOConfig:
     other settings (validation A): 0 kept the 100-robot circle (0.838 against 2z's 0.466) but
     lost the non-cooperative agents (0.742 against 0.975); 0.3 (the ninth release's run 2zt)
     raised the random layouts and the group swap. Not in the paper."""
+    teacher_model: str = ""
+    """Fast mode, with ``teacher_imitation``: directory of a trained model (``drl-maca
+    ship-model`` output or a run's ``model/``; loaded from safetensors, no code runs) whose
+    deterministic actions, as ``policy_node`` would execute them (its own normaliser, clipped
+    to the bounds), label the rollout's samples. It must take the run's scans (beams, frames)
+    from the same laser mount (``laser_offset``) and have the same action bounds. "" = none.
+    Not in the paper."""
+    teacher_imitation: float = 0.0
+    """Fast mode: weight of an imitation term towards ``teacher_model``'s actions added to the
+    policy loss, ``teacher_imitation * mean(mask * ((dv / v_max)^2 + (dw / w_max)^2))`` over the
+    minibatch, ``(dv, dw) = mean - teacher's action``, where ``mask`` marks the samples of the
+    robots in ``teacher_groups`` (0 = off). As with ``shield_imitation`` the robots execute the
+    policy's own sampled actions (PPO stays on-policy); the teacher only labels the states the
+    student visits (DAgger's labelling, inside PPO). For combining two models' skills: the
+    student (``--init``) is pulled towards the teacher on the labelled groups. Session 29 (weight
+    200, ``teacher_others`` the ``--init`` model): the ninth release held to itself stays at its
+    level over 100 iterations; the 2-hour model taught the obstacle groups by the ninth gains
+    its corridor. Not in the paper."""
+    teacher_groups: str = ""
+    """Fast mode, with ``teacher_imitation``: comma-separated scenario names of the run's mix
+    (e.g. ``train_circle,train_circle_even``) whose robots' samples the teacher labels; "" = every
+    sample. A name the mix does not hold is an error when the trainer starts. Not in the paper."""
+    teacher_others: str = ""
+    """Fast mode, with ``teacher_imitation`` and ``teacher_groups``: directory of a second
+    teacher model that labels the samples of every group *not* in ``teacher_groups`` (same
+    requirements, same weight; "" = those samples are not labelled). With the ``--init`` model
+    here the student is held to its own actions on the other groups (self-distillation) while
+    it learns the first teacher's on the listed ones. Not in the paper."""
     value_warmup: int = 0
     """Iterations at the start of a run (not of a ``--resume``, which continues the count)
     that update the value network only, leaving the policy untouched. For ``--init`` from a
@@ -341,6 +369,21 @@ class PPOConfig:
              "shield_imitation_turn", "must be >= 0 (1 = the turn weighs as much as the speed)")
         need(self.shield_imitation == 0 or self.mode == "fast", "shield_imitation",
              "is a term of the fast mode's loss: set mode: fast, or shield_imitation: 0")
+        need(math.isfinite(self.teacher_imitation) and self.teacher_imitation >= 0,
+             "teacher_imitation", "must be >= 0 (0 = off)")
+        need(self.teacher_imitation == 0 or self.mode == "fast", "teacher_imitation",
+             "is a term of the fast mode's loss: set mode: fast, or teacher_imitation: 0")
+        need(self.teacher_imitation == 0 or bool(self.teacher_model.strip()), "teacher_model",
+             "is empty: teacher_imitation > 0 needs the directory of the teacher's model")
+        need(not self.teacher_others.strip() or bool(self.teacher_groups.strip()), "teacher_others",
+             "labels the groups teacher_groups leaves out: list teacher_groups too")
+        need(self.teacher_imitation > 0 or not (self.teacher_model.strip() or self.teacher_groups.strip()
+                                                or self.teacher_others.strip()),
+             "teacher_imitation", "is 0 while teacher_model / teacher_groups / teacher_others are set: set a weight "
+             "> 0 or clear them")
+        need(all(n.strip() for n in self.teacher_groups.split(",")) or not self.teacher_groups.strip(),
+             "teacher_groups", "has an empty name: give comma-separated scenario names, e.g. "
+             "train_circle,train_circle_even")
         need(self.anchor_kl == 0 or self.mode == "fast", "anchor_kl",
              "is a term of the fast mode's loss: set mode: fast, or anchor_kl: 0")
         from drl_maca.rl.network import check_v_gain

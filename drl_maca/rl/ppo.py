@@ -67,6 +67,9 @@ class Batch:
         shield_target: (M, 2) float32 the safety shield's correction of each action mean, and
         shield_mask: (M,) float32 1 where the shield corrects it, 0 elsewhere
             (``PPOConfig.shield_imitation``); None where the collector gave no labels.
+        teacher_target: (M, 2) float32 a teacher model's actions, and
+        teacher_mask: (M,) float32 1 where the teacher labels the sample
+            (``PPOConfig.teacher_imitation``); None where no teacher labelled the batch.
     """
 
     scans: torch.Tensor
@@ -78,6 +81,8 @@ class Batch:
     values: torch.Tensor
     shield_target: Optional[torch.Tensor] = None
     shield_mask: Optional[torch.Tensor] = None
+    teacher_target: Optional[torch.Tensor] = None
+    teacher_mask: Optional[torch.Tensor] = None
 
     def __len__(self) -> int:
         return int(self.actions.shape[0])
@@ -212,7 +217,8 @@ class PPOLearner:
         samples; with ``PPOConfig.anchor_kl``, anchor_kl (the mean KL from the anchor to the
         updated policy on the batch); with ``PPOConfig.shield_imitation``, shield_labelled (the
         fraction of samples the shield corrects) and shield_imitation (the term's mean over
-        the minibatches, before the weight).
+        the minibatches, before the weight); with ``PPOConfig.teacher_imitation``,
+        teacher_labelled and teacher_imitation (the same for the teacher's term).
         """
         if len(batch) < 2:
             raise ValueError(f"a PPO update needs at least 2 samples, got {len(batch)}")
@@ -220,6 +226,9 @@ class PPOLearner:
         if cfg.shield_imitation > 0 and batch.shield_target is None:
             raise ValueError("PPOConfig.shield_imitation > 0 needs the shield's labels in the batch: "
                              "collect with RolloutCollector(..., shield_labels=True)")
+        if cfg.teacher_imitation > 0 and batch.teacher_target is None:
+            raise ValueError("PPOConfig.teacher_imitation > 0 needs the teacher's labels in the "
+                             "batch (Rollout.teacher_target, set by the Trainer)")
         adv = batch.advantages.float()
         if cfg.normalize_advantages:
             adv = (adv - adv.mean()) / (adv.std() + 1e-8)
@@ -257,6 +266,9 @@ class PPOLearner:
         if cfg.shield_imitation > 0:
             stats["shield_labelled"] = float(batch.shield_mask.mean())
             stats.setdefault("shield_imitation", float("nan"))
+        if cfg.teacher_imitation > 0:
+            stats["teacher_labelled"] = float(batch.teacher_mask.mean())
+            stats.setdefault("teacher_imitation", float("nan"))
         stats.update({
             "kl": kl,
             "beta": float(self.beta),
@@ -326,7 +338,7 @@ class PPOLearner:
         params = list(self.policy.parameters())
         steps = 0
         early = 0
-        losses, imitation = [], []
+        losses, imitation, taught = [], [], []
         # PPOConfig.shield_imitation: squared error in units of the action bounds
         bounds = torch.tensor([self.policy.v_max, self.policy.w_max], dtype=torch.float32)
         components = torch.tensor([1.0, cfg.shield_imitation_turn], dtype=torch.float32)
@@ -364,6 +376,11 @@ class PPOLearner:
                     term = (batch.shield_mask[idx] * err).mean()
                     loss = loss + cfg.shield_imitation * term
                     imitation.append(float(term.detach()))
+                if cfg.teacher_imitation > 0:  # both components alike, in units of the bounds
+                    err = ((mean - batch.teacher_target[idx]) / bounds).pow(2).sum(1)
+                    term = (batch.teacher_mask[idx] * err).mean()
+                    loss = loss + cfg.teacher_imitation * term
+                    taught.append(float(term.detach()))
                 self.opt_policy.zero_grad(set_to_none=True)
                 loss.backward()
                 self._clip_grad(params)
@@ -378,6 +395,8 @@ class PPOLearner:
                  "early_stop": float(early)}
         if imitation:
             stats["shield_imitation"] = float(np.mean(imitation))
+        if taught:
+            stats["teacher_imitation"] = float(np.mean(taught))
         return stats
 
     def _value_epochs(self, batch, rng, full_batch: bool) -> Dict[str, float]:

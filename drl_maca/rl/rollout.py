@@ -94,6 +94,10 @@ class Rollout:
     step of every robot (N rows). ``shield_target`` (M, 2) / ``shield_mask`` (M,): the safety
     shield's correction of each sample's action mean (:func:`~drl_maca.rl.shield.imitation_targets`,
     ``PPOConfig.shield_imitation``), or None where the collector was not asked for them.
+    ``group`` (M,): each sample's simulator group (``sim.group``), None from a collector that
+    has no groups. ``teacher_target`` (M, 2) / ``teacher_mask`` (M,): a teacher model's actions
+    (:class:`~drl_maca.rl.teacher.Teacher`, ``PPOConfig.teacher_imitation``), set by the trainer
+    after the rollout, else None.
     """
 
     rewards: np.ndarray
@@ -117,6 +121,9 @@ class Rollout:
     collect_s: float = 0.0
     shield_target: Optional[np.ndarray] = None
     shield_mask: Optional[np.ndarray] = None
+    group: Optional[np.ndarray] = None
+    teacher_target: Optional[np.ndarray] = None
+    teacher_mask: Optional[np.ndarray] = None
     term_sums: Optional[dict] = None
     """Sum of each named reward term (the simulator's ``info["reward_terms"]``) over the valid
     samples; None where the simulator does not name them (the topic rollout)."""
@@ -254,6 +261,7 @@ class PolicySampler:
             self.normalizer.update(ro.scans, ro.goal, ro.vel)
         s, g, v = self.normalizer.normalize(ro.scans, ro.goal, ro.vel)
         labelled = ro.shield_target is not None
+        taught = ro.teacher_target is not None
         return Batch(
             scans=torch.from_numpy(s), goal=torch.from_numpy(g), vel=torch.from_numpy(v),
             actions=torch.from_numpy(ro.actions),
@@ -262,6 +270,8 @@ class PolicySampler:
             values=torch.from_numpy(v_flat.astype(np.float32)),
             shield_target=torch.from_numpy(ro.shield_target) if labelled else None,
             shield_mask=torch.from_numpy(ro.shield_mask.astype(np.float32)) if labelled else None,
+            teacher_target=torch.from_numpy(ro.teacher_target) if taught else None,
+            teacher_mask=torch.from_numpy(ro.teacher_mask.astype(np.float32)) if taught else None,
         )
 
 
@@ -346,6 +356,7 @@ class RolloutCollector(PolicySampler):
         buf_vel = np.empty((cap, 2), dtype=np.float32)
         buf_act = np.empty((cap, 2), dtype=np.float32)
         buf_logp = np.empty(cap, dtype=np.float64)
+        buf_grp = np.empty(cap, dtype=np.int32)
         if self.shield_labels:
             from drl_maca.rl.shield import imitation_targets
 
@@ -373,6 +384,7 @@ class RolloutCollector(PolicySampler):
                 actions[idx] = a
                 buf_act[sl] = a
                 buf_logp[sl] = logp
+                np.take(groups, idx, out=buf_grp[sl])
                 if self.shield_labels:
                     buf_tgt[sl], buf_msk[sl] = imitation_targets(
                         mean, o_s[:, -1], beam_angles, laser_offset=sc.laser_offset,
@@ -431,6 +443,7 @@ class RolloutCollector(PolicySampler):
             steps=steps, num_samples=total,
             shield_target=buf_tgt[:total] if self.shield_labels else None,
             shield_mask=buf_msk[:total] if self.shield_labels else None,
+            group=buf_grp[:total],
             term_sums=term_sums,
         )
         ro.collect_s = time.perf_counter() - t0

@@ -296,6 +296,22 @@ class Trainer:
                                  "checkpoint holds no anchor policy); resume it with anchor_kl 0")
             self.anchor = _frozen_copy(self.policy)
             self.anchor.load_state_dict(saved["anchor"])
+        #: PPOConfig.teacher_imitation's teachers (loaded from their directories, also on
+        #: resume): the teacher of teacher_groups, then teacher_others's, each with its groups
+        self.teachers = []
+        if cfg.teacher_imitation > 0:
+            from drl_maca.rl.teacher import Teacher, parse_groups
+
+            groups = parse_groups(cfg.teacher_groups)
+            self.teachers.append(Teacher(cfg.teacher_model, sc, self.sim.group_names, groups))
+            if cfg.teacher_others.strip():
+                self.teachers.append(Teacher(cfg.teacher_others, sc, self.sim.group_names, groups,
+                                             others=True))
+            for t in self.teachers:
+                which = ("every group" if not t.groups else
+                         ("every group but " if t.others else "") + ", ".join(t.groups))
+                self._say(f"teacher {t.model_dir} labels {which} (teacher_imitation "
+                          f"{cfg.teacher_imitation:g})")
         self.learner = PPOLearner(self.policy, self.value, cfg, stage=self.stage, anchor=self.anchor)
         self.iteration = 0
         self.robot_steps = 0
@@ -500,6 +516,10 @@ class Trainer:
             mount = self.cfg.laser_offset + float(self.mount_rng.uniform(-j, j))
             self.sim.config = dataclasses.replace(self.sim.config, laser_offset=mount)
         ro = self.collector.collect(self.cfg.t_max)
+        if self.teachers:  # the teachers' groups are disjoint
+            labels = [t.labels(ro.scans, ro.goal, ro.vel, ro.group) for t in self.teachers]
+            ro.teacher_target = sum(tgt for tgt, _ in labels)
+            ro.teacher_mask = np.logical_or.reduce([m for _, m in labels])
         batch = self.collector.make_batch(ro, self.value, self.cfg)
         t1 = time.perf_counter()
         stats = self.learner.update(batch, self.minibatch_rng,
@@ -577,6 +597,9 @@ class Trainer:
         if self.cfg.shield_imitation > 0:  # the labelled fraction and the term before its weight
             row["shield_labelled"] = float(stats["shield_labelled"])
             row["shield_imitation"] = float(stats["shield_imitation"])
+        if self.cfg.teacher_imitation > 0:  # the same for the teacher's term
+            row["teacher_labelled"] = float(stats["teacher_labelled"])
+            row["teacher_imitation"] = float(stats["teacher_imitation"])
         names = list(self.sim.group_names)
         for name in dict.fromkeys(names):
             gs = [g for g, n in enumerate(names) if n == name]

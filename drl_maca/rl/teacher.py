@@ -1,0 +1,89 @@
+"""A trained model as a teacher: its actions label a rollout's samples (``PPOConfig.teacher_imitation``).
+
+The teacher acts as ``policy_node`` would drive it: its own saved normaliser, the deterministic
+mean clipped to the action bounds (:class:`~drl_maca.rl.policy.LearnedPolicy`, ONNX Runtime where
+it works, as on the robot, else torch).
+Labels are computed after a rollout from the stored raw observations, so labelling consumes no
+random numbers and never changes what the robots do. Not in the paper.
+"""
+from __future__ import annotations
+
+from typing import Optional, Sequence, Tuple
+
+import numpy as np
+
+
+def parse_groups(text: str) -> Tuple[str, ...]:
+    """``"a, b"`` -> ``("a", "b")``; ``""`` -> ``()`` (every group)."""
+    return tuple(n.strip() for n in str(text).split(",") if n.strip())
+
+
+class Teacher:
+    """Deterministic actions of a saved model for a run's observations.
+
+    Args:
+        model_dir: the teacher's model directory (safetensors; no code runs on load).
+        sim_config: the run's ``SimConfig``; the teacher must take its scans (beams, frames),
+            from the same laser mount, and have the same action bounds.
+        group_names: the simulator's scenario name per group (``MultiRobotSim.group_names``).
+        groups: scenario names whose robots are labelled (empty = every robot).
+        others: label the robots of every group *not* in ``groups`` instead
+            (``PPOConfig.teacher_others``); needs ``groups``.
+        chunk: rows per forward pass.
+
+    Raises:
+        ValueError: a teacher that does not fit the run, or a group name the mix lacks.
+    """
+
+    def __init__(self, model_dir, sim_config, group_names: Sequence[str],
+                 groups: Sequence[str] = (), others: bool = False, chunk: int = 2048):
+        from drl_maca.rl.policy import LearnedPolicy
+
+        self.model_dir = str(model_dir)
+        pol = LearnedPolicy(model_dir, deterministic=True, backend="auto")
+        sc = sim_config
+        src = f"teacher_model {self.model_dir}"
+        if (pol.frames, pol.num_beams) != (sc.frames, sc.num_beams):
+            raise ValueError(f"{src} takes {pol.frames} x {pol.num_beams} scans, the simulator "
+                             f"gives {sc.frames} x {sc.num_beams}: choose a teacher trained on "
+                             f"the same scans")
+        if (pol.v_max, pol.w_max) != (sc.v_max, sc.w_max):
+            raise ValueError(f"{src} has action bounds ({pol.v_max}, {pol.w_max}), the simulator "
+                             f"({sc.v_max}, {sc.w_max})")
+        offset = (pol.laser or {}).get("offset")
+        if offset is None or not np.isclose(float(offset), sc.laser_offset, rtol=0, atol=1e-9):
+            raise ValueError(f"{src} was trained with its laser {offset} m ahead of the centre, "
+                             f"this run's laser_offset is {sc.laser_offset} m: its actions would "
+                             f"answer scans from another mount")
+        names = list(group_names)
+        unknown = [g for g in groups if g not in names]
+        if unknown:
+            raise ValueError(f"teacher_groups names {unknown}, which the run's mix does not hold; "
+                             f"its scenarios: {sorted(set(names))}")
+        if others and not groups:
+            raise ValueError("a teacher of the other groups needs the groups it leaves out")
+        self.policy = pol
+        self.groups = tuple(groups)
+        self.others = bool(others)
+        #: per simulator group: labelled or not
+        self.group_mask = np.array([not groups or ((n in groups) != self.others) for n in names],
+                                   dtype=bool)
+        self.chunk = int(chunk)
+
+    def labels(self, scans: np.ndarray, goal: np.ndarray, vel: np.ndarray,
+               group: Optional[np.ndarray] = None) -> Tuple[np.ndarray, np.ndarray]:
+        """``(targets (M, 2) float32, mask (M,) bool)`` for raw observations; ``group`` (M,)
+        is each sample's simulator group (needed where the teacher labels some groups only).
+        Unlabelled rows of ``targets`` are 0 and are not computed."""
+        m = len(scans)
+        if self.groups and group is None:
+            raise ValueError(f"teacher {self.model_dir} labels some groups only: give each "
+                             f"sample's group")
+        mask = (np.ones(m, dtype=bool) if not self.groups
+                else self.group_mask[np.asarray(group, dtype=np.int64)])
+        targets = np.zeros((m, 2), dtype=np.float32)
+        idx = np.flatnonzero(mask)
+        for s in range(0, len(idx), self.chunk):
+            rows = idx[s:s + self.chunk]
+            targets[rows] = self.policy.act(scans[rows], goal[rows], vel[rows])
+        return targets, mask
