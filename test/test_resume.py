@@ -103,18 +103,23 @@ def _assert_same_run(a: Trainer, b: Trainer):
     np.testing.assert_array_equal(a.normalizer.mean("scan"), b.normalizer.mean("scan"))
 
 
-@pytest.mark.parametrize("errors", [{}, {"scan_noise": 0.02, "scan_dropout": 0.05}, {"anchor_kl": 0.5}],
-                         ids=["exact_scans", "scan_noise", "anchor"])
+@pytest.mark.parametrize("errors", [{}, {"scan_noise": 0.02, "scan_dropout": 0.05}, {"anchor_kl": 0.5},
+                                    {"teacher_imitation": 5.0}],
+                         ids=["exact_scans", "scan_noise", "anchor", "teacher"])
 def test_resumed_run_equals_uninterrupted_run(tmp_path, errors):
-    """Also with a noisy scanner, whose random stream is part of the simulator snapshot, and with
+    """Also with a noisy scanner, whose random stream is part of the simulator snapshot, with
     an anchor (PPOConfig.anchor_kl: the --init policy, kept in the checkpoint; the resumed run
-    is not given --init again)."""
+    is not given --init again), and with a teacher (PPOConfig.teacher_imitation: reloaded from
+    the saved config's teacher_model on resume)."""
     gens = [open_area(2), open_area(3)]
     init = None
-    if "anchor_kl" in errors:
+    if "anchor_kl" in errors or "teacher_imitation" in errors:
         Trainer(_small_cfg(), 1, tmp_path / "init", generators=gens, tensorboard=False,
                 stream=None).train(1)
-        init = tmp_path / "init" / "model"
+        if "anchor_kl" in errors:
+            init = tmp_path / "init" / "model"
+        else:
+            errors = dict(errors, teacher_model=str(tmp_path / "init" / "model"))
     full = Trainer(_small_cfg(**errors), 1, tmp_path / "full", generators=gens, tensorboard=False,
                    stream=None, init_model=init)
     full.train(4)
@@ -128,6 +133,10 @@ def test_resumed_run_equals_uninterrupted_run(tmp_path, errors):
     resumed.train(4)
     _assert_same_run(full, resumed)
     assert (resumed.anchor is None) == ("anchor_kl" not in errors)
+    assert len(resumed.teachers) == ("teacher_imitation" in errors)
+    if resumed.teachers:
+        assert all(r["teacher_labelled"] == 1.0 and r["teacher_imitation"] > 0
+                   for r in resumed.history)
     if resumed.anchor is not None:
         for name, w in full.anchor.state_dict().items():
             assert torch.equal(resumed.anchor.state_dict()[name], w), name
