@@ -158,6 +158,38 @@ def test_cli_errors_are_clear(tmp_path, capsys):
     assert main(["--policy", "nh-orca", "--suite", "circle", "--nh", "bogus=1", "--out", str(tmp_path / "o4")]) == 2
 
 
+
+def test_cli_scenario_evaluates_a_registered_training_generator(tmp_path, capsys):
+    """--scenario NAME[:N]: any registered generator (here a training group), the same episodes as
+    the runner's evaluate() on that generator with the same seeds; bad names and counts are clear
+    errors."""
+    from drl_maca.eval.cli import main
+    from drl_maca.eval.runner import ControllerSpec, ScenarioSpec, evaluate
+
+    out = tmp_path / "o"
+    assert main(["--policy", "nh-orca", "--scenario", "train_group_swap:4", "--repeats", "2", "--seed", "5",
+                 "--workers", "1", "--no-plots", "--out", str(out)]) == 0
+    (rec,) = json.loads((out / "results.json").read_text())["records"]
+    assert rec["scenario"] == "train_group_swap_4" and rec["robots"] == 4 and rec["repeats"] == 2
+    assert rec["arrived"] + rec["collisions"] + rec["timeouts"] == 8
+    ref = evaluate(ControllerSpec("nh-orca"), ScenarioSpec("train_group_swap", 4), repeats=2, seed=5)
+    assert rec["seeds"] == ref["seeds"]
+    assert rec["success_rate"] == ref["aggregate"]["success_rate"]
+    keys = ("arrived", "robot_collisions", "obstacle_collisions", "timeouts", "success_rate")
+    assert [[e[k] for k in keys] for e in rec["episodes"]] == [[e[k] for k in keys] for e in ref["episodes"]]
+    assert rec["extra_time_mean"] == pytest.approx(ref["aggregate"]["extra_time_mean"], nan_ok=True)
+    gen = ScenarioSpec("train_group_swap", 4).generator()
+    a, b = (gen(np.random.default_rng(s)) for s in ref["seeds"])
+    assert not np.allclose([r.start for r in a.robots], [r.start for r in b.robots])  # a layout per repeat
+    capsys.readouterr()
+    for bad, msg in (("train_nope", "unknown scenario 'train_nope'"), ("train_group_swap:x", "integer >= 1"),
+                     ("train_group_swap:7", "even number of robots")):
+        assert main(["--policy", "straight", "--scenario", bad, "--repeats", "1", "--out", str(tmp_path / "e")]) == 2
+        assert msg in capsys.readouterr().err
+    assert main(["--policy", "straight", "--scenario", "train_group_swap", "--jitter", "0.1", "--repeats", "1",
+                 "--out", str(tmp_path / "e")]) == 2
+    assert "does not take 'jitter'" in capsys.readouterr().err
+
 def test_make_controller_rejects_unknown_policy(tmp_path):
     with pytest.raises(FileNotFoundError, match="not a model directory"):
         make_controller(str(tmp_path))

@@ -664,6 +664,49 @@ def test_train_converge_robots_side_by_side_on_an_arc_heading_through_the_centre
         S.get_generator("train_converge", r_range=(2.0, 3.0))
 
 
+
+def test_train_group_swap_two_blocks_pass_through_each_other_to_their_mirror_points():
+    pitches, gaps, depths = [], [], set()
+    for seed in range(30):
+        sc = S.get_generator("train_group_swap")(rng(seed))
+        assert sc.num_robots == 12 and len(sc.circles) == len(sc.polygons) == len(sc.segments) == 0
+        starts = np.array([r.start[:2] for r in sc.robots])
+        goals = np.array([r.goal for r in sc.robots])
+        # undo the layout's turn: the first robot (left block) drives along +x
+        a = math.atan2(*(goals[0] - starts[0])[::-1])
+        rot = np.array([[math.cos(a), math.sin(a)], [-math.sin(a), math.cos(a)]])
+        p, q = starts @ rot.T, goals @ rot.T
+        np.testing.assert_allclose(q[:, 1], p[:, 1], atol=1e-9)  # every goal: the mirror point
+        np.testing.assert_allclose(0.5 * (p[:, 0] + q[:, 0]), 0.0, atol=1e-9)  # across one middle line
+        assert (p[:6, 0] < 0).all() and (p[6:, 0] > 0).all()  # the blocks on either side
+        gap = p[6:, 0].min() - p[:6, 0].max()  # between the front columns
+        assert 5.0 - 1e-9 <= gap <= 9.0 + 1e-9
+        gaps.append(gap)
+        cols = np.unique(np.round(p[:6, 0], 6))
+        depths.add(len(cols))
+        assert 1 <= len(cols) <= 3
+        d = np.hypot(*(starts[:, None] - starts[None]).T)[~np.eye(12, dtype=bool)]
+        assert d.min() >= 0.7 - 1e-9  # pitch 0.7-0.9 m: no robot closer than the pitch
+        pitches.append(d.min())
+        heading = np.array([rb.start[2] for rb in sc.robots])
+        towards = np.arctan2(*(goals - starts).T[::-1])
+        err = np.angle(np.exp(1j * (heading - towards)))
+        assert np.abs(err).max() < 1.0 and np.abs(err).mean() < 0.4  # facing the other block
+        lengths = np.hypot(*(goals - starts).T)
+        assert sc.time_limit == max(15, math.ceil(2.0 * lengths.max() - 1e-4))
+    assert np.ptp(gaps) > 2.0 and np.ptp(pitches) > 0.1 and depths == {1, 2, 3}
+    assert S.get_generator("train_group_swap", 4)(rng(0)).num_robots == 4
+    with pytest.raises(ValueError, match="even number of robots"):
+        S.get_generator("train_group_swap", 7)
+    with pytest.raises(ValueError, match="pitch must be"):
+        S.get_generator("train_group_swap", pitch=(0.5, 0.8))
+    with pytest.raises(ValueError, match="gap must be"):
+        S.get_generator("train_group_swap", gap=(6.0, 5.0))
+    with pytest.raises(ValueError, match="max_columns must be"):
+        S.get_generator("train_group_swap", max_columns=0)
+    with pytest.raises(ValueError, match="lateral_shift must be"):
+        S.get_generator("train_group_swap", lateral_shift=2.0)
+
 def test_random_eval_layouts_fixed_distinct_and_spread():
     layouts = [S.get_generator("random_eval", index=k, jitter=0)(rng(99)) for k in range(5)]
     assert [sc.name for sc in layouts] == [f"random_eval_{k}" for k in range(5)]

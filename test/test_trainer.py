@@ -153,6 +153,15 @@ def test_shipped_configs_load_and_stage_files_are_table_one():
     # its step (session 27, models/stage2_direct's last two runs): 2zt's settings with bf16
     step = PPOConfig().with_yaml(str(train_cli.resolve_config_path("fast_stage2_direct_step")))
     assert dataclasses.replace(step, bf16=False) == zt and step.bf16
+    # the crowd distillation (session 30, not a release): 2zt's settings with bf16 and the init
+    # model's noise, two converging flows and an open group swap added, the 2-hour model teaching the
+    # flows, the ninth every other group
+    crowd = PPOConfig().with_yaml(str(train_cli.resolve_config_path("fast_stage2_crowd")))
+    assert crowd.stage2_mix == zt.stage2_mix + ",train_converge:12,train_converge:12,train_group_swap:12"
+    assert (crowd.teacher_imitation, crowd.teacher_model, crowd.teacher_groups, crowd.teacher_others) == (
+        1000.0, "models/stage2_direct", "train_converge", "models/stage2")
+    assert dataclasses.replace(crowd, bf16=False, init_std_scale=0.5, stage2_mix=zt.stage2_mix, teacher_imitation=0.0,
+                               teacher_model="", teacher_groups="", teacher_others="") == zt
     with pytest.raises(ConfigError, match="stage2_mix: unknown stage-2 mix 'dense'; valid: paper, circles, circles_corridor, circles_dense, circles_arrival, circles_dense_arrival, circles_arrival_converge, circles_arrival_corridor, circles_arrival_obstacles, or a custom mix 'scenario:robots,"):
         PPOConfig(stage2_mix="dense")
     # a custom mix is checked at construction, down to the generators' robot counts

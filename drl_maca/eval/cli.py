@@ -50,6 +50,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario-file", action="append", default=[], metavar="F.yaml",
                    help="evaluate a scenario file (the simulator's YAML format); repeatable; "
                         "alone or in addition to --suite")
+    p.add_argument("--scenario", action="append", default=[], metavar="NAME[:N]",
+                   help="evaluate a registered scenario generator (drl_maca.sim.scenarios.SCENARIOS, "
+                        "e.g. a training group: train_converge:12), N robots (default: its own count); "
+                        "a randomized one draws a new layout for every repeat's seed; repeatable")
     p.add_argument("--robots", default=None, metavar="4,6,8",
                    help="comma-separated robot counts (circle: default 4,6,8,10,12,15,20; other suites: "
                         "their layout's count)")
@@ -130,7 +134,30 @@ def _cases(args, robots):
                 cases.append(ScenarioSpec(name, n, opts, label))
     for f in args.scenario_file:
         cases.append(ScenarioSpec(str(f), None, opts, Path(f).stem))
+    for text in args.scenario:
+        name, n = _parse_scenario(text)
+        cases.append(ScenarioSpec(name, n, opts, name if n is None else f"{name}_{n}"))
     return cases
+
+
+def _parse_scenario(text: str):
+    """``NAME`` or ``NAME:N`` (``--scenario``) -> (registered name, robot count or None)."""
+    from drl_maca.sim.scenarios import SCENARIOS
+
+    name, sep, count = str(text).partition(":")
+    name = name.strip()
+    if name not in SCENARIOS:
+        raise ValueError(f"--scenario {text!r}: unknown scenario {name!r}; registered: {', '.join(SCENARIOS)} "
+                         "(a .yaml file goes to --scenario-file)")
+    if not sep:
+        return name, None
+    try:
+        n = int(count)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise ValueError(f"--scenario {text!r}: the robot count after ':' must be an integer >= 1, got {count!r}")
+    return name, n
 
 
 def _method_names(policies: Sequence[str], shielded: bool = False) -> List[str]:
@@ -196,8 +223,8 @@ def run(args) -> dict:
         raise ValueError(f"--repeats must be >= 1, got {args.repeats}")
     if args.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {args.workers}")
-    if args.suite is None and not args.scenario_file:
-        raise ValueError("give --suite NAME and/or --scenario-file F.yaml")
+    if args.suite is None and not args.scenario_file and not args.scenario:
+        raise ValueError("give --suite NAME, --scenario NAME[:N] and/or --scenario-file F.yaml")
     cases = _cases(args, robots)
     for c in cases:  # fail early on a bad scenario (unknown name, bad file, wrong robot count)
         c.generator()

@@ -869,6 +869,67 @@ def make_train_converge(num_robots=None, *, radius=DEFAULT_RADIUS, r_range=(6.0,
                           spacing=(s_lo, s_hi), heading_noise=float(heading_noise))
 
 
+
+def _build_train_group_swap(rng, *, n, radius, pitch, gap, max_columns, lateral_shift, heading_noise):
+    g = n // 2
+    p = float(rng.uniform(*pitch))
+    front = 0.5 * float(rng.uniform(*gap))             # x of a block's front column [m]
+    cols = int(rng.integers(1, min(max_columns, g) + 1))
+    rows = -(-g // cols)                                  # ceil
+    k = np.arange(g)
+    col, row = k // rows, k % rows
+    y = (row - 0.5 * (rows - 1)) * p
+    x = front + col * p                                   # front column first, then deeper
+    shift = float(rng.uniform(-lateral_shift, lateral_shift)) * p
+    left = np.stack([-x, y + 0.5 * shift], axis=1)        # the group on the left drives +x
+    right = np.stack([x, y - 0.5 * shift], axis=1)
+    starts = np.concatenate([left, right])
+    goals = starts * np.array([-1.0, 1.0])                # the mirror point (-x, y)
+    heading = np.concatenate([np.zeros(g), np.full(g, math.pi)])
+    a = float(rng.uniform(-math.pi, math.pi))             # the whole layout turned
+    c, s_ = math.cos(a), math.sin(a)
+    rot = np.array([[c, -s_], [s_, c]])
+    starts, goals = starts @ rot.T, goals @ rot.T
+    theta = _wrap(heading + a + rng.normal(0.0, heading_noise, n))
+    robots = [_disc((*starts[i], theta[i]), goals[i], radius) for i in range(n)]
+    lengths = np.hypot(*(goals - starts).T)
+    return Scenario("train_group_swap", robots, time_limit=time_limit_for(lengths, train=True))
+
+
+def make_train_group_swap(num_robots=None, *, radius=DEFAULT_RADIUS, pitch=(0.7, 0.9), gap=(5.0, 9.0),
+                          max_columns=3, lateral_shift=0.5, heading_noise=0.2):
+    """Not in the paper: two groups swap sides head-on in open space. N robots (default 12,
+    an even count) in two equal blocks facing each other, ``pitch`` (default 0.7-0.9 m, one
+    draw per episode) between neighbours, 1 to ``max_columns`` columns deep (the rest of a
+    block in rows across), the front columns ``gap`` (default 5-9 m) apart; the blocks are
+    shifted sideways against each other by up to ``lateral_shift`` pitches, and the layout is
+    turned by a uniform angle. Every robot goes to the mirror point of its start across the
+    middle line, so the two blocks must pass through each other. Headings: towards the other
+    block, ``heading_noise`` [rad] std. The evaluation's group swap (:func:`make_group_swap`,
+    2 x 3 blocks, 0.8 m pitch, 7.2 m apart) is one layout of this family; used as a training
+    group for the imitation of teacher models (``PPOConfig.teacher_groups``)."""
+    n = 12 if num_robots is None else num_robots
+    if n < 2 or n % 2:
+        raise ValueError(f"train_group_swap: needs an even number of robots >= 2 (two equal groups), got {n}")
+    p_lo, p_hi = (float(v) for v in pitch)
+    g_lo, g_hi = (float(v) for v in gap)
+    if not (MIN_SEPARATION <= p_lo <= p_hi):
+        raise ValueError(f"train_group_swap: pitch must be (low, high) with {MIN_SEPARATION} <= low <= high [m] "
+                         f"(robots closer than MIN_SEPARATION overlap at the start), got {pitch}")
+    if not (MIN_SEPARATION <= g_lo <= g_hi):
+        raise ValueError(f"train_group_swap: gap must be (low, high) with {MIN_SEPARATION} <= low <= high [m] "
+                         f"(the front columns of the two blocks), got {gap}")
+    if isinstance(max_columns, bool) or not isinstance(max_columns, (int, np.integer)) or max_columns < 1:
+        raise ValueError(f"train_group_swap: max_columns must be an integer >= 1, got {max_columns!r}")
+    if not 0.0 <= float(lateral_shift) <= 1.0:
+        raise ValueError(f"train_group_swap: lateral_shift must be in [0, 1] pitches, got {lateral_shift}")
+    if heading_noise < 0:
+        raise ValueError(f"train_group_swap: heading_noise must be >= 0 rad, got {heading_noise}")
+    return NamedGenerator("train_group_swap", _build_train_group_swap, n, n=n, radius=radius,
+                          pitch=(p_lo, p_hi), gap=(g_lo, g_hi), max_columns=int(max_columns),
+                          lateral_shift=float(lateral_shift), heading_noise=float(heading_noise))
+
+
 # ============================================================================ evaluation
 def _circle_robots(n, r, specs=None):
     """Nominal circle: robot k at angle 2 pi k / n, goal = exact antipode, heading to the goal."""
@@ -1065,6 +1126,7 @@ SCENARIOS: dict = {
     "train_squeeze_flow": make_train_squeeze_flow,
     "train_arrival": make_train_arrival,
     "train_converge": make_train_converge,
+    "train_group_swap": make_train_group_swap,
     "train_cluttered": make_train_cluttered,
     "train_random": make_train_random,
     "circle": make_circle,
@@ -1090,7 +1152,7 @@ DEFAULT_NUM_ROBOTS: dict = {
     "random_open": 20, "train_crossing": 8, "train_narrow_room": 6, "train_wall_gap": 8,
     "train_circle": 12, "train_circle_even": 20, "train_swap_corridor": 6, "train_blocked_corridor": 6,
     "train_lane_block": 4, "train_squeeze_corridor": 6,
-    "train_squeeze_flow": 3, "train_arrival": 10, "train_converge": 12,
+    "train_squeeze_flow": 3, "train_arrival": 10, "train_converge": 12, "train_group_swap": 12,
     "train_cluttered": 8, "train_random": 10,
     "circle": 20, "random_eval": 15, "group_swap": 12, "group_crossing": 12, "corridor": 6,
     "heterogeneous": 8, "noncooperative": 8, "circle100": 100,
