@@ -869,7 +869,6 @@ def make_train_converge(num_robots=None, *, radius=DEFAULT_RADIUS, r_range=(6.0,
                           spacing=(s_lo, s_hi), heading_noise=float(heading_noise))
 
 
-
 def _build_train_group_swap(rng, *, n, radius, pitch, gap, max_columns, lateral_shift, heading_noise):
     g = n // 2
     p = float(rng.uniform(*pitch))
