@@ -3,12 +3,14 @@
 # --init model's own noise (init_std_scale 1.0); 2zt's mix plus two converging flows of 12
 # robots (train_converge: the 2-hour model 0.94 success there, the ninth 0.64-0.70; deterministic,
 # `drl-maca eval --scenario train_converge:12 --seed 7000 --repeats 30`; the ninth better or level
-# on every group of 2zt's mix) and an open group swap (train_group_swap 12); models/stage2_direct
-# labels the converging flows, the ninth itself every other group (teacher_imitation 1000).
+# on every group of 2zt's mix), an open group swap (train_group_swap 12) and a second random
+# group at the evaluation's 15 robots (train_random 15); models/stage2_direct labels the
+# converging flows, the ninth itself every other group (teacher_imitation 1000).
 # The model paths are relative to the repository root; run from it:
-#   drl-maca train --stage 2 --init models/stage2 --out runs/crowd --config fast_stage2_crowd --seed 88 --iterations 50
-# Seeds 88 / 91 (runs T18 / T19): validation A 0.943 / 0.937, B 0.937 / 0.937, the 100-robot
-# circle 0.966 / 0.900 (A), against the ninth's A 0.947, B 0.952, 0.420 (docs/experiments.md,
+#   drl-maca train --stage 2 --init models/stage2 --out runs/crowd --config fast_stage2_crowd --seed 91 --iterations 50
+# Seeds 88 / 91 (runs T20 / T22): validation A 0.948 / 0.951, B 0.944 / 0.943, C 0.938 / 0.944,
+# the 100-robot circle 0.950 / 0.955 (A), 0.922 / 0.946 (B), 0.938 / 0.960 (C); the ninth: A
+# 0.947, B 0.952, C 0.948, the 100-robot circle 0.42 / 0.47 / 0.43 (docs/experiments.md,
 # "Session 30").
 # Not in the paper: the mix, the gain, the margin, the noise scale, both imitation terms.
 mode: fast
@@ -31,7 +33,7 @@ threads: 2
 checkpoint_every: 10
 preact_penalty: 3.0e-3
 preact_margin: 3.0
-stage2_mix: circles_arrival,train_wall_gap:8,train_wall_gap:8,train_blocked_corridor:6,train_blocked_corridor:6,train_swap_corridor:6,train_converge:12,train_converge:12,train_group_swap:12
+stage2_mix: circles_arrival,train_wall_gap:8,train_wall_gap:8,train_blocked_corridor:6,train_blocked_corridor:6,train_swap_corridor:6,train_converge:12,train_converge:12,train_group_swap:12,train_random:15
 value_warmup: 0
 laser_offset: 0.04
 anchor_kl: 0.0

@@ -154,10 +154,10 @@ def test_shipped_configs_load_and_stage_files_are_table_one():
     step = PPOConfig().with_yaml(str(train_cli.resolve_config_path("fast_stage2_direct_step")))
     assert dataclasses.replace(step, bf16=False) == zt and step.bf16
     # the crowd distillation (session 30, not a release): 2zt's settings with bf16 and the init
-    # model's noise, two converging flows and an open group swap added, the 2-hour model teaching the
-    # flows, the ninth every other group
+    # model's noise, two converging flows, an open group swap and a 15-robot random group added,
+    # the 2-hour model teaching the flows, the ninth every other group
     crowd = PPOConfig().with_yaml(str(train_cli.resolve_config_path("fast_stage2_crowd")))
-    assert crowd.stage2_mix == zt.stage2_mix + ",train_converge:12,train_converge:12,train_group_swap:12"
+    assert crowd.stage2_mix == zt.stage2_mix + ",train_converge:12,train_converge:12,train_group_swap:12,train_random:15"
     assert (crowd.teacher_imitation, crowd.teacher_model, crowd.teacher_groups, crowd.teacher_others) == (
         1000.0, "models/stage2_direct", "train_converge", "models/stage2")
     assert dataclasses.replace(crowd, bf16=False, init_std_scale=0.5, stage2_mix=zt.stage2_mix, teacher_imitation=0.0,
