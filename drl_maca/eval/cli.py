@@ -151,13 +151,9 @@ def _parse_scenario(text: str):
                          "(a .yaml file goes to --scenario-file)")
     if not sep:
         return name, None
-    try:
-        n = int(count)
-    except ValueError:
-        n = 0
-    if n < 1:
+    if not (count.isascii() and count.isdigit()) or int(count) < 1:  # as stage2_mix_entries reads counts
         raise ValueError(f"--scenario {text!r}: the robot count after ':' must be an integer >= 1, got {count!r}")
-    return name, n
+    return name, int(count)
 
 
 def _method_names(policies: Sequence[str], shielded: bool = False) -> List[str]:
