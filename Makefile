@@ -39,15 +39,16 @@ $(info note: ROS_DISTRO=$(ROS_DISTRO) is sourced in this shell; make uses the ve
 unexport PYTHONPATH LD_LIBRARY_PATH CMAKE_PREFIX_PATH COLCON_PREFIX_PATH
 endif
 
-.PHONY: help venv test demo bench reproduce reproduce-stage1 reproduce-direct clean distclean
+.PHONY: help venv test demo bench reproduce reproduce-stage1 reproduce-direct reproduce-crowd clean distclean
 
 help:
 	@echo "make demo    run the demo (creates .venv on first use)"
 	@echo "make test    run the test suite (creates .venv on first use)"
 	@echo "make venv    create/update .venv from requirements*.txt and install drl_maca (editable)"
 	@echo "make bench   simulator benchmark: drl-maca bench sim --robots 58 --json"
-	@echo "make reproduce  train stage 1 then stage 2 from scratch into runs/ (recipe of models/)"
+	@echo "make reproduce  train stage 1 then stage 2 from scratch into runs/ (the ninth release, models/stage2_ninth)"
 	@echo "make reproduce-direct  the 2-hour recipe of models/stage2_direct (stage 1, one run, two steps)"
+	@echo "make reproduce-crowd  the default models/stage2: both recipes above, then the ninth taught by stage2_direct"
 	@echo "make clean   remove build outputs (build/ install/ log/ out/ caches); keeps .venv"
 	@echo "make distclean  clean and also remove .venv"
 
@@ -77,8 +78,9 @@ demo: $(STAMP)
 bench: $(STAMP)
 	"$(VENV)/bin/drl-maca" bench sim --robots 58 --json
 
-# The shipped models' recipe: stage 1 from scratch, stage 2 from stage 1's model, then eight
-# continuations of stage 2 (the pre-activation margin; half the step; the "circles" mix, from
+# The ninth release's recipe (models/stage2_ninth, the default models/stage2 until session
+# 31; the tenth, `reproduce-crowd` below, starts from it): stage 1 from scratch, stage 2 from
+# stage 1's model, then eight continuations of stage 2 (the pre-activation margin; half the step; the "circles" mix, from
 # the shipped copy of 2c as the third release was made; half the step again; the
 # "circles_arrival" mix, from the shipped copy of 2e; the speed gain with an anchor, from the
 # shipped fifth release; the merge scenarios added with four times the step, from the shipped
@@ -86,7 +88,7 @@ bench: $(STAMP)
 # seventh release) (README, "The shipped models"). The fifth release is the fourth's policy with
 # its laser moved from 0.08 m to 0.04 m ahead of the centre (--laser-offset 0.04;
 # docs/experiments.md, "Session 11"); the sixth is 2x ("Session 15"), the seventh is 2y
-# ("Session 18"), the ninth (models/stage2) is 2zt ("Session 21"), run from the shipped seventh
+# ("Session 18"), the ninth (models/stage2_ninth) is 2zt ("Session 21"), run from the shipped seventh
 # (the eighth release, 2z, was its sibling with config/ppo_fast_stage2z.yaml, "Session 20").
 # Resumable: re-running continues every run from its checkpoint. The deployable copies land
 # in runs/shipped/ (copy them to models/ to ship them).
@@ -135,9 +137,9 @@ reproduce: reproduce-stage1
 	"$(VENV)/bin/drl-maca" ship-model runs/stage2y runs/shipped/stage2y --keep-value    # = the seventh release
 	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/shipped/stage2y --out runs/stage2zt \
 	  --config fast_stage2zt --seed 48 --iterations $(STAGE2ZT_ITERATIONS) --resume $(TRAIN_ARGS)
-	"$(VENV)/bin/drl-maca" ship-model runs/stage2zt runs/shipped/stage2 --keep-value
-	cp config/ppo_fast_stage2zt.yaml runs/shipped/stage2/config.yaml
-	@echo "trained; to ship: cp -r runs/shipped/stage1 runs/shipped/stage2 models/"
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2zt runs/shipped/stage2_ninth --keep-value
+	cp config/ppo_fast_stage2zt.yaml runs/shipped/stage2_ninth/config.yaml
+	@echo "trained; to ship: cp -r runs/shipped/stage1 runs/shipped/stage2_ninth models/"
 
 # The 2-hour recipe of models/stage2_direct (not the default model; README, "The shipped
 # models"): stage 1 (reproduce-stage1, shared with `make reproduce`), one stage-2 run straight
@@ -161,6 +163,25 @@ reproduce-direct: reproduce-stage1
 	"$(VENV)/bin/drl-maca" ship-model runs/stage2_direct_s2 runs/shipped/stage2_direct --keep-value
 	cp config/ppo_fast_stage2_direct_step.yaml runs/shipped/stage2_direct/config.yaml
 	@echo "trained; to ship: cp -r runs/shipped/stage2_direct models/"
+
+# The default model (models/stage2, the tenth release, session 31): the ninth release
+# (`reproduce`'s runs/shipped/stage2_ninth = models/stage2_ninth) continued with its critic for
+# 50 iterations on 2zt's mix plus two converging flows, an open group swap and a 15-robot
+# random group, the 2-hour model (`reproduce-direct`'s runs/shipped/stage2_direct =
+# models/stage2_direct) labelling the converging flows and the ninth itself every other group
+# (config/ppo_fast_stage2_crowd.yaml, whose teacher paths name the shipped copies; here they
+# are the runs' own). The shipped copy is run T22 of session 30 (581 s on this 2-core machine,
+# the machine shared), the better of two seeds on the three validation sets; from copies of the
+# shipped teachers this recipe repeated it bit for bit in 176 s (docs/experiments.md, "Session
+# 30" and "Session 31").
+STAGE2_CROWD_ITERATIONS ?= 50
+reproduce-crowd: reproduce reproduce-direct
+	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/shipped/stage2_ninth --out runs/stage2_crowd \
+	  --config fast_stage2_crowd --seed 91 --iterations $(STAGE2_CROWD_ITERATIONS) --resume $(TRAIN_ARGS) \
+	  --set teacher_model=runs/shipped/stage2_direct --set teacher_others=runs/shipped/stage2_ninth
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2_crowd runs/shipped/stage2 --keep-value
+	cp config/ppo_fast_stage2_crowd.yaml runs/shipped/stage2/config.yaml
+	@echo "trained; to ship: cp -r runs/shipped/stage1 runs/shipped/stage2 runs/shipped/stage2_ninth runs/shipped/stage2_direct models/"
 
 clean:
 	rm -rf build install log out .pytest_cache *.egg-info

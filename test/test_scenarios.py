@@ -707,6 +707,60 @@ def test_train_group_swap_two_blocks_pass_through_each_other_to_their_mirror_poi
     with pytest.raises(ValueError, match="lateral_shift must be"):
         S.get_generator("train_group_swap", lateral_shift=2.0)
 
+
+def test_train_group_crossing_two_blocks_cross_at_right_angles_and_end_beyond_the_crossing_point():
+    leads, pitches, depths, sides = [], [], set(), set()
+    for seed in range(40):
+        sc = S.get_generator("train_group_crossing")(rng(seed))
+        assert sc.num_robots == 12 and len(sc.circles) == len(sc.polygons) == len(sc.segments) == 0
+        starts = np.array([r.start[:2] for r in sc.robots])
+        goals = np.array([r.goal for r in sc.robots])
+        # undo the layout's turn: group A (the first 6) drives along +x
+        a = math.atan2(*(goals[0] - starts[0])[::-1])
+        rot = np.array([[math.cos(a), math.sin(a)], [-math.sin(a), math.cos(a)]])
+        p, q = starts @ rot.T, goals @ rot.T
+        trip = q - p
+        # every robot of a block drives the same vector: A along +x, B along +y or -y
+        np.testing.assert_allclose(trip[:6, 1], 0.0, atol=1e-9)
+        np.testing.assert_allclose(trip[:6, 0], trip[0, 0], atol=1e-9)
+        np.testing.assert_allclose(trip[6:, 0], 0.0, atol=1e-9)
+        np.testing.assert_allclose(trip[6:, 1], trip[6, 1], atol=1e-9)
+        s = np.sign(trip[6, 1])
+        sides.add(s)
+        pb, qb = s * p[6:, 1], s * q[6:, 1]  # B's coordinate along its travel
+        # each block ends as far beyond the crossing point (the origin) as its front started before it
+        np.testing.assert_allclose(p[:6, 0].max() + q[:6, 0].min(), 0.0, atol=1e-9)
+        np.testing.assert_allclose(pb.max() + qb.min(), 0.0, atol=1e-9)
+        for lead, half in ((-p[:6, 0].max(), np.abs(p[6:, 0]).max()), (-pb.max(), np.abs(p[:6, 1]).max())):
+            assert 2.5 - 1e-9 <= lead <= max(5.0, half + 0.9) + 1e-9
+            assert lead >= half + 0.7 - 1e-9  # no start in the other block's lane
+            leads.append(lead)
+        assert np.abs(p[:6, 1]).max() < 3.0 and np.abs(p[6:, 0]).max() < 3.0  # both lanes through the centre
+        depths.add(len(np.unique(np.round(p[:6, 0], 6))))
+        d = np.hypot(*(starts[:, None] - starts[None]).T)[~np.eye(12, dtype=bool)]
+        assert d.min() >= 0.7 - 1e-9
+        dg = np.hypot(*(goals[:, None] - goals[None]).T)[~np.eye(12, dtype=bool)]
+        assert dg.min() >= 0.7 - 1e-9  # the goals keep the blocks' pitch
+        pitches.append(d.min())
+        heading = np.array([rb.start[2] for rb in sc.robots])
+        err = np.angle(np.exp(1j * (heading - np.arctan2(*(goals - starts).T[::-1]))))
+        assert np.abs(err).max() < 1.0 and np.abs(err).mean() < 0.4  # facing along the travel
+        lengths = np.hypot(*(goals - starts).T)
+        assert sc.time_limit == max(15, math.ceil(2.0 * lengths.max() - 1e-4))
+    assert np.ptp(leads) > 1.5 and np.ptp(pitches) > 0.1 and depths == {1, 2, 3} and sides == {-1.0, 1.0}
+    assert S.get_generator("train_group_crossing", 4)(rng(0)).num_robots == 4
+    with pytest.raises(ValueError, match="even number of robots"):
+        S.get_generator("train_group_crossing", 5)
+    with pytest.raises(ValueError, match="pitch must be"):
+        S.get_generator("train_group_crossing", pitch=(0.9, 0.8))
+    with pytest.raises(ValueError, match="lead must be"):
+        S.get_generator("train_group_crossing", lead=(0.0, 3.0))
+    with pytest.raises(ValueError, match="max_columns must be"):
+        S.get_generator("train_group_crossing", max_columns=1.5)
+    with pytest.raises(ValueError, match="lateral_shift must be"):
+        S.get_generator("train_group_crossing", lateral_shift=-0.1)
+
+
 def test_random_eval_layouts_fixed_distinct_and_spread():
     layouts = [S.get_generator("random_eval", index=k, jitter=0)(rng(99)) for k in range(5)]
     assert [sc.name for sc in layouts] == [f"random_eval_{k}" for k in range(5)]

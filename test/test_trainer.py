@@ -153,13 +153,13 @@ def test_shipped_configs_load_and_stage_files_are_table_one():
     # its step (session 27, models/stage2_direct's last two runs): 2zt's settings with bf16
     step = PPOConfig().with_yaml(str(train_cli.resolve_config_path("fast_stage2_direct_step")))
     assert dataclasses.replace(step, bf16=False) == zt and step.bf16
-    # the crowd distillation (session 30, not a release): 2zt's settings with bf16 and the init
-    # model's noise, two converging flows, an open group swap and a 15-robot random group added,
-    # the 2-hour model teaching the flows, the ninth every other group
+    # the crowd distillation (session 30; the tenth release's run, session 31): 2zt's settings
+    # with bf16 and the init model's noise, two converging flows, an open group swap and a
+    # 15-robot random group added, the 2-hour model teaching the flows, the ninth every other group
     crowd = PPOConfig().with_yaml(str(train_cli.resolve_config_path("fast_stage2_crowd")))
     assert crowd.stage2_mix == zt.stage2_mix + ",train_converge:12,train_converge:12,train_group_swap:12,train_random:15"
     assert (crowd.teacher_imitation, crowd.teacher_model, crowd.teacher_groups, crowd.teacher_others) == (
-        1000.0, "models/stage2_direct", "train_converge", "models/stage2")
+        1000.0, "models/stage2_direct", "train_converge", "models/stage2_ninth")
     assert dataclasses.replace(crowd, bf16=False, init_std_scale=0.5, stage2_mix=zt.stage2_mix, teacher_imitation=0.0,
                                teacher_model="", teacher_groups="", teacher_others="") == zt
     with pytest.raises(ConfigError, match="stage2_mix: unknown stage-2 mix 'dense'; valid: paper, circles, circles_corridor, circles_dense, circles_arrival, circles_dense_arrival, circles_arrival_converge, circles_arrival_corridor, circles_arrival_obstacles, or a custom mix 'scenario:robots,"):
@@ -199,6 +199,50 @@ def test_shipped_direct_model_is_what_make_reproduce_direct_repeats():
     assert (ROOT / "models" / "stage2_direct" / "config.yaml").read_text() == \
         train_cli.resolve_config_path("fast_stage2_direct_step").read_text()
 
+
+def test_shipped_default_model_is_what_make_reproduce_crowd_repeats():
+    """models/stage2 (the tenth release, session 31) records the run that the Makefile's
+    `reproduce-crowd` repeats: the ninth release (models/stage2_ninth, `reproduce`'s last copy)
+    continued with fast_stage2_crowd and the recipe's seed and iterations, taught by the 2-hour
+    model (`reproduce-direct`'s copy) and by the ninth itself; its lineage is the ninth's with
+    that run on top; the critic kept and the laser where it was trained."""
+    make = (ROOT / "Makefile").read_text()
+    var = {k: int(v) for k, v in re.findall(r"^(STAGE\w+_ITERATIONS) \?= (\d+)$", make, re.M)}
+    rule = make[make.index("\nreproduce-crowd:") + 1:].splitlines()
+    assert rule[0] == "reproduce-crowd: reproduce reproduce-direct"
+    recipe = "\n".join(itertools.takewhile(lambda line: line.startswith("\t"), rule[1:]))
+    assert re.findall(r"--config (\w+)", recipe) == ["fast_stage2_crowd"]
+    seed = int(re.search(r"--seed (\d+)", recipe).group(1))
+    init = re.search(r"--init (\S+)", recipe).group(1)
+    sets = dict(re.findall(r"--set (\w+)=(\S+)", recipe))
+    # the teachers are the runs' own copies of the two models the shipped config names
+    ninth_ship = re.search(r"ship-model runs/stage2zt (\S+)", make).group(1)
+    direct_ship = re.search(r"ship-model runs/stage2_direct_s2 (\S+)", make).group(1)
+    assert init == ninth_ship == sets["teacher_others"] == "runs/shipped/stage2_ninth"
+    assert sets["teacher_model"] == direct_ship == "runs/shipped/stage2_direct"
+    assert "ship-model runs/stage2_crowd runs/shipped/stage2 --keep-value" in recipe
+
+    m = load_model(ROOT / "models" / "stage2")
+    ninth = load_model(ROOT / "models" / "stage2_ninth")
+    crowd = PPOConfig().with_yaml(str(train_cli.resolve_config_path("fast_stage2_crowd")))
+    # trained when the ninth was models/stage2 (renamed models/stage2_ninth in session 31)
+    assert PPOConfig.from_dict(m.meta["config"]) == dataclasses.replace(
+        crowd, seed=seed, teacher_others="models/stage2")
+    assert (crowd.teacher_model, crowd.teacher_others) == ("models/stage2_direct", "models/stage2_ninth")
+    assert m.meta["init_model"] == "models/stage2" and m.meta["iterations"] == var["STAGE2_CROWD_ITERATIONS"]
+    lineage = m.meta["lineage"]  # newest first
+    # the ninth as the tenth's init: its run (2zt), shipped; then the same ancestors
+    assert lineage[1]["shipped_from"] == ninth.meta["lineage"][0]["model"] == "runs/stage2zt"
+    assert {k: lineage[1][k] for k in ("stage", "iterations", "robot_steps", "wall_time_s")} == \
+        {k: ninth.meta["lineage"][0][k] for k in ("stage", "iterations", "robot_steps", "wall_time_s")}
+    assert lineage[1]["iterations"] == var["STAGE2ZT_ITERATIONS"]
+    assert lineage[2:] == ninth.meta["lineage"][1:]
+    assert m.meta["lineage_total"]["robot_steps"] == sum(x["robot_steps"] for x in lineage)
+    assert m.value is not None and m.laser["offset"] == ninth.laser["offset"] == crowd.laser_offset
+    assert (ROOT / "models" / "stage2" / "config.yaml").read_text() == \
+        train_cli.resolve_config_path("fast_stage2_crowd").read_text()
+    assert (ROOT / "models" / "stage2_ninth" / "config.yaml").read_text() == \
+        train_cli.resolve_config_path("fast_stage2zt").read_text()
 
 def test_config_errors_name_the_key(tmp_path):
     bad = tmp_path / "bad.yaml"

@@ -929,6 +929,85 @@ def make_train_group_swap(num_robots=None, *, radius=DEFAULT_RADIUS, pitch=(0.7,
                           lateral_shift=float(lateral_shift), heading_noise=float(heading_noise))
 
 
+
+def _crossing_block(rng, g, p, max_columns, lateral_shift):
+    """One block of ``g`` robots driving +x towards the origin: (x, y) with the front column at
+    x = 0 (the rest behind it, x < 0), rows centred on y = shift; its half-width across [m]."""
+    cols = int(rng.integers(1, min(max_columns, g) + 1))
+    rows = -(-g // cols)                                  # ceil
+    k = np.arange(g)
+    col, row = k // rows, k % rows
+    shift = float(rng.uniform(-lateral_shift, lateral_shift)) * p
+    xy = np.stack([-col * p, (row - 0.5 * (rows - 1)) * p + shift], axis=1)
+    return xy, 0.5 * (rows - 1) * p + abs(shift), (cols - 1) * p
+
+
+def _build_train_group_crossing(rng, *, n, radius, pitch, lead, max_columns, lateral_shift, heading_noise):
+    g = n // 2
+    p = float(rng.uniform(*pitch))
+    a_xy, a_half, a_depth = _crossing_block(rng, g, p, max_columns, lateral_shift)
+    b_xy, b_half, b_depth = _crossing_block(rng, g, p, max_columns, lateral_shift)
+    # Front columns lead_A / lead_B before the crossing point, each at least a pitch beyond the
+    # other block's half-width, so that no start lies in the other block's lane.
+    lead_a = max(float(rng.uniform(*lead)), b_half + p)
+    lead_b = max(float(rng.uniform(*lead)), a_half + p)
+    a_start = a_xy - np.array([lead_a, 0.0])              # group A drives +x
+    b_start = (b_xy - np.array([lead_b, 0.0]))[:, ::-1] * np.array([-1.0, 1.0])  # group B drives +y
+    # Each block keeps its shape and ends as far beyond the crossing point as it started before it.
+    a_goal = a_start + np.array([2.0 * lead_a + a_depth, 0.0])
+    b_goal = b_start + np.array([0.0, 2.0 * lead_b + b_depth])
+    starts, goals = np.concatenate([a_start, b_start]), np.concatenate([a_goal, b_goal])
+    heading = np.concatenate([np.zeros(g), np.full(g, 0.5 * math.pi)])
+    if rng.random() < 0.5:                                # B from the other side: drives -y
+        starts[g:, 1] *= -1.0
+        goals[g:, 1] *= -1.0
+        heading[g:] = -0.5 * math.pi
+    a = float(rng.uniform(-math.pi, math.pi))             # the whole layout turned
+    c, s_ = math.cos(a), math.sin(a)
+    rot = np.array([[c, -s_], [s_, c]])
+    starts, goals = starts @ rot.T, goals @ rot.T
+    theta = _wrap(heading + a + rng.normal(0.0, heading_noise, n))
+    robots = [_disc((*starts[i], theta[i]), goals[i], radius) for i in range(n)]
+    lengths = np.hypot(*(goals - starts).T)
+    return Scenario("train_group_crossing", robots, time_limit=time_limit_for(lengths, train=True))
+
+
+def make_train_group_crossing(num_robots=None, *, radius=DEFAULT_RADIUS, pitch=(0.7, 0.9), lead=(2.5, 5.0),
+                              max_columns=3, lateral_shift=0.5, heading_noise=0.2):
+    """Not in the paper: two groups cross at right angles in open space. N robots (default 12,
+    an even count) in two equal blocks, ``pitch`` (default 0.7-0.9 m, one draw per episode)
+    between neighbours, each block 1 to ``max_columns`` columns deep (the rest in rows across)
+    and shifted sideways by up to ``lateral_shift`` pitches off the crossing point; group A
+    drives +x, group B +y or -y (one draw), their front columns ``lead`` (default 2.5-5 m, one
+    draw per block, at least a pitch beyond the other block's half-width) before the crossing
+    point. Every robot's goal is straight ahead, the block ending as far beyond the crossing
+    point as it started before it. The layout is turned by a uniform angle; headings along the
+    travel, ``heading_noise`` [rad] std. The evaluation's group crossing
+    (:func:`make_group_crossing`, 2 x 3 blocks, 0.8 m pitch, fronts 3.6 m out) is one layout of
+    this family; the stage-2 mix's ``train_crossing`` is the paper's plus-shaped corridors. Used
+    as a training group for the imitation of teacher models (``PPOConfig.teacher_groups``)."""
+    n = 12 if num_robots is None else num_robots
+    if n < 2 or n % 2:
+        raise ValueError(f"train_group_crossing: needs an even number of robots >= 2 (two equal groups), got {n}")
+    p_lo, p_hi = (float(v) for v in pitch)
+    l_lo, l_hi = (float(v) for v in lead)
+    if not (MIN_SEPARATION <= p_lo <= p_hi):
+        raise ValueError(f"train_group_crossing: pitch must be (low, high) with {MIN_SEPARATION} <= low <= high [m] "
+                         f"(robots closer than MIN_SEPARATION overlap at the start), got {pitch}")
+    if not (0.0 < l_lo <= l_hi):
+        raise ValueError(f"train_group_crossing: lead must be (low, high) with 0 < low <= high [m] "
+                         f"(a front column's distance before the crossing point), got {lead}")
+    if isinstance(max_columns, bool) or not isinstance(max_columns, (int, np.integer)) or max_columns < 1:
+        raise ValueError(f"train_group_crossing: max_columns must be an integer >= 1, got {max_columns!r}")
+    if not 0.0 <= float(lateral_shift) <= 1.0:
+        raise ValueError(f"train_group_crossing: lateral_shift must be in [0, 1] pitches, got {lateral_shift}")
+    if heading_noise < 0:
+        raise ValueError(f"train_group_crossing: heading_noise must be >= 0 rad, got {heading_noise}")
+    return NamedGenerator("train_group_crossing", _build_train_group_crossing, n, n=n, radius=radius,
+                          pitch=(p_lo, p_hi), lead=(l_lo, l_hi), max_columns=int(max_columns),
+                          lateral_shift=float(lateral_shift), heading_noise=float(heading_noise))
+
+
 # ============================================================================ evaluation
 def _circle_robots(n, r, specs=None):
     """Nominal circle: robot k at angle 2 pi k / n, goal = exact antipode, heading to the goal."""
@@ -1126,6 +1205,7 @@ SCENARIOS: dict = {
     "train_arrival": make_train_arrival,
     "train_converge": make_train_converge,
     "train_group_swap": make_train_group_swap,
+    "train_group_crossing": make_train_group_crossing,
     "train_cluttered": make_train_cluttered,
     "train_random": make_train_random,
     "circle": make_circle,
@@ -1152,6 +1232,7 @@ DEFAULT_NUM_ROBOTS: dict = {
     "train_circle": 12, "train_circle_even": 20, "train_swap_corridor": 6, "train_blocked_corridor": 6,
     "train_lane_block": 4, "train_squeeze_corridor": 6,
     "train_squeeze_flow": 3, "train_arrival": 10, "train_converge": 12, "train_group_swap": 12,
+    "train_group_crossing": 12,
     "train_cluttered": 8, "train_random": 10,
     "circle": 20, "random_eval": 15, "group_swap": 12, "group_crossing": 12, "corridor": 6,
     "heterogeneous": 8, "noncooperative": 8, "circle100": 100,
