@@ -665,17 +665,30 @@ def test_train_converge_robots_side_by_side_on_an_arc_heading_through_the_centre
 
 
 
+def _open_groups(sc):
+    """What the two open-space group scenarios share, checked on one layout: 12 robots, no
+    obstacles, starts at least the smallest pitch apart, headings along the trip, the training
+    time limit. Returns starts, goals and both turned back so that robot 0 drives along +x."""
+    assert sc.num_robots == 12 and len(sc.circles) == len(sc.polygons) == len(sc.segments) == 0
+    starts = np.array([r.start[:2] for r in sc.robots])
+    goals = np.array([r.goal for r in sc.robots])
+    d = np.hypot(*(starts[:, None] - starts[None]).T)[~np.eye(12, dtype=bool)]
+    assert d.min() >= 0.7 - 1e-9  # pitch 0.7-0.9 m: no robot closer than the pitch
+    heading = np.array([rb.start[2] for rb in sc.robots])
+    err = np.angle(np.exp(1j * (heading - np.arctan2(*(goals - starts).T[::-1]))))
+    assert np.abs(err).max() < 1.0 and np.abs(err).mean() < 0.4  # facing along the trip
+    lengths = np.hypot(*(goals - starts).T)
+    assert sc.time_limit == max(15, math.ceil(2.0 * lengths.max() - 1e-4))
+    a = math.atan2(*(goals[0] - starts[0])[::-1])  # undo the layout's turn
+    rot = np.array([[math.cos(a), math.sin(a)], [-math.sin(a), math.cos(a)]])
+    return starts, goals, starts @ rot.T, goals @ rot.T, d.min()
+
+
 def test_train_group_swap_two_blocks_pass_through_each_other_to_their_mirror_points():
     pitches, gaps, depths = [], [], set()
     for seed in range(30):
-        sc = S.get_generator("train_group_swap")(rng(seed))
-        assert sc.num_robots == 12 and len(sc.circles) == len(sc.polygons) == len(sc.segments) == 0
-        starts = np.array([r.start[:2] for r in sc.robots])
-        goals = np.array([r.goal for r in sc.robots])
-        # undo the layout's turn: the first robot (left block) drives along +x
-        a = math.atan2(*(goals[0] - starts[0])[::-1])
-        rot = np.array([[math.cos(a), math.sin(a)], [-math.sin(a), math.cos(a)]])
-        p, q = starts @ rot.T, goals @ rot.T
+        _, _, p, q, pitch = _open_groups(S.get_generator("train_group_swap")(rng(seed)))
+        pitches.append(pitch)
         np.testing.assert_allclose(q[:, 1], p[:, 1], atol=1e-9)  # every goal: the mirror point
         np.testing.assert_allclose(0.5 * (p[:, 0] + q[:, 0]), 0.0, atol=1e-9)  # across one middle line
         assert (p[:6, 0] < 0).all() and (p[6:, 0] > 0).all()  # the blocks on either side
@@ -685,42 +698,18 @@ def test_train_group_swap_two_blocks_pass_through_each_other_to_their_mirror_poi
         cols = np.unique(np.round(p[:6, 0], 6))
         depths.add(len(cols))
         assert 1 <= len(cols) <= 3
-        d = np.hypot(*(starts[:, None] - starts[None]).T)[~np.eye(12, dtype=bool)]
-        assert d.min() >= 0.7 - 1e-9  # pitch 0.7-0.9 m: no robot closer than the pitch
-        pitches.append(d.min())
-        heading = np.array([rb.start[2] for rb in sc.robots])
-        towards = np.arctan2(*(goals - starts).T[::-1])
-        err = np.angle(np.exp(1j * (heading - towards)))
-        assert np.abs(err).max() < 1.0 and np.abs(err).mean() < 0.4  # facing the other block
-        lengths = np.hypot(*(goals - starts).T)
-        assert sc.time_limit == max(15, math.ceil(2.0 * lengths.max() - 1e-4))
     assert np.ptp(gaps) > 2.0 and np.ptp(pitches) > 0.1 and depths == {1, 2, 3}
-    assert S.get_generator("train_group_swap", 4)(rng(0)).num_robots == 4
-    with pytest.raises(ValueError, match="even number of robots"):
-        S.get_generator("train_group_swap", 7)
-    with pytest.raises(ValueError, match="pitch must be"):
-        S.get_generator("train_group_swap", pitch=(0.5, 0.8))
     with pytest.raises(ValueError, match="gap must be"):
         S.get_generator("train_group_swap", gap=(6.0, 5.0))
-    with pytest.raises(ValueError, match="max_columns must be"):
-        S.get_generator("train_group_swap", max_columns=0)
-    with pytest.raises(ValueError, match="lateral_shift must be"):
-        S.get_generator("train_group_swap", lateral_shift=2.0)
 
 
 def test_train_group_crossing_two_blocks_cross_at_right_angles_and_end_beyond_the_crossing_point():
     leads, pitches, depths, sides = [], [], set(), set()
     for seed in range(40):
-        sc = S.get_generator("train_group_crossing")(rng(seed))
-        assert sc.num_robots == 12 and len(sc.circles) == len(sc.polygons) == len(sc.segments) == 0
-        starts = np.array([r.start[:2] for r in sc.robots])
-        goals = np.array([r.goal for r in sc.robots])
-        # undo the layout's turn: group A (the first 6) drives along +x
-        a = math.atan2(*(goals[0] - starts[0])[::-1])
-        rot = np.array([[math.cos(a), math.sin(a)], [-math.sin(a), math.cos(a)]])
-        p, q = starts @ rot.T, goals @ rot.T
+        _, goals, p, q, pitch = _open_groups(S.get_generator("train_group_crossing")(rng(seed)))
+        pitches.append(pitch)
         trip = q - p
-        # every robot of a block drives the same vector: A along +x, B along +y or -y
+        # every robot of a block drives the same vector: group A (the first 6) along +x, B along +y or -y
         np.testing.assert_allclose(trip[:6, 1], 0.0, atol=1e-9)
         np.testing.assert_allclose(trip[:6, 0], trip[0, 0], atol=1e-9)
         np.testing.assert_allclose(trip[6:, 0], 0.0, atol=1e-9)
@@ -737,28 +726,30 @@ def test_train_group_crossing_two_blocks_cross_at_right_angles_and_end_beyond_th
             leads.append(lead)
         assert np.abs(p[:6, 1]).max() < 3.0 and np.abs(p[6:, 0]).max() < 3.0  # both lanes through the centre
         depths.add(len(np.unique(np.round(p[:6, 0], 6))))
-        d = np.hypot(*(starts[:, None] - starts[None]).T)[~np.eye(12, dtype=bool)]
-        assert d.min() >= 0.7 - 1e-9
         dg = np.hypot(*(goals[:, None] - goals[None]).T)[~np.eye(12, dtype=bool)]
         assert dg.min() >= 0.7 - 1e-9  # the goals keep the blocks' pitch
-        pitches.append(d.min())
-        heading = np.array([rb.start[2] for rb in sc.robots])
-        err = np.angle(np.exp(1j * (heading - np.arctan2(*(goals - starts).T[::-1]))))
-        assert np.abs(err).max() < 1.0 and np.abs(err).mean() < 0.4  # facing along the travel
-        lengths = np.hypot(*(goals - starts).T)
-        assert sc.time_limit == max(15, math.ceil(2.0 * lengths.max() - 1e-4))
     assert np.ptp(leads) > 1.5 and np.ptp(pitches) > 0.1 and depths == {1, 2, 3} and sides == {-1.0, 1.0}
-    assert S.get_generator("train_group_crossing", 4)(rng(0)).num_robots == 4
-    with pytest.raises(ValueError, match="even number of robots"):
-        S.get_generator("train_group_crossing", 5)
-    with pytest.raises(ValueError, match="pitch must be"):
-        S.get_generator("train_group_crossing", pitch=(0.9, 0.8))
     with pytest.raises(ValueError, match="lead must be"):
         S.get_generator("train_group_crossing", lead=(0.0, 3.0))
+
+
+@pytest.mark.parametrize("name", ["train_group_swap", "train_group_crossing"])
+def test_open_group_scenarios_take_an_even_count_and_refuse_bad_options(name):
+    assert S.get_generator(name, 4)(rng(0)).num_robots == 4
+    with pytest.raises(ValueError, match="even number of robots"):
+        S.get_generator(name, 7)
+    with pytest.raises(ValueError, match="pitch must be"):
+        S.get_generator(name, pitch=(0.5, 0.8))
+    with pytest.raises(ValueError, match="pitch must be"):
+        S.get_generator(name, pitch=(0.9, 0.8))
     with pytest.raises(ValueError, match="max_columns must be"):
-        S.get_generator("train_group_crossing", max_columns=1.5)
+        S.get_generator(name, max_columns=0)
+    with pytest.raises(ValueError, match="max_columns must be"):
+        S.get_generator(name, max_columns=1.5)
     with pytest.raises(ValueError, match="lateral_shift must be"):
-        S.get_generator("train_group_crossing", lateral_shift=-0.1)
+        S.get_generator(name, lateral_shift=2.0)
+    with pytest.raises(ValueError, match="heading_noise must be"):
+        S.get_generator(name, heading_noise=-0.1)
 
 
 def test_random_eval_layouts_fixed_distinct_and_spread():

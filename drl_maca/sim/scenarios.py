@@ -869,6 +869,39 @@ def make_train_converge(num_robots=None, *, radius=DEFAULT_RADIUS, r_range=(6.0,
                           spacing=(s_lo, s_hi), heading_noise=float(heading_noise))
 
 
+def _check_two_blocks(name, num_robots, pitch, max_columns, lateral_shift, heading_noise):
+    """The options the two open-space group scenarios share, checked: the robot count (default
+    12, even: two equal blocks) and the pitch range; returns (n, (pitch low, high))."""
+    n = 12 if num_robots is None else num_robots
+    if n < 2 or n % 2:
+        raise ValueError(f"{name}: needs an even number of robots >= 2 (two equal groups), got {n}")
+    p_lo, p_hi = (float(v) for v in pitch)
+    if not (MIN_SEPARATION <= p_lo <= p_hi):
+        raise ValueError(f"{name}: pitch must be (low, high) with {MIN_SEPARATION} <= low <= high [m] "
+                         f"(robots closer than MIN_SEPARATION overlap at the start), got {pitch}")
+    if isinstance(max_columns, bool) or not isinstance(max_columns, (int, np.integer)) or max_columns < 1:
+        raise ValueError(f"{name}: max_columns must be an integer >= 1, got {max_columns!r}")
+    if not 0.0 <= float(lateral_shift) <= 1.0:
+        raise ValueError(f"{name}: lateral_shift must be in [0, 1] pitches, got {lateral_shift}")
+    if heading_noise < 0:
+        raise ValueError(f"{name}: heading_noise must be >= 0 rad, got {heading_noise}")
+    return n, (p_lo, p_hi)
+
+
+def _turned_groups(name, rng, starts, goals, heading, heading_noise, radius):
+    """The open-space group scenarios' last step: the whole layout (starts, goals: (n, 2) [m];
+    heading: (n,) [rad]) turned by a uniform angle about the origin, ``heading_noise`` [rad]
+    std added to every heading; a training time limit from the longest trip."""
+    a = float(rng.uniform(-math.pi, math.pi))
+    c, s_ = math.cos(a), math.sin(a)
+    rot = np.array([[c, -s_], [s_, c]])
+    starts, goals = starts @ rot.T, goals @ rot.T
+    theta = _wrap(heading + a + rng.normal(0.0, heading_noise, len(starts)))
+    robots = [_disc((*starts[i], theta[i]), goals[i], radius) for i in range(len(starts))]
+    lengths = np.hypot(*(goals - starts).T)
+    return Scenario(name, robots, time_limit=time_limit_for(lengths, train=True))
+
+
 def _build_train_group_swap(rng, *, n, radius, pitch, gap, max_columns, lateral_shift, heading_noise):
     g = n // 2
     p = float(rng.uniform(*pitch))
@@ -885,14 +918,7 @@ def _build_train_group_swap(rng, *, n, radius, pitch, gap, max_columns, lateral_
     starts = np.concatenate([left, right])
     goals = starts * np.array([-1.0, 1.0])                # the mirror point (-x, y)
     heading = np.concatenate([np.zeros(g), np.full(g, math.pi)])
-    a = float(rng.uniform(-math.pi, math.pi))             # the whole layout turned
-    c, s_ = math.cos(a), math.sin(a)
-    rot = np.array([[c, -s_], [s_, c]])
-    starts, goals = starts @ rot.T, goals @ rot.T
-    theta = _wrap(heading + a + rng.normal(0.0, heading_noise, n))
-    robots = [_disc((*starts[i], theta[i]), goals[i], radius) for i in range(n)]
-    lengths = np.hypot(*(goals - starts).T)
-    return Scenario("train_group_swap", robots, time_limit=time_limit_for(lengths, train=True))
+    return _turned_groups("train_group_swap", rng, starts, goals, heading, heading_noise, radius)
 
 
 def make_train_group_swap(num_robots=None, *, radius=DEFAULT_RADIUS, pitch=(0.7, 0.9), gap=(5.0, 9.0),
@@ -907,27 +933,14 @@ def make_train_group_swap(num_robots=None, *, radius=DEFAULT_RADIUS, pitch=(0.7,
     block, ``heading_noise`` [rad] std. The evaluation's group swap (:func:`make_group_swap`,
     2 x 3 blocks, 0.8 m pitch, 7.2 m apart) is one layout of this family; used as a training
     group for the imitation of teacher models (``PPOConfig.teacher_groups``)."""
-    n = 12 if num_robots is None else num_robots
-    if n < 2 or n % 2:
-        raise ValueError(f"train_group_swap: needs an even number of robots >= 2 (two equal groups), got {n}")
-    p_lo, p_hi = (float(v) for v in pitch)
+    n, (p_lo, p_hi) = _check_two_blocks("train_group_swap", num_robots, pitch, max_columns, lateral_shift, heading_noise)
     g_lo, g_hi = (float(v) for v in gap)
-    if not (MIN_SEPARATION <= p_lo <= p_hi):
-        raise ValueError(f"train_group_swap: pitch must be (low, high) with {MIN_SEPARATION} <= low <= high [m] "
-                         f"(robots closer than MIN_SEPARATION overlap at the start), got {pitch}")
     if not (MIN_SEPARATION <= g_lo <= g_hi):
         raise ValueError(f"train_group_swap: gap must be (low, high) with {MIN_SEPARATION} <= low <= high [m] "
                          f"(the front columns of the two blocks), got {gap}")
-    if isinstance(max_columns, bool) or not isinstance(max_columns, (int, np.integer)) or max_columns < 1:
-        raise ValueError(f"train_group_swap: max_columns must be an integer >= 1, got {max_columns!r}")
-    if not 0.0 <= float(lateral_shift) <= 1.0:
-        raise ValueError(f"train_group_swap: lateral_shift must be in [0, 1] pitches, got {lateral_shift}")
-    if heading_noise < 0:
-        raise ValueError(f"train_group_swap: heading_noise must be >= 0 rad, got {heading_noise}")
     return NamedGenerator("train_group_swap", _build_train_group_swap, n, n=n, radius=radius,
                           pitch=(p_lo, p_hi), gap=(g_lo, g_hi), max_columns=int(max_columns),
                           lateral_shift=float(lateral_shift), heading_noise=float(heading_noise))
-
 
 
 def _crossing_block(rng, g, p, max_columns, lateral_shift):
@@ -962,14 +975,7 @@ def _build_train_group_crossing(rng, *, n, radius, pitch, lead, max_columns, lat
         starts[g:, 1] *= -1.0
         goals[g:, 1] *= -1.0
         heading[g:] = -0.5 * math.pi
-    a = float(rng.uniform(-math.pi, math.pi))             # the whole layout turned
-    c, s_ = math.cos(a), math.sin(a)
-    rot = np.array([[c, -s_], [s_, c]])
-    starts, goals = starts @ rot.T, goals @ rot.T
-    theta = _wrap(heading + a + rng.normal(0.0, heading_noise, n))
-    robots = [_disc((*starts[i], theta[i]), goals[i], radius) for i in range(n)]
-    lengths = np.hypot(*(goals - starts).T)
-    return Scenario("train_group_crossing", robots, time_limit=time_limit_for(lengths, train=True))
+    return _turned_groups("train_group_crossing", rng, starts, goals, heading, heading_noise, radius)
 
 
 def make_train_group_crossing(num_robots=None, *, radius=DEFAULT_RADIUS, pitch=(0.7, 0.9), lead=(2.5, 5.0),
@@ -986,23 +992,11 @@ def make_train_group_crossing(num_robots=None, *, radius=DEFAULT_RADIUS, pitch=(
     (:func:`make_group_crossing`, 2 x 3 blocks, 0.8 m pitch, fronts 3.6 m out) is one layout of
     this family; the stage-2 mix's ``train_crossing`` is the paper's plus-shaped corridors. Used
     as a training group for the imitation of teacher models (``PPOConfig.teacher_groups``)."""
-    n = 12 if num_robots is None else num_robots
-    if n < 2 or n % 2:
-        raise ValueError(f"train_group_crossing: needs an even number of robots >= 2 (two equal groups), got {n}")
-    p_lo, p_hi = (float(v) for v in pitch)
+    n, (p_lo, p_hi) = _check_two_blocks("train_group_crossing", num_robots, pitch, max_columns, lateral_shift, heading_noise)
     l_lo, l_hi = (float(v) for v in lead)
-    if not (MIN_SEPARATION <= p_lo <= p_hi):
-        raise ValueError(f"train_group_crossing: pitch must be (low, high) with {MIN_SEPARATION} <= low <= high [m] "
-                         f"(robots closer than MIN_SEPARATION overlap at the start), got {pitch}")
     if not (0.0 < l_lo <= l_hi):
         raise ValueError(f"train_group_crossing: lead must be (low, high) with 0 < low <= high [m] "
                          f"(a front column's distance before the crossing point), got {lead}")
-    if isinstance(max_columns, bool) or not isinstance(max_columns, (int, np.integer)) or max_columns < 1:
-        raise ValueError(f"train_group_crossing: max_columns must be an integer >= 1, got {max_columns!r}")
-    if not 0.0 <= float(lateral_shift) <= 1.0:
-        raise ValueError(f"train_group_crossing: lateral_shift must be in [0, 1] pitches, got {lateral_shift}")
-    if heading_noise < 0:
-        raise ValueError(f"train_group_crossing: heading_noise must be >= 0 rad, got {heading_noise}")
     return NamedGenerator("train_group_crossing", _build_train_group_crossing, n, n=n, radius=radius,
                           pitch=(p_lo, p_hi), lead=(l_lo, l_hi), max_columns=int(max_columns),
                           lateral_shift=float(lateral_shift), heading_noise=float(heading_noise))
