@@ -78,20 +78,20 @@ demo: $(STAMP)
 bench: $(STAMP)
 	"$(VENV)/bin/drl-maca" bench sim --robots 58 --json
 
-# The ninth release's recipe (models/stage2_ninth, the default models/stage2 until session
-# 31; the tenth, `reproduce-crowd` below, starts from it): stage 1 from scratch, stage 2 from
-# stage 1's model, then eight continuations of stage 2 (the pre-activation margin; half the step; the "circles" mix, from
-# the shipped copy of 2c as the third release was made; half the step again; the
-# "circles_arrival" mix, from the shipped copy of 2e; the speed gain with an anchor, from the
-# shipped fifth release; the merge scenarios added with four times the step, from the shipped
-# sixth release; half the noise and the imitation of the safety shield, from the shipped
-# seventh release) (README, "The shipped models"). The fifth release is the fourth's policy with
-# its laser moved from 0.08 m to 0.04 m ahead of the centre (--laser-offset 0.04;
+# The ninth release's recipe (models/stage2_ninth, the default models/stage2 until session 31;
+# the tenth, `reproduce-crowd` below, starts from it): stage 1 from scratch, stage 2 from stage
+# 1's model, then eight continuations of stage 2 (the pre-activation margin; half the step; the
+# "circles" mix, from the shipped copy of 2c as the third release was made; half the step
+# again; the "circles_arrival" mix, from the shipped copy of 2e; the speed gain with an anchor,
+# from the shipped fifth release; the merge scenarios added with four times the step, from the
+# shipped sixth release; half the noise and the imitation of the safety shield, from the
+# shipped seventh release) (README, "The shipped models"). The fifth release is the fourth's
+# policy with its laser moved from 0.08 m to 0.04 m ahead of the centre (--laser-offset 0.04;
 # docs/experiments.md, "Session 11"); the sixth is 2x ("Session 15"), the seventh is 2y
-# ("Session 18"), the ninth (models/stage2_ninth) is 2zt ("Session 21"), run from the shipped seventh
-# (the eighth release, 2z, was its sibling with config/ppo_fast_stage2z.yaml, "Session 20").
-# Resumable: re-running continues every run from its checkpoint. The deployable copies land
-# in runs/shipped/ (copy them to models/ to ship them).
+# ("Session 18"), the ninth (models/stage2_ninth) is 2zt ("Session 21"), run from the shipped
+# seventh (the eighth release, 2z, was its sibling with config/ppo_fast_stage2z.yaml, "Session
+# 20"). Resumable: re-running continues every run from its checkpoint. The deployable copies
+# land in runs/shipped/ (copy them to models/ to ship them).
 STAGE1_ITERATIONS ?= 450
 STAGE2_ITERATIONS ?= 500
 STAGE2B_ITERATIONS ?= 801
