@@ -871,7 +871,8 @@ def make_train_converge(num_robots=None, *, radius=DEFAULT_RADIUS, r_range=(6.0,
 
 def _check_two_blocks(name, num_robots, pitch, max_columns, lateral_shift, heading_noise):
     """The options the two open-space group scenarios share, checked: the robot count (default
-    12, even: two equal blocks) and the pitch range; returns (n, (pitch low, high))."""
+    12, even: two equal blocks), the pitch range, the blocks' depth, their sideways shift and the
+    heading noise; returns (n, (pitch low, high))."""
     n = 12 if num_robots is None else num_robots
     if n < 2 or n % 2:
         raise ValueError(f"{name}: needs an even number of robots >= 2 (two equal groups), got {n}")
@@ -944,8 +945,10 @@ def make_train_group_swap(num_robots=None, *, radius=DEFAULT_RADIUS, pitch=(0.7,
 
 
 def _crossing_block(rng, g, p, max_columns, lateral_shift):
-    """One block of ``g`` robots driving +x towards the origin: (x, y) with the front column at
-    x = 0 (the rest behind it, x < 0), rows centred on y = shift; its half-width across [m]."""
+    """One block of ``g`` robots driving +x towards the origin: returns (xy, half-width, depth):
+    the (g, 2) positions, the front column at x = 0 and the rest behind it (x < 0), the rows
+    centred on y = shift (up to ``lateral_shift`` pitches); the half-width across the travel
+    with the shift [m]; the depth from the front to the last column [m]."""
     cols = int(rng.integers(1, min(max_columns, g) + 1))
     rows = -(-g // cols)                                  # ceil
     k = np.arange(g)
