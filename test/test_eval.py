@@ -158,7 +158,6 @@ def test_cli_errors_are_clear(tmp_path, capsys):
     assert main(["--policy", "nh-orca", "--suite", "circle", "--nh", "bogus=1", "--out", str(tmp_path / "o4")]) == 2
 
 
-
 def test_cli_scenario_evaluates_a_registered_training_generator(tmp_path, capsys):
     """--scenario NAME[:N]: any registered generator (here a training group), the same episodes as
     the runner's evaluate() on that generator with the same seeds; bad names and counts are clear
@@ -189,6 +188,7 @@ def test_cli_scenario_evaluates_a_registered_training_generator(tmp_path, capsys
     assert main(["--policy", "straight", "--scenario", "train_group_swap", "--jitter", "0.1", "--repeats", "1",
                  "--out", str(tmp_path / "e")]) == 2
     assert "does not take 'jitter'" in capsys.readouterr().err
+
 
 def test_make_controller_rejects_unknown_policy(tmp_path):
     with pytest.raises(FileNotFoundError, match="not a model directory"):

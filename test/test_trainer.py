@@ -171,17 +171,29 @@ def test_shipped_configs_load_and_stage_files_are_table_one():
     with pytest.raises(ConfigError, match="stage2_mix: .*need >= 0.6 m"):
         PPOConfig(stage2_mix="train_circle_even:200")
 
+MAKEFILE = ROOT / "Makefile"
+
+
+def _make_iterations() -> dict:
+    """The Makefile's STAGE*_ITERATIONS defaults, by name."""
+    return {k: int(v) for k, v in re.findall(r"^(STAGE\w+_ITERATIONS) \?= (\d+)$", MAKEFILE.read_text(), re.M)}
+
+
+def _make_recipe(target: str) -> str:
+    """The tab-indented lines under the Makefile rule of ``target``."""
+    make = MAKEFILE.read_text()
+    lines = make[make.index(f"\n{target}:") + 1:].splitlines()[1:]
+    return "\n".join(itertools.takewhile(lambda line: line.startswith("\t"), lines))
+
+
 def test_shipped_direct_model_is_what_make_reproduce_direct_repeats():
     """models/stage2_direct (the 2-hour recipe, session 27) records the runs that the
     Makefile's `reproduce-direct` repeats: stage 1, one fast_stage2_direct run, two steps with
     fast_stage2_direct_step, with the recipe's iterations and its last seed; the critic kept
     (to continue from it) and the laser where it was trained."""
-    make = (ROOT / "Makefile").read_text()
-    var = {k: int(v) for k, v in re.findall(r"^(STAGE\w+_ITERATIONS) \?= (\d+)$", make, re.M)}
-    def recipe_of(target):  # the tab-indented lines under the target's rule
-        lines = make[make.index(f"\n{target}:") + 1:].splitlines()[1:]
-        return "\n".join(itertools.takewhile(lambda line: line.startswith("\t"), lines))
-    recipe = recipe_of("reproduce-stage1") + recipe_of("reproduce-direct")
+    make = MAKEFILE.read_text()
+    var = _make_iterations()
+    recipe = _make_recipe("reproduce-stage1") + _make_recipe("reproduce-direct")
     assert "\nreproduce-direct: reproduce-stage1\n" in make
     seeds = [int(x) for x in re.findall(r"--seed (\d+)", recipe)]
     configs = re.findall(r"--config (\w+)", recipe)
@@ -206,11 +218,10 @@ def test_shipped_default_model_is_what_make_reproduce_crowd_repeats():
     continued with fast_stage2_crowd and the recipe's seed and iterations, taught by the 2-hour
     model (`reproduce-direct`'s copy) and by the ninth itself; its lineage is the ninth's with
     that run on top; the critic kept and the laser where it was trained."""
-    make = (ROOT / "Makefile").read_text()
-    var = {k: int(v) for k, v in re.findall(r"^(STAGE\w+_ITERATIONS) \?= (\d+)$", make, re.M)}
-    rule = make[make.index("\nreproduce-crowd:") + 1:].splitlines()
-    assert rule[0] == "reproduce-crowd: reproduce reproduce-direct"
-    recipe = "\n".join(itertools.takewhile(lambda line: line.startswith("\t"), rule[1:]))
+    make = MAKEFILE.read_text()
+    var = _make_iterations()
+    assert "\nreproduce-crowd: reproduce reproduce-direct\n" in make
+    recipe = _make_recipe("reproduce-crowd")
     assert re.findall(r"--config (\w+)", recipe) == ["fast_stage2_crowd"]
     seed = int(re.search(r"--seed (\d+)", recipe).group(1))
     init = re.search(r"--init (\S+)", recipe).group(1)

@@ -907,13 +907,8 @@ def _build_train_group_swap(rng, *, n, radius, pitch, gap, max_columns, lateral_
     g = n // 2
     p = float(rng.uniform(*pitch))
     front = 0.5 * float(rng.uniform(*gap))             # x of a block's front column [m]
-    cols = int(rng.integers(1, min(max_columns, g) + 1))
-    rows = -(-g // cols)                                  # ceil
-    k = np.arange(g)
-    col, row = k // rows, k % rows
-    y = (row - 0.5 * (rows - 1)) * p
-    x = front + col * p                                   # front column first, then deeper
-    shift = float(rng.uniform(-lateral_shift, lateral_shift)) * p
+    xy, shift = _block(rng, g, p, max_columns, lateral_shift)
+    x, y = front - xy[:, 0], xy[:, 1]                     # front column first, then deeper
     left = np.stack([-x, y + 0.5 * shift], axis=1)        # the group on the left drives +x
     right = np.stack([x, y - 0.5 * shift], axis=1)
     starts = np.concatenate([left, right])
@@ -944,25 +939,26 @@ def make_train_group_swap(num_robots=None, *, radius=DEFAULT_RADIUS, pitch=(0.7,
                           lateral_shift=float(lateral_shift), heading_noise=float(heading_noise))
 
 
-def _crossing_block(rng, g, p, max_columns, lateral_shift):
-    """One block of ``g`` robots driving +x towards the origin: returns (xy, half-width, depth):
-    the (g, 2) positions, the front column at x = 0 and the rest behind it (x < 0), the rows
-    centred on y = shift (up to ``lateral_shift`` pitches); the half-width across the travel
-    with the shift [m]; the depth from the front to the last column [m]."""
+def _block(rng, g, p, max_columns, lateral_shift):
+    """One block of ``g`` robots ``p`` m apart for the open-space group scenarios, driving +x:
+    1 to ``max_columns`` columns deep (one draw; the rest in rows across), the front column at
+    x = 0 and the rest behind it (x < 0), the rows centred on y = 0; returns ((g, 2) positions,
+    a sideways shift drawn uniform in +-``lateral_shift`` pitches [m], not applied)."""
     cols = int(rng.integers(1, min(max_columns, g) + 1))
     rows = -(-g // cols)                                  # ceil
     k = np.arange(g)
     col, row = k // rows, k % rows
     shift = float(rng.uniform(-lateral_shift, lateral_shift)) * p
-    xy = np.stack([-col * p, (row - 0.5 * (rows - 1)) * p + shift], axis=1)
-    return xy, 0.5 * (rows - 1) * p + abs(shift), (cols - 1) * p
+    return np.stack([-col * p, (row - 0.5 * (rows - 1)) * p], axis=1), shift
 
 
 def _build_train_group_crossing(rng, *, n, radius, pitch, lead, max_columns, lateral_shift, heading_noise):
     g = n // 2
     p = float(rng.uniform(*pitch))
-    a_xy, a_half, a_depth = _crossing_block(rng, g, p, max_columns, lateral_shift)
-    b_xy, b_half, b_depth = _crossing_block(rng, g, p, max_columns, lateral_shift)
+    (a_xy, a_shift), (b_xy, b_shift) = (_block(rng, g, p, max_columns, lateral_shift) for _ in range(2))
+    a_xy, b_xy = a_xy + [0.0, a_shift], b_xy + [0.0, b_shift]
+    a_half, b_half = np.abs(a_xy[:, 1]).max(), np.abs(b_xy[:, 1]).max()  # half-widths across [m]
+    a_depth, b_depth = -a_xy[:, 0].min(), -b_xy[:, 0].min()              # front to last column [m]
     # Front columns lead_A / lead_B before the crossing point, each at least a pitch beyond the
     # other block's half-width, so that no start lies in the other block's lane.
     lead_a = max(float(rng.uniform(*lead)), b_half + p)
