@@ -4,8 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from drl_maca.eval.metrics import (aggregate, collision_impact, episode_metrics, impact_summary,
-                                   nearest_obstacle_point, path_lengths)
+from drl_maca.eval.metrics import (aggregate, collision_impact, episode_metrics, failures_by_robot,
+                                   impact_summary, nearest_obstacle_point, path_lengths)
 
 
 def test_path_lengths_of_a_hand_made_trajectory():
@@ -131,3 +131,21 @@ def test_impact_summary_and_aggregate_hand_computed():
     agg = aggregate([e1, e2])
     assert (agg["impacts_front"], agg["impacts_side"], agg["impacts_slow"], agg["impacts_along"]) == (2, 1, 1, 1)
     assert agg["impact_speed_median"] == pytest.approx(0.6)
+
+
+def test_failures_by_robot_hand_computed():
+    """Per robot (the scenario's index, robots not driven by the method skipped), how many
+    episodes it ended by each failure; aggregate carries it where every episode lists outcomes."""
+    episodes = [{"outcomes": "132."}, {"outcomes": "134."}, {"outcomes": "231."}]
+    assert failures_by_robot(episodes) == {"0": {"robot_collision": 1}, "1": {"obstacle_collision": 3},
+                                           "2": {"robot_collision": 1, "timeout": 1}}
+    assert failures_by_robot([{"outcomes": "11"}]) == {}
+    with pytest.raises(ValueError, match="different numbers of robots"):
+        failures_by_robot([{"outcomes": "11"}, {"outcomes": "1"}])
+    with pytest.raises(ValueError, match="robot 1 has outcome '0'"):  # a robot that never ended
+        failures_by_robot([{"outcomes": "10"}])
+    e1 = episode_metrics([1, 3], [5.0, 1.0], [4.0, 1.0], [[0, 0], [0, 0]], [[4, 0], [0, 4]])
+    e2 = episode_metrics([1, 1], [5.0, 5.0], [4.0, 4.0], [[0, 0], [0, 0]], [[4, 0], [0, 4]])
+    assert "failures_by_robot" not in aggregate([e1, e2])  # episodes that do not list outcomes
+    e1["outcomes"], e2["outcomes"] = "13", "11"
+    assert aggregate([e1, e2])["failures_by_robot"] == {"1": {"obstacle_collision": 1}}

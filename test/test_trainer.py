@@ -833,8 +833,9 @@ def test_teacher_imitation_labels_the_chosen_groups_and_pulls_the_student_there(
     clipped mean: checked against reference_actions), the other samples are not labelled, the
     log carries the labelled fraction, and the term moves the student's turn towards the
     teacher's (a teacher whose head is biased to turn left at ~0.76 rad/s) much more than PPO
-    alone does. A teacher from another laser mount, a group the mix lacks, and the configs
-    that cannot run are refused."""
+    alone does; teacher_free leaves a group to PPO alone, unlabelled by either teacher. A
+    teacher from another laser mount, a group the mix lacks, and the configs that cannot run
+    are refused."""
     from drl_maca.rl.policy import reference_actions
     from drl_maca.rl.teacher import Teacher
     from drl_maca.ros.trainer_node import check_topic_config
@@ -881,6 +882,13 @@ def test_teacher_imitation_labels_the_chosen_groups_and_pulls_the_student_there(
         other.policy, other.normalizer, ro.scans, ro.goal, ro.vel)[~mask], rtol=0, atol=1e-5)
     row = two.iterate()
     assert row["teacher_labelled"] == 1.0  # every sample has one teacher
+    # teacher_free: a group no teacher labels, the others' teacher included
+    free = Trainer(PPOConfig(**dict(taught, teacher_others=str(odir), teacher_free="open_a")), 1,
+                   tmp_path / "free", generators=gens, tensorboard=False, stream=None)
+    masks = [tm.labels(ro.scans, ro.goal, ro.vel, ro.group)[1] for tm in free.teachers]
+    np.testing.assert_array_equal(masks[0], mask)
+    assert not masks[1].any()
+    assert 0.2 < free.iterate()["teacher_labelled"] < 0.8  # open_b's samples only
 
     def turn_gap(trainer):  # mean |w_student - w_teacher| on the labelled samples
         means = trainer.collector._policy_mean(ro.scans[mask], ro.goal[mask], ro.vel[mask])
@@ -903,16 +911,22 @@ def test_teacher_imitation_labels_the_chosen_groups_and_pulls_the_student_there(
     assert gaps[50.0][1] < 0.8 * gaps[50.0][0]
     assert gaps[50.0][1] < gaps[0.0][1] - 0.05
 
-    with pytest.raises(ValueError, match="teacher_groups"):
-        Trainer(PPOConfig(**dict(taught, teacher_groups="open_b,circle")), 1, tmp_path / "u",
-                generators=gens, tensorboard=False, stream=None)
+    for key in ("teacher_groups", "teacher_free"):
+        with pytest.raises(ValueError, match=key):
+            names = "open_b,circle" if key == "teacher_groups" else "circle"
+            Trainer(PPOConfig(**dict(taught, **{key: names})), 1, tmp_path / f"u_{key}",
+                    generators=gens, tensorboard=False, stream=None)
     with pytest.raises(ValueError, match="laser"):
         Trainer(PPOConfig(**dict(taught, laser_offset=0.08)), 1, tmp_path / "v",
                 generators=gens, tensorboard=False, stream=None)
     for bad in (dict(teacher_imitation=1.0), dict(teacher_model=str(tdir)),
                 dict(teacher_imitation=-1.0, teacher_model=str(tdir)),
                 dict(teacher_imitation=1.0, teacher_model=str(tdir), teacher_groups="a,,b"),
-                dict(teacher_imitation=1.0, teacher_model=str(tdir), teacher_others=str(tdir))):
+                dict(teacher_imitation=1.0, teacher_model=str(tdir), teacher_others=str(tdir)),
+                dict(teacher_free="open_a"),
+                dict(teacher_imitation=1.0, teacher_model=str(tdir), teacher_free="open_a,"),
+                dict(teacher_imitation=1.0, teacher_model=str(tdir), teacher_groups="open_a",
+                     teacher_free="open_a")):
         with pytest.raises(ConfigError, match="teacher"):
             PPOConfig(mode="fast", **bad)
     with pytest.raises(ConfigError, match="teacher_imitation"):

@@ -281,6 +281,7 @@ def run(args) -> dict:
                     "timeouts": agg["timeouts"],
                     "repeats_with_success": agg["repeats_with_success"],
                     **{k: agg[k] for k in IMPACT_KEYS if k in agg},
+                    "failures_by_robot": agg.get("failures_by_robot", {}),
                     "seeds": res["seeds"],
                     "episodes": res["episodes"],
                     "elapsed_s": time.time() - t0,

@@ -41,6 +41,10 @@ OUTCOME_ROBOT_COLLISION = 2
 OUTCOME_OBSTACLE_COLLISION = 3
 OUTCOME_TIMEOUT = 4
 
+#: Names of the failure outcomes (the simulator's codes 2-4), as :func:`failures_by_robot` counts them.
+FAILURE_NAMES = {OUTCOME_ROBOT_COLLISION: "robot_collision", OUTCOME_OBSTACLE_COLLISION: "obstacle_collision",
+                 OUTCOME_TIMEOUT: "timeout"}
+
 #: Episode-level metric names that are aggregated as mean / std.
 METRICS = ("success_rate", "extra_time", "extra_distance", "avg_speed")
 #: Episode-level counts that are summed over repeats.
@@ -135,7 +139,41 @@ def aggregate(episodes: Sequence[Mapping]) -> dict:
     out["collisions"] = out["robot_collisions"] + out["obstacle_collisions"]
     if any("impacts" in e for e in episodes):
         out.update(impact_summary([m for e in episodes for m in e.get("impacts", ())]))
+    if all("outcomes" in e for e in episodes):
+        out["failures_by_robot"] = failures_by_robot(episodes)
     return out
+
+
+def failures_by_robot(episodes: Sequence[Mapping]) -> dict:
+    """How often each robot failed, and how: ``{robot: {failure: episodes}}`` over the episodes'
+    ``outcomes`` (every robot's outcome code in the scenario's order, one digit each, ``.`` for
+    a robot the method does not drive, as :func:`~drl_maca.eval.runner.run_episode` writes
+    them, e.g. ``"113311"``), for the
+    robots that failed at least once; robot keys are the scenario's indices as strings (JSON),
+    failures :data:`FAILURE_NAMES`. In a fixed layout
+    (circle, group swap, corridor, ...) robot ``i`` is the same robot in every repeat, so a
+    robot that fails in most repeats is a systematic failure of the method there; in a layout
+    drawn anew every repeat the index names a different robot each time.
+
+    Raises:
+        ValueError: episodes with different numbers of robots, or an outcome that is not one of
+            the simulator's codes 1-4 (every robot must have ended).
+    """
+    rows = [str(e["outcomes"]) for e in episodes]
+    if len({len(r) for r in rows}) > 1:
+        raise ValueError("failures_by_robot: the episodes have different numbers of robots")
+    out: dict = {}
+    for r in rows:
+        for i, ch in enumerate(r):
+            if ch == "." or ch == str(OUTCOME_ARRIVED):
+                continue
+            code = int(ch) if ch.isdigit() else None
+            if code not in FAILURE_NAMES:
+                raise ValueError(f"failures_by_robot: robot {i} has outcome {ch!r}, not one of "
+                                 "1-4 (arrived, robot / obstacle collision, timeout) or '.'")
+            counts = out.setdefault(str(i), {})
+            counts[FAILURE_NAMES[code]] = counts.get(FAILURE_NAMES[code], 0) + 1
+    return dict(sorted(out.items(), key=lambda kv: int(kv[0])))
 
 
 #: Sectors of a collision's contact bearing (:func:`collision_impact`), as upper bounds of

@@ -90,7 +90,9 @@ class EpisodeResult:
     metrics: dict
     """:func:`~drl_maca.eval.metrics.episode_metrics` of the policy-driven robots, plus
     ``impacts``: :func:`~drl_maca.eval.metrics.collision_impact` of each of them that collided,
-    in the order they did."""
+    in the order they did, and ``outcomes``: every robot's outcome code in the scenario's order
+    as one digit each, ``.`` for a robot the controller does not drive (e.g. ``"113311"``;
+    :func:`~drl_maca.eval.metrics.failures_by_robot`)."""
     outcome: np.ndarray
     """(N,) outcome code of every robot (non-cooperative robots included)."""
     controlled: np.ndarray
@@ -158,6 +160,7 @@ def run_episode(controller, generator, seed: int, config=None, record: bool = Tr
     m = episode_metrics(sim.outcome[ctl], travel[ctl], length[ctl], st.start[ctl, :2], st.goal[ctl],
                         v_max=cfg.v_max, arrival_radius=cfg.arrival_radius)
     m["impacts"] = impacts
+    m["outcomes"] = "".join(str(int(o)) if c else "." for o, c in zip(sim.outcome.tolist(), ctl.tolist()))
     return EpisodeResult(
         scenario_name=sim.group_names[0], seed=int(seed), metrics=m, outcome=sim.outcome.copy(),
         controlled=ctl, travel_time=travel, path_length=length, steps=steps,

@@ -187,6 +187,11 @@ class PPOConfig:
     requirements, same weight; "" = those samples are not labelled). With the ``--init`` model
     here the student is held to its own actions on the other groups (self-distillation) while
     it learns the first teacher's on the listed ones. Not in the paper."""
+    teacher_free: str = ""
+    """Fast mode, with ``teacher_imitation``: comma-separated scenario names of the run's mix
+    whose samples no teacher labels, ``teacher_others`` included (PPO alone learns them: a skill
+    neither teacher has, while the student is held to its teachers elsewhere); "" = none. Not
+    in ``teacher_groups``. Not in the paper."""
     value_warmup: int = 0
     """Iterations at the start of a run (not of a ``--resume``, which continues the count)
     that update the value network only, leaving the policy untouched. For ``--init`` from a
@@ -378,12 +383,19 @@ class PPOConfig:
         need(not self.teacher_others.strip() or bool(self.teacher_groups.strip()), "teacher_others",
              "labels the groups teacher_groups leaves out: list teacher_groups too")
         need(self.teacher_imitation > 0 or not (self.teacher_model.strip() or self.teacher_groups.strip()
-                                                or self.teacher_others.strip()),
-             "teacher_imitation", "is 0 while teacher_model / teacher_groups / teacher_others are set: set a weight "
-             "> 0 or clear them")
-        need(all(n.strip() for n in self.teacher_groups.split(",")) or not self.teacher_groups.strip(),
-             "teacher_groups", "has an empty name: give comma-separated scenario names, e.g. "
-             "train_circle,train_circle_even")
+                                                or self.teacher_others.strip() or self.teacher_free.strip()),
+             "teacher_imitation", "is 0 while teacher_model / teacher_groups / teacher_others / teacher_free "
+             "are set: set a weight > 0 or clear them")
+        for key in ("teacher_groups", "teacher_free"):
+            text = getattr(self, key)
+            need(all(n.strip() for n in text.split(",")) or not text.strip(),
+                 key, "has an empty name: give comma-separated scenario names, e.g. "
+                 "train_circle,train_circle_even")
+        from drl_maca.rl.teacher import parse_groups
+
+        both = set(parse_groups(self.teacher_groups)) & set(parse_groups(self.teacher_free))
+        need(not both, "teacher_free", f"names {sorted(both)}, which teacher_groups gives to the "
+             "teacher: a group is either labelled or free")
         need(self.anchor_kl == 0 or self.mode == "fast", "anchor_kl",
              "is a term of the fast mode's loss: set mode: fast, or anchor_kl: 0")
         from drl_maca.rl.network import check_v_gain

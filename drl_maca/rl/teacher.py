@@ -29,6 +29,8 @@ class Teacher:
         groups: scenario names whose robots are labelled (empty = every robot).
         others: label the robots of every group *not* in ``groups`` instead
             (``PPOConfig.teacher_others``); needs ``groups``.
+        free: scenario names whose robots are never labelled (``PPOConfig.teacher_free``;
+            they win over ``groups`` and ``others``).
         chunk: rows per forward pass.
 
     Raises:
@@ -36,7 +38,8 @@ class Teacher:
     """
 
     def __init__(self, model_dir, sim_config, group_names: Sequence[str],
-                 groups: Sequence[str] = (), others: bool = False, chunk: int = 2048):
+                 groups: Sequence[str] = (), others: bool = False, free: Sequence[str] = (),
+                 chunk: int = 2048):
         from drl_maca.rl.policy import LearnedPolicy
 
         self.model_dir = str(model_dir)
@@ -56,18 +59,20 @@ class Teacher:
                              f"this run's laser_offset is {sc.laser_offset} m: its actions would "
                              f"answer scans from another mount")
         names = list(group_names)
-        unknown = [g for g in groups if g not in names]
-        if unknown:
-            raise ValueError(f"teacher_groups names {unknown}, which the run's mix does not hold; "
-                             f"its scenarios: {sorted(set(names))}")
+        for key, listed in (("teacher_groups", groups), ("teacher_free", free)):
+            unknown = [g for g in listed if g not in names]
+            if unknown:
+                raise ValueError(f"{key} names {unknown}, which the run's mix does not hold; "
+                                 f"its scenarios: {sorted(set(names))}")
         if others and not groups:
             raise ValueError("a teacher of the other groups needs the groups it leaves out")
         self.policy = pol
         self.groups = tuple(groups)
         self.others = bool(others)
+        self.free = tuple(free)
         #: per simulator group: labelled or not
-        self.group_mask = np.array([not groups or ((n in groups) != self.others) for n in names],
-                                   dtype=bool)
+        self.group_mask = np.array([(not groups or ((n in groups) != self.others)) and n not in self.free
+                                    for n in names], dtype=bool)
         self.chunk = int(chunk)
 
     def labels(self, scans: np.ndarray, goal: np.ndarray, vel: np.ndarray,
@@ -76,10 +81,10 @@ class Teacher:
         is each sample's simulator group (needed where the teacher labels some groups only).
         Unlabelled rows of ``targets`` are 0 and are not computed."""
         m = len(scans)
-        if self.groups and group is None:
+        if (self.groups or self.free) and group is None:
             raise ValueError(f"teacher {self.model_dir} labels some groups only: give each "
                              f"sample's group")
-        mask = (np.ones(m, dtype=bool) if not self.groups
+        mask = (np.ones(m, dtype=bool) if not (self.groups or self.free)
                 else self.group_mask[np.asarray(group, dtype=np.int64)])
         targets = np.zeros((m, 2), dtype=np.float32)
         idx = np.flatnonzero(mask)

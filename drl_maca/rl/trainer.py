@@ -302,14 +302,15 @@ class Trainer:
         if cfg.teacher_imitation > 0:
             from drl_maca.rl.teacher import Teacher, parse_groups
 
-            groups = parse_groups(cfg.teacher_groups)
-            self.teachers.append(Teacher(cfg.teacher_model, sc, self.sim.group_names, groups))
+            groups, free = parse_groups(cfg.teacher_groups), parse_groups(cfg.teacher_free)
+            self.teachers.append(Teacher(cfg.teacher_model, sc, self.sim.group_names, groups, free=free))
             if cfg.teacher_others.strip():
                 self.teachers.append(Teacher(cfg.teacher_others, sc, self.sim.group_names, groups,
-                                             others=True))
+                                             others=True, free=free))
             for t in self.teachers:
                 which = ("every group" if not t.groups else
                          ("every group but " if t.others else "") + ", ".join(t.groups))
+                which += f" (never {', '.join(free)})" if free else ""
                 self._say(f"teacher {t.model_dir} labels {which} (teacher_imitation "
                           f"{cfg.teacher_imitation:g})")
         self.learner = PPOLearner(self.policy, self.value, cfg, stage=self.stage, anchor=self.anchor)
