@@ -148,9 +148,8 @@ def failures_by_robot(episodes: Sequence[Mapping]) -> dict:
     """How often each robot failed, and how: ``{robot: {failure: episodes}}`` over the episodes'
     ``outcomes`` (every robot's outcome code in the scenario's order, one digit each, ``.`` for
     a robot the method does not drive, as :func:`~drl_maca.eval.runner.run_episode` writes
-    them, e.g. ``"113311"``), for the
-    robots that failed at least once; robot keys are the scenario's indices as strings (JSON),
-    failures :data:`FAILURE_NAMES`. In a fixed layout
+    them, e.g. ``"113311"``), for the robots that failed at least once; robot keys are the
+    scenario's indices as strings (JSON), failures :data:`FAILURE_NAMES`. In a fixed layout
     (circle, group swap, corridor, ...) robot ``i`` is the same robot in every repeat, so a
     robot that fails in most repeats is a systematic failure of the method there; in a layout
     drawn anew every repeat the index names a different robot each time.

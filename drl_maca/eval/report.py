@@ -152,11 +152,16 @@ def failures_table(records: Sequence[Mapping], methods: Sequence[str], columns: 
     return "\n".join(lines)
 
 
+#: The heading of :func:`systematic_failures`'s lines.
+SYSTEMATIC_HEADER = ("Robots that failed in at least half the repeats (robot = index in the scenario's "
+                     "robot list; in a fixed layout the same robot in every repeat):")
+
+
 def systematic_failures(records: Sequence[Mapping], share: float = 0.5) -> list:
-    """Markdown bullet lines naming, per record, the robots that failed in at least ``share`` of
-    its repeats and how (its ``failures_by_robot``; robot = index in the scenario's robot list):
-    in a fixed layout the same robot every repeat, e.g. the corridor's two outer robots that
-    meet a block first. [] where none did, or the records predate ``failures_by_robot``."""
+    """Markdown lines, :data:`SYSTEMATIC_HEADER` and one bullet per record, naming the robots
+    that failed in at least ``share`` of its repeats and how (its ``failures_by_robot``): in a
+    fixed layout the same robot every repeat, e.g. the corridor's two outer robots that meet a
+    block first. [] where none did, or the records predate ``failures_by_robot``."""
     lines = []
     for r in records:
         reps = int(r.get("repeats") or 0)
@@ -168,7 +173,7 @@ def systematic_failures(records: Sequence[Mapping], share: float = 0.5) -> list:
                 found.append(f"robot {robot} in {n} of {reps} ({how})")
         if found:
             lines.append(f"- {r['policy']}, {r['scenario']}: " + "; ".join(found))
-    return lines
+    return [SYSTEMATIC_HEADER, "", *lines, ""] if lines else []
 
 
 def paper_table() -> str:
@@ -216,10 +221,7 @@ def markdown_report(results: Mapping) -> str:
         out.append(f"- wall time: {results['elapsed_s']:.1f} s")
     out += ["", "## Results", "", main_table(results), "", "## Failures and timing", "",
             failures_table(records, methods, cases, cases), ""]
-    systematic = systematic_failures(records)
-    if systematic:
-        out += ["Robots that failed in at least half the repeats (robot = index in the scenario's "
-                "list; in a fixed layout the same robot every repeat):", "", *systematic, ""]
+    out += systematic_failures(records)
     if results.get("suite") == "circle":
         out += ["## Paper, Table II (reported numbers, for reference)", "", paper_table(), ""]
     return "\n".join(out)

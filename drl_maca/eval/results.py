@@ -157,12 +157,8 @@ def run(args) -> Path:
         sec = [f"## {title}", "", f"{reps} repeats per case, {elapsed:.0f} s of evaluation:", ""]
         sec += [f"    {c}" for c in cmds]
         sec += ["", main_table(results), "", "Failures (summed over repeats):", "",
-                failures_table(records, methods, cases, cases), ""]
-        systematic = systematic_failures(records)
-        if systematic:
-            sec += ["Robots that failed in at least half the repeats (robot = index in the scenario's "
-                    "robot list, the same robot in every repeat of these fixed layouts):", "", *systematic, ""]
-        sec += [f"*{paper}* (the paper's numbers, not ours)", ""]
+                failures_table(records, methods, cases, cases), "", *systematic_failures(records),
+                f"*{paper}* (the paper's numbers, not ours)", ""]
         keep = set(FIGURE_CASES) | ({cases[-1]} if suite == "circle" and cases else set())
         for part_dir in sorted((out / suite).iterdir()):
             plots = part_dir / "plots"
