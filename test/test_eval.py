@@ -128,6 +128,7 @@ def test_cli_end_to_end_and_same_seed_same_results(tmp_path):
     assert 0.3 < nh["avg_speed_mean"] <= 1.0
     st = res["settings"]
     assert st["seed"] == 0 and st["repeats"] == 2
+    assert st["machine"]["cpu_count"] >= 1 and st["machine"]["numpy"] == np.__version__  # where it ran
     assert "start_jitter" in st["symmetry_breaking"] and "NH-ORCA" in st["symmetry_breaking"]["methods"]
     assert st["methods"]["NH-ORCA"]["time_horizon"] > 0
     md = (out1 / "results.md").read_text()
@@ -336,6 +337,14 @@ def test_results_page_runs_each_method_once_and_reuses_finished_evaluations(tmp_
     save_model(model, PolicyNet(512, 3, 1.0, 1.0, seed=1), None, ObsNormalizer(512, 3), {"note": "b"})
     assert results_mod.main(argv) == 0
     assert (out / "circle" / "tiny" / "results.json").stat().st_mtime_ns != mtime  # re-run
+    assert f"Evaluated on {results_mod._machine_line(first['settings']['machine'])}." in page
+    # an evaluation from before the machine was recorded: the page says which
+    old = json.loads((out / "circle" / "straight" / "results.json").read_text())
+    del old["settings"]["machine"]
+    (out / "circle" / "straight" / "results.json").write_text(json.dumps(old))
+    assert results_mod.main(argv) == 0
+    assert "Evaluated on several machines: " in (out / "README.md").read_text()
+    assert "not recorded: Straight (circle)" in (out / "README.md").read_text()
     assert results_mod.main(argv + ["--out", str(tmp_path / "plain"), "--no-shield"]) == 0
     assert not (tmp_path / "plain" / "circle" / "tiny_shield").exists()
     assert "tiny+shield" not in (tmp_path / "plain" / "README.md").read_text()

@@ -206,6 +206,7 @@ def _json_safe(x):
 def run(args) -> dict:
     from dataclasses import asdict
 
+    from drl_maca.bench import machine_info
     from drl_maca.sim import SimConfig
     from drl_maca.sim.scenarios import DEFAULT_JITTER
 
@@ -314,6 +315,7 @@ def run(args) -> dict:
                                  "(methods[m].frames); the baselines use sim_config.frames",
             "symmetry_breaking": {"start_jitter": jitter, "methods": sym_methods},
             "metrics": "paper Sec. V-B; time/distance/speed over successful robots; lower bound to the arrival disc",
+            "machine": machine_info(),
         },
         "records": records,
         "elapsed_s": time.time() - t_start,

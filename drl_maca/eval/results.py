@@ -127,6 +127,7 @@ def run(args) -> Path:
     #: (policy, shield) of each method, in the order of the tables
     runs = [(model, None)] + ([] if args.no_shield else [(model, ShieldConfig())]) + [(args.baseline, None)]
     sections = []
+    machines: dict = {}  # machine description -> the methods evaluated there (per suite)
     total_eval = 0.0
     t0 = time.time()
     for suite, title, paper in SUITES:
@@ -148,6 +149,8 @@ def run(args) -> Path:
                 if (Path(policy) / "model.json").is_file():
                     shutil.copy2(Path(policy) / "model.json", sub / "model.json")
             parts.append(cached)
+            machines.setdefault(_machine_line(cached["settings"].get("machine")), []).append(
+                f"{name} ({suite})")
         results = {"suite": suite, "records": [r for part in parts for r in part["records"]],
                    "settings": parts[0]["settings"]}
         elapsed = sum(float(part.get("elapsed_s") or 0.0) for part in parts)
@@ -194,6 +197,8 @@ def run(args) -> Path:
         "separately). Cells: mean / std over repeats. Rows marked *(paper)* are the paper's own "
         "numbers, copied from its Table II, not measured here.",
         "",
+        _machines_text(machines),
+        "",
         f"Model: `{model}`: stage {meta.get('stage')}, {meta.get('iterations')} iterations, "
         f"{meta.get('robot_steps')} robot-steps, {meta.get('wall_time_s')} s of training "
         f"(from its model.json)" + _lineage_text(meta) + "." + _laser_text(laser, meta)
@@ -209,6 +214,25 @@ def run(args) -> Path:
     page = "\n".join(head) + "\n" + "\n".join(sections)
     (out / "README.md").write_text(page, encoding="utf-8")
     return out / "README.md"
+
+
+def _machine_line(info) -> str:
+    """One line describing an evaluation's machine (its results.json ``settings.machine``, as
+    :func:`drl_maca.bench.machine_info` gives it), or "not recorded" for an older evaluation."""
+    if not info:
+        return "not recorded"
+    return (f"{info.get('cpu_model')} ({info.get('physical_cores')} cores, {info.get('cpus_usable')} usable), "
+            f"{info.get('os')}, Python {info.get('python')}, numpy {info.get('numpy')}, "
+            f"numba {info.get('numba')}, torch {info.get('torch')}")
+
+
+def _machines_text(machines: dict) -> str:
+    """'Evaluated on ...' naming every machine and, where there are several, its evaluations:
+    chaotic cases (NH-ORCA's random layouts) can differ in the last robots between machines."""
+    if len(machines) == 1:
+        return f"Evaluated on {next(iter(machines))}."
+    return "Evaluated on several machines: " + "; ".join(
+        f"{line}: {', '.join(names)}" for line, names in machines.items()) + "."
 
 
 def _lineage_text(meta: dict) -> str:
