@@ -337,7 +337,9 @@ def test_results_page_runs_each_method_once_and_reuses_finished_evaluations(tmp_
     save_model(model, PolicyNet(512, 3, 1.0, 1.0, seed=1), None, ObsNormalizer(512, 3), {"note": "b"})
     assert results_mod.main(argv) == 0
     assert (out / "circle" / "tiny" / "results.json").stat().st_mtime_ns != mtime  # re-run
-    assert f"Evaluated on {results_mod._machine_line(first['settings']['machine'])}." in page
+    from drl_maca.bench import describe_machine
+
+    assert f"Evaluated on {describe_machine(first['settings']['machine'])}." in page
     # an evaluation from before the machine was recorded: the page says which
     old = json.loads((out / "circle" / "straight" / "results.json").read_text())
     del old["settings"]["machine"]

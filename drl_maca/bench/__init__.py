@@ -118,6 +118,16 @@ def machine_info() -> dict:
     }
 
 
+def describe_machine(info: Optional[dict]) -> str:
+    """One line for a :func:`machine_info` dict (CPU, cores, OS, Python, numpy, numba, torch);
+    "not recorded" for None or an empty dict (a result from before machines were recorded)."""
+    if not info:
+        return "not recorded"
+    return (f"{info.get('cpu_model')} ({info.get('physical_cores')} cores, {info.get('cpus_usable')} usable), "
+            f"{info.get('os')}, Python {info.get('python')}, numpy {info.get('numpy')}, "
+            f"numba {info.get('numba')}, torch {info.get('torch')}")
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """``drl-maca bench <benchmark> [args...]``."""
     from drl_maca.cli import run_command

@@ -107,6 +107,7 @@ def _cached(sub: Path, policy: str, repeats: int, seed: int,
 
 def run(args) -> Path:
     from drl_maca.eval import cli as eval_cli
+    from drl_maca.bench import describe_machine
     from drl_maca.eval.report import failures_table, main_table, systematic_failures
     from drl_maca.paths import default_model_dir
 
@@ -149,7 +150,7 @@ def run(args) -> Path:
                 if (Path(policy) / "model.json").is_file():
                     shutil.copy2(Path(policy) / "model.json", sub / "model.json")
             parts.append(cached)
-            machines.setdefault(_machine_line(cached["settings"].get("machine")), []).append(
+            machines.setdefault(describe_machine(cached["settings"].get("machine")), []).append(
                 f"{name} ({suite})")
         results = {"suite": suite, "records": [r for part in parts for r in part["records"]],
                    "settings": parts[0]["settings"]}
@@ -214,16 +215,6 @@ def run(args) -> Path:
     page = "\n".join(head) + "\n" + "\n".join(sections)
     (out / "README.md").write_text(page, encoding="utf-8")
     return out / "README.md"
-
-
-def _machine_line(info) -> str:
-    """One line describing an evaluation's machine (its results.json ``settings.machine``, as
-    :func:`drl_maca.bench.machine_info` gives it), or "not recorded" for an older evaluation."""
-    if not info:
-        return "not recorded"
-    return (f"{info.get('cpu_model')} ({info.get('physical_cores')} cores, {info.get('cpus_usable')} usable), "
-            f"{info.get('os')}, Python {info.get('python')}, numpy {info.get('numpy')}, "
-            f"numba {info.get('numba')}, torch {info.get('torch')}")
 
 
 def _machines_text(machines: dict) -> str:

@@ -70,6 +70,8 @@ class Teacher:
         self.groups = tuple(groups)
         self.others = bool(others)
         self.free = tuple(free)
+        #: every sample labelled (no groups named either way): no group index needed
+        self.every = not self.groups and not self.free
         #: per simulator group: labelled or not
         self.group_mask = np.array([(not groups or ((n in groups) != self.others)) and n not in self.free
                                     for n in names], dtype=bool)
@@ -81,11 +83,10 @@ class Teacher:
         is each sample's simulator group (needed where the teacher labels some groups only).
         Unlabelled rows of ``targets`` are 0 and are not computed."""
         m = len(scans)
-        if (self.groups or self.free) and group is None:
+        if not self.every and group is None:
             raise ValueError(f"teacher {self.model_dir} labels some groups only: give each "
                              f"sample's group")
-        mask = (np.ones(m, dtype=bool) if not (self.groups or self.free)
-                else self.group_mask[np.asarray(group, dtype=np.int64)])
+        mask = np.ones(m, dtype=bool) if self.every else self.group_mask[np.asarray(group, dtype=np.int64)]
         targets = np.zeros((m, 2), dtype=np.float32)
         idx = np.flatnonzero(mask)
         for s in range(0, len(idx), self.chunk):
