@@ -933,3 +933,84 @@ def test_teacher_imitation_labels_the_chosen_groups_and_pulls_the_student_there(
         PPOConfig(mode="paper", teacher_imitation=1.0, teacher_model=str(tdir))
     with pytest.raises(ValueError, match="teacher_imitation"):
         check_topic_config(PPOConfig(mode="fast", teacher_imitation=1.0, teacher_model=str(tdir)))
+
+
+def test_clear_view_labels_hand_computed():
+    """teacher_clear_view's labels: a sample is labelled only where every beam of every frame
+    reads at least the range; v = v_max cos(angle) (0 when the goal is behind), w = 2 angle
+    clipped to w_max, the angle wrapped; unlabelled rows are 0."""
+    from drl_maca.rl.teacher import clear_view_labels
+
+    scans = np.full((7, 3, 8), 4.0, np.float32)
+    scans[5, 0, 3] = 3.9  # something at 3.9 m in the oldest frame
+    scans[6, 2, 7] = 2.0  # in the newest frame
+    goal = np.array([[5.0, 0.0], [5.0, 0.3], [2.0, 1.0], [1.0, -2.0], [3.0, 2 * math.pi + 0.1],
+                     [5.0, 0.0], [5.0, 0.0]], np.float32)
+    tgt, mask = clear_view_labels(scans, goal, 4.0, v_max=1.0, w_max=1.0)
+    np.testing.assert_array_equal(mask, [True, True, True, True, True, False, False])
+    want = np.array([[1.0, 0.0], [math.cos(0.3), 0.6], [math.cos(1.0), 1.0], [0.0, -1.0],
+                     [math.cos(0.1), 0.2], [0.0, 0.0], [0.0, 0.0]])
+    np.testing.assert_allclose(tgt, want, rtol=0, atol=1e-5)
+    tgt, mask = clear_view_labels(scans, goal, 3.9, v_max=0.5, w_max=0.5)  # 3.9 m is clear of 3.9
+    np.testing.assert_array_equal(mask, [True] * 6 + [False])
+    np.testing.assert_allclose(tgt[1], [0.5 * math.cos(0.3), 0.5], rtol=0, atol=1e-5)
+    bad_goal = goal.copy()
+    bad_goal[0, 1] = np.nan
+    assert not clear_view_labels(scans, bad_goal, 4.0, 1.0, 1.0)[1][0]  # no label from NaN
+    assert clear_view_labels(scans[:0], goal[:0], 4.0, 1.0, 1.0)[1].shape == (0,)
+    with pytest.raises(ValueError, match="goal"):
+        clear_view_labels(scans, goal[:3], 4.0, 1.0, 1.0)
+    with pytest.raises(ValueError, match="clear_range"):
+        clear_view_labels(scans, goal, 0.0, 1.0, 1.0)
+
+
+def test_teacher_clear_view_overrides_the_teacher_where_nothing_is_in_view(tmp_path):
+    """PPOConfig.teacher_clear_view: the trainer labels the samples with nothing in view straight
+    to the goal instead of the teacher's action, keeps the teacher's labels elsewhere, logs the
+    fraction (clear_labelled); a range beyond the laser and a range without a teacher are refused."""
+    from drl_maca.rl.teacher import clear_view_labels
+
+    gens = [open_area(1, side=4.0, name="alone"), open_area(4, side=1.5, name="crowd")]
+    base = dict(SMALL_FAST, t_max=400, epochs_policy=1, epochs_value=1)
+    tt = Trainer(PPOConfig(**dict(base, seed=5)), 1, tmp_path / "t", generators=gens,
+                 tensorboard=False, stream=None)
+    with torch.no_grad():
+        tt.policy.head.bias.copy_(torch.tensor([2.0, 1.0]))  # a teacher that turns left everywhere
+    tdir = tt.save_model(tmp_path / "teacher")
+    taught = dict(base, teacher_model=str(tdir), teacher_imitation=10.0, teacher_clear_view=4.0)
+    t = Trainer(PPOConfig(**taught), 1, tmp_path / "s", generators=gens, tensorboard=False, stream=None)
+    ro = t.collector.collect(400)
+    teacher_tgt, _ = t.teachers[0].labels(ro.scans, ro.goal, ro.vel, ro.group)
+    t.label_rollout(ro)
+    straight, clear = clear_view_labels(ro.scans, ro.goal, 4.0, 1.0, 1.0)
+    assert 0 < clear.sum() < len(clear)  # the lone robot sees nothing most of the time
+    assert clear[ro.group == 0].mean() > clear[ro.group == 1].mean()  # the crowd sees each other
+    assert ro.teacher_mask.all()
+    np.testing.assert_array_equal(ro.teacher_target[clear], straight[clear])
+    np.testing.assert_array_equal(ro.teacher_target[~clear], teacher_tgt[~clear])
+    assert np.all(teacher_tgt[clear, 1] > 0.7) and np.all(np.abs(straight[clear, 1]) <= 1.0)
+    assert t.clear_labelled == pytest.approx(clear.mean())
+    row = t.iterate()
+    assert 0 < row["clear_labelled"] < 1
+    with open(tmp_path / "s" / "progress.csv") as f:
+        assert "clear_labelled" in next(csv.reader(f))
+    # no teacher model: the clear-view labels alone, the rest of the samples unlabelled
+    alone = Trainer(PPOConfig(**dict(base, teacher_imitation=10.0, teacher_clear_view=4.0)), 1,
+                    tmp_path / "alone", generators=gens, tensorboard=False, stream=None)
+    assert alone.teachers == []
+    ro2 = alone.collector.collect(400)
+    alone.label_rollout(ro2)
+    straight2, clear2 = clear_view_labels(ro2.scans, ro2.goal, 4.0, 1.0, 1.0)
+    np.testing.assert_array_equal(ro2.teacher_mask, clear2)
+    np.testing.assert_array_equal(ro2.teacher_target, straight2)
+    row = alone.iterate()
+    assert row["teacher_labelled"] == pytest.approx(row["clear_labelled"]) and 0 < row["clear_labelled"] < 1
+    with pytest.raises(ValueError, match="range_max"):
+        Trainer(PPOConfig(**dict(taught, teacher_clear_view=4.5)), 1, tmp_path / "far",
+                generators=gens, tensorboard=False, stream=None)
+    for bad in (dict(teacher_clear_view=4.0), dict(teacher_clear_view=-1.0, teacher_imitation=1.0,
+                                                   teacher_model=str(tdir))):
+        with pytest.raises(ConfigError, match="teacher_clear_view"):
+            PPOConfig(mode="fast", **bad)
+    with pytest.raises(ConfigError, match="teacher_model"):  # groups choose a teacher's samples
+        PPOConfig(mode="fast", teacher_imitation=1.0, teacher_clear_view=4.0, teacher_groups="alone")

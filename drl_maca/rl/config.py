@@ -192,6 +192,17 @@ class PPOConfig:
     whose samples no teacher labels, ``teacher_others`` included (PPO alone learns them: a skill
     neither teacher has, while the student is held to its teachers elsewhere); "" = none. Not
     in ``teacher_groups``. Not in the paper."""
+    teacher_clear_view: float = 0.0
+    """Fast mode, with ``teacher_imitation`` (its weight): a range [m] (at most the laser's
+    ``range_max``); a sample in whose stacked scans every beam reads at least this far (nothing
+    in view) is labelled with the straight-to-goal action of
+    :func:`~drl_maca.rl.teacher.clear_view_labels` instead of a teacher's, in ``teacher_free``
+    groups too; with no ``teacher_model`` these are the only labels (0 = off). For the stage-2
+    models' habit of leaving the line to a goal with nothing in view (session 33:
+    ``models/stage2`` alone in the open, goal 8 m ahead, arcs 0.54 m to the left and back, 0.40 s
+    of extra time; two runs of 100 iterations with 4.0 m took it to 0.20 m and 0.10 s, but the
+    circles were not faster and validation A 0.944 against 0.951: not shipped). Not in the
+    paper."""
     value_warmup: int = 0
     """Iterations at the start of a run (not of a ``--resume``, which continues the count)
     that update the value network only, leaving the policy untouched. For ``--init`` from a
@@ -378,10 +389,19 @@ class PPOConfig:
              "teacher_imitation", "must be >= 0 (0 = off)")
         need(self.teacher_imitation == 0 or self.mode == "fast", "teacher_imitation",
              "is a term of the fast mode's loss: set mode: fast, or teacher_imitation: 0")
-        need(self.teacher_imitation == 0 or bool(self.teacher_model.strip()), "teacher_model",
-             "is empty: teacher_imitation > 0 needs the directory of the teacher's model")
+        need(self.teacher_imitation == 0 or bool(self.teacher_model.strip()) or self.teacher_clear_view > 0,
+             "teacher_model", "is empty: teacher_imitation > 0 needs the directory of the teacher's "
+             "model (or teacher_clear_view > 0 for its labels alone)")
+        need(bool(self.teacher_model.strip()) or not (self.teacher_groups.strip() or self.teacher_others.strip()
+                                                        or self.teacher_free.strip()),
+             "teacher_model", "is empty while teacher_groups / teacher_others / teacher_free are set: "
+             "they choose the samples teacher_model labels")
         need(not self.teacher_others.strip() or bool(self.teacher_groups.strip()), "teacher_others",
              "labels the groups teacher_groups leaves out: list teacher_groups too")
+        need(math.isfinite(self.teacher_clear_view) and self.teacher_clear_view >= 0,
+             "teacher_clear_view", "must be a range >= 0 m (0 = off)")
+        need(self.teacher_clear_view == 0 or self.teacher_imitation > 0, "teacher_clear_view",
+             "labels join the teacher's term: set teacher_imitation > 0 (its weight), or teacher_clear_view: 0")
         need(self.teacher_imitation > 0 or not (self.teacher_model.strip() or self.teacher_groups.strip()
                                                 or self.teacher_others.strip() or self.teacher_free.strip()),
              "teacher_imitation", "is 0 while teacher_model / teacher_groups / teacher_others / teacher_free "

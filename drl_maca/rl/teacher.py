@@ -13,6 +13,43 @@ from typing import Optional, Sequence, Tuple
 import numpy as np
 
 
+#: Turn gain [1/s] of :func:`clear_view_labels`: w = clip(CLEAR_VIEW_TURN_GAIN * angle, ±w_max).
+CLEAR_VIEW_TURN_GAIN = 2.0
+
+
+def clear_view_labels(scans: np.ndarray, goal: np.ndarray, clear_range: float, v_max: float,
+                      w_max: float) -> Tuple[np.ndarray, np.ndarray]:
+    """Straight-to-goal labels where a robot sees nothing (``PPOConfig.teacher_clear_view``).
+
+    A sample is labelled where every beam of every stacked frame reads at least
+    ``clear_range`` [m]: nothing in view, so no reason to leave the line to the goal. Its label
+    turns towards the goal and drives on as far as the heading allows:
+    ``v = v_max * max(cos(angle), 0)``, ``w = clip(CLEAR_VIEW_TURN_GAIN * angle, -w_max, w_max)``,
+    ``angle`` the goal's bearing in the robot frame (``goal[:, 1]``, wrapped to [-pi, pi)).
+
+    Args:
+        scans: (M, frames, beams) raw ranges [m].
+        goal: (M, 2) goal (distance [m], angle [rad]) in the robot frame.
+    Returns ``(targets (M, 2) float32, mask (M,) bool)``; unlabelled rows of ``targets`` are 0.
+    """
+    scans = np.asarray(scans)
+    goal = np.asarray(goal, dtype=np.float64)
+    if scans.ndim != 3 or goal.shape != (len(scans), 2):
+        raise ValueError(f"clear_view_labels: need scans (M, frames, beams) and goal (M, 2), got "
+                         f"{scans.shape} and {goal.shape}")
+    if not (clear_range > 0 and v_max > 0 and w_max > 0):
+        raise ValueError(f"clear_view_labels: clear_range, v_max and w_max must be > 0, got "
+                         f"{clear_range}, {v_max}, {w_max}")
+    m = len(scans)
+    mask = scans.reshape(m, -1).min(axis=1) >= clear_range if m else np.zeros(0, dtype=bool)
+    mask &= np.isfinite(goal).all(axis=1)
+    targets = np.zeros((m, 2), dtype=np.float32)
+    ang = np.mod(goal[mask, 1] + np.pi, 2.0 * np.pi) - np.pi
+    targets[mask, 0] = v_max * np.maximum(np.cos(ang), 0.0)
+    targets[mask, 1] = np.clip(CLEAR_VIEW_TURN_GAIN * ang, -w_max, w_max)
+    return targets, mask
+
+
 def parse_groups(text: str) -> Tuple[str, ...]:
     """``"a, b"`` -> ``("a", "b")``; ``""`` -> ``()`` (every group)."""
     return tuple(n.strip() for n in str(text).split(",") if n.strip())

@@ -299,14 +299,23 @@ class Trainer:
         #: PPOConfig.teacher_imitation's teachers (loaded from their directories, also on
         #: resume): the teacher of teacher_groups, then teacher_others's, each with its groups
         self.teachers = []
+        #: fraction of the last batch labelled by teacher_clear_view
+        self.clear_labelled = 0.0
         if cfg.teacher_imitation > 0:
             from drl_maca.rl.teacher import Teacher, parse_groups
 
             groups, free = parse_groups(cfg.teacher_groups), parse_groups(cfg.teacher_free)
-            self.teachers.append(Teacher(cfg.teacher_model, sc, self.sim.group_names, groups, free=free))
+            if cfg.teacher_model.strip():
+                self.teachers.append(Teacher(cfg.teacher_model, sc, self.sim.group_names, groups, free=free))
             if cfg.teacher_others.strip():
                 self.teachers.append(Teacher(cfg.teacher_others, sc, self.sim.group_names, groups,
                                              others=True, free=free))
+            if cfg.teacher_clear_view > sc.range_max:
+                raise ValueError(f"teacher_clear_view {cfg.teacher_clear_view} m is beyond the laser's "
+                                 f"range_max {sc.range_max} m: no scan could read that far")
+            if cfg.teacher_clear_view > 0:
+                self._say(f"samples with nothing in view within {cfg.teacher_clear_view:g} m are labelled "
+                          f"straight to the goal (teacher_clear_view)")
             for t in self.teachers:
                 which = ("every group" if not t.groups else
                          ("every group but " if t.others else "") + ", ".join(t.groups))
@@ -508,6 +517,26 @@ class Trainer:
                 f"| KL {row['kl']:.2e} beta {row['beta']:.3g} ep {row['policy_epochs']:.1f} "
                 f"| EV {_fmt(row['explained_variance'], '.2f')} | {row['wall_time_s']:7.1f} s")
 
+    def label_rollout(self, ro) -> None:
+        """Set ``ro.teacher_target`` / ``teacher_mask`` from the teachers
+        (``PPOConfig.teacher_imitation``; their groups are disjoint) and, where nothing is in
+        view, from :func:`~drl_maca.rl.teacher.clear_view_labels` (``teacher_clear_view``, which
+        wins); a run without ``teacher_imitation`` leaves the rollout unlabelled."""
+        if self.cfg.teacher_imitation <= 0:
+            return
+        labels = [t.labels(ro.scans, ro.goal, ro.vel, ro.group) for t in self.teachers]
+        m = len(ro.scans)
+        ro.teacher_target = sum((tgt for tgt, _ in labels), np.zeros((m, 2), np.float32))
+        ro.teacher_mask = np.logical_or.reduce([msk for _, msk in labels] + [np.zeros(m, dtype=bool)])
+        if self.cfg.teacher_clear_view > 0:
+            from drl_maca.rl.teacher import clear_view_labels
+
+            sc = self.sim.config
+            tgt, clear = clear_view_labels(ro.scans, ro.goal, self.cfg.teacher_clear_view, sc.v_max, sc.w_max)
+            ro.teacher_target[clear] = tgt[clear]
+            ro.teacher_mask = ro.teacher_mask | clear
+            self.clear_labelled = float(clear.mean()) if len(clear) else 0.0
+
     # ------------------------------------------------------------------ training
     def iterate(self) -> dict:
         """Run one iteration (collect, update, checkpoint, log); returns its log row."""
@@ -517,10 +546,7 @@ class Trainer:
             mount = self.cfg.laser_offset + float(self.mount_rng.uniform(-j, j))
             self.sim.config = dataclasses.replace(self.sim.config, laser_offset=mount)
         ro = self.collector.collect(self.cfg.t_max)
-        if self.teachers:  # the teachers' groups are disjoint
-            labels = [t.labels(ro.scans, ro.goal, ro.vel, ro.group) for t in self.teachers]
-            ro.teacher_target = sum(tgt for tgt, _ in labels)
-            ro.teacher_mask = np.logical_or.reduce([m for _, m in labels])
+        self.label_rollout(ro)
         batch = self.collector.make_batch(ro, self.value, self.cfg)
         t1 = time.perf_counter()
         stats = self.learner.update(batch, self.minibatch_rng,
@@ -601,6 +627,8 @@ class Trainer:
         if self.cfg.teacher_imitation > 0:  # the same for the teacher's term
             row["teacher_labelled"] = float(stats["teacher_labelled"])
             row["teacher_imitation"] = float(stats["teacher_imitation"])
+        if self.cfg.teacher_clear_view > 0:  # of them, the fraction labelled straight to the goal
+            row["clear_labelled"] = self.clear_labelled
         names = list(self.sim.group_names)
         for name in dict.fromkeys(names):
             gs = [g for g, n in enumerate(names) if n == name]
