@@ -1,0 +1,102 @@
+"""The privileged lookahead planner (drl_maca.eval.planner): its geometry by hand, and on the
+evaluation corridor with the shipped model, where the model alone fails deterministically."""
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from drl_maca.eval.planner import (LookaheadPlanner, PlannerParams, block_ahead, planner_model,
+                                   pursue_action)
+from drl_maca.eval.policies import make_controller
+from drl_maca.eval.runner import ScenarioSpec, repeat_seed, run_episode
+
+ROOT = Path(__file__).resolve().parents[1]
+MODEL = str(ROOT / "models" / "stage2")
+#: the evaluation corridor's blocks (config/scenarios/corridor.yaml)
+UPPER = [[-1.9, 0.5], [-1.1, 0.5], [-1.1, 1.1], [-1.9, 1.1]]
+LOWER = [[1.1, -1.1], [1.9, -1.1], [1.9, -0.5], [1.1, -0.5]]
+
+
+def test_block_ahead_by_hand():
+    """The nearest block in the robot's lane within the look-ahead, and the point beside its
+    middle on the corridor's centre side (inner edge -/+ radius + clearance)."""
+    blocks = [UPPER, LOWER]
+    point, d = block_ahead((-2.5, 0.6), (4.3, 0.6), 0.12, blocks)  # the upper block 0.6 m ahead
+    assert d == 1.0
+    np.testing.assert_allclose(point, [-1.5, 0.5 - 0.12 - 0.2])
+    assert block_ahead((-2.5, -0.6), (4.3, -0.6), 0.12, blocks) is None  # the lower one 3.6 m ahead
+    point, d = block_ahead((-2.5, -0.6), (4.3, -0.6), 0.12, blocks, lookahead=4.0)
+    np.testing.assert_allclose(point, [1.5, -0.5 + 0.12 + 0.2])
+    point, d = block_ahead((2.5, -0.6), (-4.3, -0.6), 0.12, blocks)  # heading -x: the near face is x = 1.9
+    assert d == -1.0
+    np.testing.assert_allclose(point, [1.5, -0.18])
+    assert block_ahead((-1.2, 0.6), (4.3, 0.6), 0.12, blocks) is None  # past the face by more than 0.3 m
+    assert block_ahead((-2.5, 0.2), (4.3, 0.2), 0.12, blocks) is None  # 0.2 + 0.17 < 0.5: beside the lane
+    assert block_ahead((-2.5, 0.34), (4.3, 0.34), 0.12, blocks) is not None  # 0.34 + 0.17 > 0.5
+    point, _ = block_ahead((-2.5, 0.6), (4.3, 0.6), 0.2, blocks, clearance=0.1)
+    np.testing.assert_allclose(point, [-1.5, 0.2])
+
+
+def test_pursue_action_by_hand():
+    np.testing.assert_allclose(pursue_action((0, 0), 0.0, (1, 0), 0.6), [0.6, 0.0], atol=1e-12)
+    np.testing.assert_allclose(pursue_action((0, 0), 0.0, (1, 1), 0.6), [0.3, 1.0], atol=1e-12)
+    np.testing.assert_allclose(pursue_action((0, 0), 0.0, (1, 1), 0.6, w_max=2.0), [0.3, math.pi / 2], atol=1e-12)
+    np.testing.assert_allclose(pursue_action((0, 0), 0.0, (0, 1), 0.6), [0.0, 1.0], atol=1e-12)  # beside: turn only
+    np.testing.assert_allclose(pursue_action((1, 1), math.pi, (0, 1), 0.9), [0.9, 0.0], atol=1e-12)
+    np.testing.assert_allclose(pursue_action((0, 0), 0.0, (-1, -0.001), 0.6)[0], 0.0, atol=1e-12)  # behind
+
+
+def test_planner_params_and_specs_are_checked():
+    for bad in (dict(horizon=0), dict(replan_every=1.5), dict(lookahead=-1.0), dict(waits=()),
+                dict(waits=(-1,)), dict(speeds=(0.0,)), dict(offsets=(-0.1,)), dict(scenarios="corridor"),
+                dict(scenarios=("",))):
+        with pytest.raises(ValueError, match="PlannerParams"):
+            PlannerParams(**bad)
+    assert planner_model("planner:models/stage2") == "models/stage2"
+    assert planner_model(" Planner: m ") == "m" and planner_model("models/stage2") is None
+    with pytest.raises(ValueError, match="model directory"):
+        make_controller("planner:nh-orca")
+    with pytest.raises(FileNotFoundError):
+        make_controller("planner:/nonexistent/model")
+
+
+def test_planner_takes_the_corridor_robots_past_their_blocks():
+    """On the evaluation corridor the shipped model alone loses robots 2 and 3 at the blocks on
+    their left walls (deterministically: 19-20 of 20 repeats on the results page); the planner
+    around it plans for them and every robot arrives, on the same seeds. Where no block stands
+    in any lane (the 4-robot circle) it drives exactly like the model."""
+    gen = ScenarioSpec("corridor").generator()
+    alone = make_controller(MODEL, threads=1)
+    planned = make_controller("planner:" + MODEL, threads=1)
+    assert isinstance(planned, LookaheadPlanner) and planned.name == "stage2+planner"
+    assert planned.frames == alone.frames and planned.sim_laser == alone.sim_laser
+    for k in range(2):
+        seed = repeat_seed(0, k)
+        a = run_episode(alone, gen, seed, record=False)
+        p = run_episode(planned, gen, seed, record=False)
+        assert a.metrics["outcomes"] in ("113311", "111311", "113111"), a.metrics["outcomes"]
+        assert p.metrics["outcomes"] == "111111"
+        assert planned.plans_made >= 2  # for robots 2 and 3 at least
+    for other in (ScenarioSpec("circle", num_robots=4), ScenarioSpec("random_eval", options=(("index", 3),))):
+        a = run_episode(alone, other.generator(), 5)  # random layout 3 has blocks, not a corridor
+        p = run_episode(planned, other.generator(), 5)
+        assert planned.plans_made == 0
+        np.testing.assert_array_equal(a.traj, p.traj)
+    assert planned.settings()["planner"] == PlannerParams().to_dict()
+
+
+def test_cli_names_the_planner(tmp_path):
+    from drl_maca.eval.cli import main
+
+    out = tmp_path / "o"
+    assert main(["--policy", "planner:" + MODEL, "--suite", "corridor", "--repeats", "1", "--workers", "1",
+                 "--no-plots", "--out", str(out)]) == 0
+    res = json.loads((out / "results.json").read_text())
+    rec = res["records"][0]
+    assert rec["policy"] == "stage2+planner" and rec["arrived"] == 6
+    st = res["settings"]["methods"]["stage2+planner"]
+    assert st["model_dir"] == MODEL and st["planner"]["horizon"] == PlannerParams().horizon
+    assert main(["--policy", "planner:" + str(tmp_path / "missing"), "--suite", "corridor", "--repeats", "1",
+                 "--out", str(tmp_path / "m")]) == 2
