@@ -167,15 +167,15 @@ class LookaheadPlanner(Controller):
         return act
 
     def _rollout(self, obs, plans: dict) -> dict:
-        """Robot -> step of its first collision in a rollout of a copy of the simulator."""
+        """Robot -> step of its first collision in a rollout of a copy of the simulator (the inner
+        controller itself acts on the copy's observations: a stochastic policy's stream advances)."""
         sim = copy.deepcopy(self.sim)
-        inner = self.inner  # called on the copy's observations (a stochastic policy's stream advances)
         hit = {}
         for s in range(self.params.horizon):
             if sim.all_done:
                 break
             st = GroundTruth.from_sim(sim)
-            obs, *_ = sim.step(self._apply(inner.act(obs, st), self.t + s, plans, st))
+            obs, *_ = sim.step(self._apply(self.inner.act(obs, st), self.t + s, plans, st))
             for i in np.flatnonzero(np.isin(sim.outcome, (2, 3))).tolist():
                 hit.setdefault(i, s)
         return hit
