@@ -26,6 +26,7 @@ robot drives on its inner controller alone.
 from __future__ import annotations
 
 import copy
+import itertools
 from dataclasses import asdict, dataclass
 from typing import Optional, Tuple
 
@@ -200,21 +201,14 @@ class LookaheadPlanner(Controller):
                 continue
             point, d = found
             best, best_s = None, hits[i]
-            for wait in p.waits:
-                for speed in p.speeds:
-                    for off in p.offsets:
-                        pt = point + np.array([0.0, -off if point[1] > 0 else off])
-                        trial = dict(self.plans)
-                        trial[i] = (self.t + int(wait), pt, d, float(speed))
-                        h = [s for j, s in self._rollout(obs, trial).items() if state.active[j]]
-                        first = min(h) if h else p.horizon
-                        if first > best_s:
-                            best, best_s = trial[i], first
-                        if not h:
-                            break
-                    if best_s >= p.horizon:
-                        break
-                if best_s >= p.horizon:
+            for wait, speed, off in itertools.product(p.waits, p.speeds, p.offsets):
+                pt = point + np.array([0.0, -off if point[1] > 0 else off])
+                plan = (self.t + int(wait), pt, d, float(speed))
+                h = [s for j, s in self._rollout(obs, {**self.plans, i: plan}).items() if state.active[j]]
+                first = min(h) if h else p.horizon
+                if first > best_s:
+                    best, best_s = plan, first
+                if not h:  # nobody collides: the first such plan is taken
                     break
             if best is not None:
                 self.plans[i] = best

@@ -102,10 +102,9 @@ class StraightController(Controller):
         self.turn_time = float(turn_time)
 
     def act(self, obs, state: GroundTruth) -> np.ndarray:
-        ang = np.asarray(obs.goal[:, 1], dtype=np.float64)
-        w = np.clip(ang / self.turn_time, -state.w_max, state.w_max)
-        v = state.v_max * np.maximum(np.cos(ang), 0.0)
-        act = np.stack([v, w], axis=1)
+        from drl_maca.rl.teacher import straight_to_goal
+
+        act = straight_to_goal(obs.goal[:, 1], state.v_max, state.w_max, self.turn_time)
         act[~(state.active & state.controlled)] = 0.0
         return act
 

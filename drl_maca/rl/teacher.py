@@ -17,6 +17,16 @@ import numpy as np
 CLEAR_VIEW_TURN_GAIN = 2.0
 
 
+def straight_to_goal(angle, v_max: float, w_max: float, turn_time: float) -> np.ndarray:
+    """``(M, 2)`` actions that turn towards a goal at bearing ``angle`` (M,) [rad] and drive on
+    as far as the heading allows: ``w = clip(angle / turn_time, -w_max, w_max)``,
+    ``v = v_max * max(cos(angle), 0)`` (the ``straight`` baseline's law, and
+    :func:`clear_view_labels`'s)."""
+    ang = np.asarray(angle, dtype=np.float64)
+    return np.stack([v_max * np.maximum(np.cos(ang), 0.0),
+                     np.clip(ang / turn_time, -w_max, w_max)], axis=1)
+
+
 def clear_view_labels(scans: np.ndarray, goal: np.ndarray, clear_range: float, v_max: float,
                       w_max: float) -> Tuple[np.ndarray, np.ndarray]:
     """Straight-to-goal labels where a robot sees nothing (``PPOConfig.teacher_clear_view``).
@@ -45,8 +55,7 @@ def clear_view_labels(scans: np.ndarray, goal: np.ndarray, clear_range: float, v
     mask &= np.isfinite(goal).all(axis=1)
     targets = np.zeros((m, 2), dtype=np.float32)
     ang = np.mod(goal[mask, 1] + np.pi, 2.0 * np.pi) - np.pi
-    targets[mask, 0] = v_max * np.maximum(np.cos(ang), 0.0)
-    targets[mask, 1] = np.clip(CLEAR_VIEW_TURN_GAIN * ang, -w_max, w_max)
+    targets[mask] = straight_to_goal(ang, v_max, w_max, 1.0 / CLEAR_VIEW_TURN_GAIN)
     return targets, mask
 
 
