@@ -19,6 +19,7 @@ COMMANDS: Mapping[str, Tuple[str, str]] = {
     "show": ("drl_maca.sim.render", "draw a scenario or a run of the simulator"),
     "train": ("drl_maca.rl.train_cli", "train a policy with multi-scenario multi-stage PPO"),
     "eval": ("drl_maca.eval.cli", "evaluate policies on the paper's scenarios"),
+    "demos": ("drl_maca.eval.demos", "record a controller's demonstrations (observation, action) to imitate"),
     "results": ("drl_maca.eval.results", "all evaluation suites, model vs NH-ORCA, one Markdown page"),
     "bench": ("drl_maca.bench", "benchmarks (sim, train, policy), JSON output"),
     "export-onnx": ("drl_maca.rl.export", "export a trained policy to ONNX"),

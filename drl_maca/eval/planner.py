@@ -141,6 +141,8 @@ class LookaheadPlanner(Controller):
         self.t = 0
         #: plans made in this episode (for reports and tests)
         self.plans_made = 0
+        #: (N,) bool: the robots a plan drove (stood or steered) in the last :meth:`act`
+        self.planned = np.zeros(0, dtype=bool)
 
     @property
     def frames(self):
@@ -156,8 +158,11 @@ class LookaheadPlanner(Controller):
         self.plans = {}
         self.t = 0
         self.plans_made = 0
+        self.planned = np.zeros(sim.num_robots, dtype=bool)
 
-    def _apply(self, act: np.ndarray, t: int, plans: dict, st: GroundTruth) -> np.ndarray:
+    def _apply(self, act: np.ndarray, t: int, plans: dict, st: GroundTruth, driven=None) -> np.ndarray:
+        """``act`` with the plans' actions in place; ``driven`` (N,) bool, if given, marks the
+        robots a plan drove."""
         for i, (t_go, point, d, speed) in plans.items():
             if not st.active[i]:
                 continue
@@ -165,6 +170,10 @@ class LookaheadPlanner(Controller):
                 act[i] = 0.0
             elif (st.pos[i, 0] - point[0]) * d < 0:  # not past the block's middle yet
                 act[i] = pursue_action(st.pos[i], st.theta[i], point, speed, st.w_max)
+            else:
+                continue
+            if driven is not None:
+                driven[i] = True
         return act
 
     def _rollout(self, obs, plans: dict) -> dict:
@@ -217,9 +226,16 @@ class LookaheadPlanner(Controller):
     def act(self, obs, state: GroundTruth) -> np.ndarray:
         if self.t % self.params.replan_every == 0:
             self._plan(obs, state)
-        act = self._apply(np.asarray(self.inner.act(obs, state), dtype=np.float64), self.t, self.plans, state)
+        self.planned = np.zeros(len(state.active), dtype=bool)
+        act = self._apply(np.asarray(self.inner.act(obs, state), dtype=np.float64), self.t, self.plans, state,
+                          self.planned)
         self.t += 1
         return act
+
+    def demonstrated(self, state: GroundTruth) -> np.ndarray:
+        """The robots a plan drove in the last :meth:`act` (the planner's own decisions; every
+        other robot drove on the inner controller)."""
+        return self.planned & state.active & state.controlled
 
     def settings(self) -> dict:
         return {**self.inner.settings(), "name": self.name, "planner": self.params.to_dict()}

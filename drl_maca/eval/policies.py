@@ -85,6 +85,11 @@ class Controller:
     def act(self, obs, state: GroundTruth) -> np.ndarray:
         raise NotImplementedError
 
+    def demonstrated(self, state: GroundTruth) -> np.ndarray:
+        """(N,) bool: the robots whose last :meth:`act` action is a demonstration worth
+        imitating (:mod:`drl_maca.eval.demos`); by default every active robot it drives."""
+        return state.active & state.controlled
+
     def settings(self) -> dict:
         """Everything needed to reproduce this controller's results (stored in results.json)."""
         return {"name": self.name}

@@ -109,23 +109,38 @@ class EpisodeResult:
     """The drawn :class:`~drl_maca.sim.scenario.Scenario` (if recorded)."""
 
 
-def run_episode(controller, generator, seed: int, config=None, record: bool = True) -> EpisodeResult:
+def episode_config(controller):
+    """The paper's ``SimConfig()`` with the scan frames and the laser ``controller`` asks for
+    (``controller.frames`` and ``controller.sim_laser``; the defaults where it has none)."""
+    from drl_maca.sim import SimConfig
+
+    frames = getattr(controller, "frames", None)
+    kw = {} if frames is None else {"frames": int(frames)}
+    kw.update(getattr(controller, "sim_laser", None) or {})
+    return SimConfig(**kw)
+
+
+def run_episode(controller, generator, seed: int, config=None, record: bool = True,
+                step_hook: Optional[Callable] = None) -> EpisodeResult:
     """Run one episode of ``generator`` (a Scenario or ``rng -> Scenario``) in ``mode="eval"``
     until every policy-driven robot has arrived, collided or timed out.
+
+    ``step_hook``: called as ``step_hook(obs, actions, state)`` before every simulator step with
+    the robots' observations, the controller's actions and the
+    :class:`~drl_maca.eval.policies.GroundTruth` it acted on (e.g. to record demonstrations,
+    :mod:`drl_maca.eval.demos`).
 
     ``config`` defaults to the paper's ``SimConfig()`` with the scan frames and the laser the
     controller asks for (``controller.frames`` and ``controller.sim_laser``: a learned policy's
     input and its model's laser mount, or the scanner it re-projects from; the defaults
     otherwise). An explicit ``config`` sets the laser itself."""
-    from drl_maca.sim import MultiRobotSim, SimConfig
+    from drl_maca.sim import MultiRobotSim
 
     from .policies import GroundTruth
 
     frames = getattr(controller, "frames", None)
     if config is None:
-        kw = {} if frames is None else {"frames": int(frames)}
-        kw.update(getattr(controller, "sim_laser", None) or {})
-        config = SimConfig(**kw)
+        config = episode_config(controller)
     elif frames is not None and int(frames) != config.frames:
         raise ValueError(f"the controller takes {frames} scan frames, the SimConfig gives "
                          f"{config.frames}: pass config=None or SimConfig(frames={frames})")
@@ -142,7 +157,10 @@ def run_episode(controller, generator, seed: int, config=None, record: bool = Tr
     while not sim.all_done:
         if steps >= limit:  # cannot happen with a correct simulator; never loop forever
             raise RuntimeError(f"episode of {sim.group_names[0]} did not end after {steps} steps")
-        actions = controller.act(obs, GroundTruth.from_sim(sim))
+        state = GroundTruth.from_sim(sim)
+        actions = controller.act(obs, state)
+        if step_hook is not None:
+            step_hook(obs, actions, state)
         obs, _, _, _, info = sim.step(actions)
         steps += 1
         hit = np.flatnonzero(sim.controlled & np.isin(info["outcome"], (OUTCOME_ROBOT_COLLISION,
@@ -211,6 +229,31 @@ def make_pool(workers: int):
     return mp.get_context("spawn").Pool(int(workers), initializer=_worker_init)
 
 
+def map_tasks(fn: Callable, tasks: list, workers: int = 1, progress: Optional[Callable[[int, int], None]] = None,
+              pool=None) -> list:
+    """``[fn(t) for t in tasks]`` in order: in ``pool`` if given (:func:`make_pool`), else in
+    ``workers`` processes of their own (1 = in this process); ``progress(done, total)`` after
+    every finished task. ``fn`` and the tasks must be picklable for processes."""
+    results = []
+
+    def done(r):
+        results.append(r)
+        if progress:
+            progress(len(results), len(tasks))
+
+    if pool is not None:
+        for r in pool.imap(fn, tasks, chunksize=1):
+            done(r)
+    elif workers == 1 or len(tasks) <= 1:
+        for t in tasks:
+            done(fn(t))
+    else:
+        with make_pool(min(int(workers), len(tasks))) as own:
+            for r in own.imap(fn, tasks, chunksize=1):
+                done(r)
+    return results
+
+
 def evaluate(controller_factory: Callable, scenario_spec, repeats: int = 50, seed: int = 0,
              workers: int = 1, record_first: bool = True,
              progress: Optional[Callable[[int, int], None]] = None, pool=None) -> dict:
@@ -235,19 +278,6 @@ def evaluate(controller_factory: Callable, scenario_spec, repeats: int = 50, see
         raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
     seeds = [repeat_seed(seed, k) for k in range(int(repeats))]
     tasks = [(controller_factory, scenario_spec, s, record_first and k == 0) for k, s in enumerate(seeds)]
-    results = []
-    if pool is not None:
-        for r in pool.imap(_run_task, tasks, chunksize=1):
-            results.append(r)
-            if progress:
-                progress(len(results), len(tasks))
-    elif workers == 1 or repeats == 1:
-        for t in tasks:
-            results.append(_run_task(t))
-            if progress:
-                progress(len(results), len(tasks))
-    else:
-        with make_pool(min(int(workers), len(tasks))) as own:
-            return evaluate(controller_factory, scenario_spec, repeats, seed, 1, record_first, progress, own)
+    results = map_tasks(_run_task, tasks, workers, progress, pool)
     episodes = [r.metrics for r in results]
     return {"episodes": episodes, "seeds": seeds, "aggregate": aggregate(episodes), "first": results[0]}

@@ -203,6 +203,23 @@ class PPOConfig:
     of extra time; two runs of 100 iterations with 4.0 m took it to 0.20 m and 0.10 s, but the
     circles were not faster and validation A 0.944 against 0.951: not shipped). Not in the
     paper."""
+    demo_path: str = ""
+    """Fast mode, with ``demo_imitation``: demonstration files (``drl-maca demos`` output,
+    :class:`~drl_maca.rl.demos.DemoSet`; comma-separated to join several), recorded with the
+    run's laser (beams, frames, range, field of view, mount within ``laser_offset_jitter``) and
+    action bounds. Loaded when the trainer starts and on ``--resume`` (which refuses files that
+    changed since the checkpoint). "" = none. Not in the paper."""
+    demo_imitation: float = 0.0
+    """Fast mode: weight of an imitation term towards the demonstrations of ``demo_path`` added
+    to the policy loss of every minibatch, ``demo_imitation * mean((dv / v_max)^2 + (dw /
+    w_max)^2)`` over ``demo_batch`` demonstrations drawn at random, ``(dv, dw) = mean -
+    demonstrated action`` (their observations normalised with the run's current normaliser).
+    Unlike ``teacher_imitation`` the labelled states are the demonstrator's, not the rollout's:
+    for a skill the policy does not show on its own (session 34: the privileged planner's
+    passes of a block in the corridor family). 0 = off. Not in the paper."""
+    demo_batch: int = 256
+    """Fast mode, with ``demo_imitation``: demonstrations drawn (with replacement) for every
+    minibatch's imitation term."""
     value_warmup: int = 0
     """Iterations at the start of a run (not of a ``--resume``, which continues the count)
     that update the value network only, leaving the policy untouched. For ``--init`` from a
@@ -416,6 +433,15 @@ class PPOConfig:
         both = set(parse_groups(self.teacher_groups)) & set(parse_groups(self.teacher_free))
         need(not both, "teacher_free", f"names {sorted(both)}, which teacher_groups gives to the "
              "teacher: a group is either labelled or free")
+        need(math.isfinite(self.demo_imitation) and self.demo_imitation >= 0, "demo_imitation",
+             "must be >= 0 (0 = off)")
+        need(self.demo_imitation == 0 or self.mode == "fast", "demo_imitation",
+             "is a term of the fast mode's loss: set mode: fast, or demo_imitation: 0")
+        need(self.demo_imitation == 0 or bool(self.demo_path.strip()), "demo_path",
+             "is empty: demo_imitation > 0 needs demonstration files (record them with `drl-maca demos`)")
+        need(self.demo_imitation > 0 or not self.demo_path.strip(), "demo_imitation",
+             "is 0 while demo_path is set: give the term a weight > 0, or demo_path: ''")
+        need(self.demo_batch >= 1, "demo_batch", "must be >= 1 demonstrations per minibatch")
         need(self.anchor_kl == 0 or self.mode == "fast", "anchor_kl",
              "is a term of the fast mode's loss: set mode: fast, or anchor_kl: 0")
         from drl_maca.rl.network import check_v_gain

@@ -70,6 +70,11 @@ class Batch:
         teacher_target: (M, 2) float32 a teacher model's actions, and
         teacher_mask: (M,) float32 1 where the teacher labels the sample
             (``PPOConfig.teacher_imitation``); None where no teacher labelled the batch.
+        demo_scans, demo_goal, demo_vel: (D, ...) float32 *raw* observations of
+        demonstrations, demo_action: (D, 2) float32 their actions, and
+        demo_normalizer: the ``ObsNormalizer`` of the batch, which normalises each minibatch's
+            draw (``PPOConfig.demo_imitation``; not samples of the batch: ``len`` counts the
+            rollout's only); None where the run has none.
     """
 
     scans: torch.Tensor
@@ -83,6 +88,11 @@ class Batch:
     shield_mask: Optional[torch.Tensor] = None
     teacher_target: Optional[torch.Tensor] = None
     teacher_mask: Optional[torch.Tensor] = None
+    demo_scans: Optional[torch.Tensor] = None
+    demo_goal: Optional[torch.Tensor] = None
+    demo_vel: Optional[torch.Tensor] = None
+    demo_action: Optional[torch.Tensor] = None
+    demo_normalizer: Optional[object] = None
 
     def __len__(self) -> int:
         return int(self.actions.shape[0])
@@ -218,7 +228,9 @@ class PPOLearner:
         updated policy on the batch); with ``PPOConfig.shield_imitation``, shield_labelled (the
         fraction of samples the shield corrects) and shield_imitation (the term's mean over
         the minibatches, before the weight); with ``PPOConfig.teacher_imitation``,
-        teacher_labelled and teacher_imitation (the same for the teacher's term).
+        teacher_labelled and teacher_imitation (the same for the teacher's term); with
+        ``PPOConfig.demo_imitation``, demo_imitation (the demonstrations' term's mean over the
+        minibatches, before the weight).
         """
         if len(batch) < 2:
             raise ValueError(f"a PPO update needs at least 2 samples, got {len(batch)}")
@@ -229,6 +241,10 @@ class PPOLearner:
         if cfg.teacher_imitation > 0 and batch.teacher_target is None:
             raise ValueError("PPOConfig.teacher_imitation > 0 needs the teacher's labels in the "
                              "batch (Rollout.teacher_target, set by the Trainer)")
+        if cfg.demo_imitation > 0 and (batch.demo_action is None or len(batch.demo_action) == 0
+                                       or batch.demo_normalizer is None):
+            raise ValueError("PPOConfig.demo_imitation > 0 needs demonstrations and their normaliser in "
+                             "the batch (Batch.demo_scans ... demo_normalizer, set by the Trainer from demo_path)")
         adv = batch.advantages.float()
         if cfg.normalize_advantages:
             adv = (adv - adv.mean()) / (adv.std() + 1e-8)
@@ -269,6 +285,8 @@ class PPOLearner:
         if cfg.teacher_imitation > 0:
             stats["teacher_labelled"] = float(batch.teacher_mask.mean())
             stats.setdefault("teacher_imitation", float("nan"))
+        if cfg.demo_imitation > 0:
+            stats.setdefault("demo_imitation", float("nan"))
         stats.update({
             "kl": kl,
             "beta": float(self.beta),
@@ -338,7 +356,8 @@ class PPOLearner:
         params = list(self.policy.parameters())
         steps = 0
         early = 0
-        losses, imitation, taught = [], [], []
+        losses, imitation, taught, shown = [], [], [], []
+        n_demo = 0 if batch.demo_action is None else len(batch.demo_action)
         # PPOConfig.shield_imitation: squared error in units of the action bounds
         bounds = torch.tensor([self.policy.v_max, self.policy.w_max], dtype=torch.float32)
         components = torch.tensor([1.0, cfg.shield_imitation_turn], dtype=torch.float32)
@@ -381,6 +400,15 @@ class PPOLearner:
                     term = (batch.teacher_mask[idx] * err).mean()
                     loss = loss + cfg.teacher_imitation * term
                     taught.append(float(term.detach()))
+                if cfg.demo_imitation > 0:  # demonstrations drawn with replacement, as the teacher's
+                    j = torch.from_numpy(rng.integers(0, n_demo, size=cfg.demo_batch))
+                    obs = batch.demo_normalizer.normalize_torch(batch.demo_scans[j], batch.demo_goal[j],
+                                                                batch.demo_vel[j])
+                    with _autocast(cfg.bf16):
+                        dm = self.policy(*obs)
+                    term = ((dm.float() - batch.demo_action[j]) / bounds).pow(2).sum(1).mean()
+                    loss = loss + cfg.demo_imitation * term
+                    shown.append(float(term.detach()))
                 self.opt_policy.zero_grad(set_to_none=True)
                 loss.backward()
                 self._clip_grad(params)
@@ -397,6 +425,8 @@ class PPOLearner:
             stats["shield_imitation"] = float(np.mean(imitation))
         if taught:
             stats["teacher_imitation"] = float(np.mean(taught))
+        if shown:
+            stats["demo_imitation"] = float(np.mean(shown))
         return stats
 
     def _value_epochs(self, batch, rng, full_batch: bool) -> Dict[str, float]:

@@ -322,6 +322,27 @@ class Trainer:
                 which += f" (never {', '.join(free)})" if free else ""
                 self._say(f"teacher {t.model_dir} labels {which} (teacher_imitation "
                           f"{cfg.teacher_imitation:g})")
+        #: PPOConfig.demo_imitation's demonstrations (a DemoSet, raw observations) and the
+        #: SHA-256 of their files
+        self.demos, self.demo_digest = None, None
+        if cfg.demo_imitation > 0:
+            from drl_maca.rl.demos import DemoSet, files_digest
+
+            self.demos = DemoSet.load_many(cfg.demo_path)
+            if len(self.demos) == 0:
+                raise ValueError(f"demo_path {cfg.demo_path!r} holds no demonstrations")
+            self.demos.check_compatible(frames=sc.frames, beams=sc.num_beams, range_max=sc.range_max,
+                                        fov=sc.fov, v_max=sc.v_max, w_max=sc.w_max, dt=sc.dt)
+            mount, j = float(self.demos.meta["laser_offset"]), float(cfg.laser_offset_jitter)
+            if abs(mount - float(cfg.laser_offset)) > j + 1e-6:
+                raise ValueError(f"the demonstrations were recorded with the laser {mount:g} m ahead of the "
+                                 f"centre, the run's is {cfg.laser_offset:g} m (laser_offset_jitter {j:g}): "
+                                 "record them with a model of this run's laser mount")
+            self.demo_digest = files_digest(cfg.demo_path)
+            d = self.demos
+            self._demo_tensors = tuple(torch.from_numpy(x) for x in (d.scans, d.goal, d.vel, d.action))
+            self._say(f"{len(self.demos)} demonstrations from {cfg.demo_path} (demo_imitation "
+                      f"{cfg.demo_imitation:g}, {cfg.demo_batch} per minibatch)")
         self.learner = PPOLearner(self.policy, self.value, cfg, stage=self.stage, anchor=self.anchor)
         self.iteration = 0
         self.robot_steps = 0
@@ -383,6 +404,7 @@ class Trainer:
             "init_value": self.init_value,
             "group_names": list(self.sim.group_names),
             "curriculum_side": self.curriculum_side,
+            "demo_digest": self.demo_digest,
         }
         return {
             "meta_json": json.dumps(meta),
@@ -401,6 +423,10 @@ class Trainer:
 
     def _restore(self, saved: dict) -> None:
         meta = json.loads(saved["meta_json"])
+        if self.demo_digest is not None and meta.get("demo_digest") not in (None, self.demo_digest):
+            raise ValueError(f"{self.ckpt_path}: the demonstration files {self.cfg.demo_path!r} changed since "
+                             "the run was checkpointed (their SHA-256 differs): restore them, or start a new "
+                             "run (--init from this run's model) with the new files")
         self.policy.load_state_dict(saved["policy"])
         self.value.load_state_dict(saved["value"])
         self.learner.load_state_dict(saved["learner"])
@@ -443,6 +469,8 @@ class Trainer:
             "num_robots": int(self.sim.num_robots),
             "init_model": self.init_model,
             "init_value": self.init_value,
+            "demos": None if self.demos is None else {"path": self.cfg.demo_path, "sha256": self.demo_digest,
+                                                      "samples": len(self.demos)},
             "sim_config": sc.to_dict() if hasattr(sc, "to_dict") else None,
             "laser": {"beams": int(sc.num_beams), "fov_rad": float(sc.fov),
                       "range_max": float(sc.range_max), "offset": float(sc.laser_offset),
@@ -548,6 +576,9 @@ class Trainer:
         ro = self.collector.collect(self.cfg.t_max)
         self.label_rollout(ro)
         batch = self.collector.make_batch(ro, self.value, self.cfg)
+        if self.demos is not None:  # raw; each draw normalised as the batch (the normaliser just updated)
+            batch.demo_scans, batch.demo_goal, batch.demo_vel, batch.demo_action = self._demo_tensors
+            batch.demo_normalizer = self.normalizer
         t1 = time.perf_counter()
         stats = self.learner.update(batch, self.minibatch_rng,
                                     update_policy=self.iteration >= self.cfg.value_warmup)
@@ -629,6 +660,8 @@ class Trainer:
             row["teacher_imitation"] = float(stats["teacher_imitation"])
         if self.cfg.teacher_clear_view > 0:  # of them, the fraction labelled straight to the goal
             row["clear_labelled"] = self.clear_labelled
+        if self.cfg.demo_imitation > 0:  # the demonstrations' term before its weight
+            row["demo_imitation"] = float(stats["demo_imitation"])
         names = list(self.sim.group_names)
         for name in dict.fromkeys(names):
             gs = [g for g, n in enumerate(names) if n == name]

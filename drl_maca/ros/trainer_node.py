@@ -63,6 +63,9 @@ def check_topic_config(cfg) -> None:
     if cfg.teacher_imitation != 0:
         raise ValueError("PPOConfig.teacher_imitation labels the in-process simulator's rollouts "
                          "only: set it to 0 (or train with `drl-maca train`)")
+    if cfg.demo_imitation != 0:
+        raise ValueError("PPOConfig.demo_imitation joins the in-process trainer's update only: set it "
+                         "to 0 (or train with `drl-maca train`)")
     if cfg.anchor_kl != 0:
         raise ValueError("the topic trainer starts from scratch (no --init model), so it has no "
                          "anchor for PPOConfig.anchor_kl: set it to 0 (or train with `drl-maca "
