@@ -110,6 +110,7 @@ def _topic_trainer_class():
             self.init_meta = None
             self.anchor = None  # (PPOConfig.anchor_kl is refused: no --init model)
             self.teachers = []  # (PPOConfig.teacher_imitation is refused: see check_topic_config)
+            self.demos, self.demo_digest = None, None  # (PPOConfig.demo_imitation is refused, too)
             self.policy = PolicyNet(sc.num_beams, sc.frames, sc.v_max, sc.w_max,
                                     seed=seeds["policy"], v_gain=cfg.v_gain)
             self.value = ValueNet(sc.num_beams, sc.frames, seed=seeds["value"])
