@@ -117,25 +117,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def run(args) -> dict:
-    from drl_maca.rl.model_io import model_exists
-
     from .cli import _cases
-    from .planner import planner_model
-    from .policies import BASELINES
+    from .policies import make_controller
     from .runner import ControllerSpec
 
     if not str(args.out).endswith(".npz"):
         raise ValueError(f"--out must be a .npz file, got {args.out!r}")
     if not args.scenario and not args.scenario_file:
         raise ValueError("give --scenario NAME[:N] and/or --scenario-file F.yaml")
-    if args.repeats < 1 or args.workers < 1:
-        raise ValueError(f"--repeats and --workers must be >= 1, got {args.repeats} and {args.workers}")
     policy = str(args.policy).strip()
-    if policy.lower() not in BASELINES:
-        inner = planner_model(policy)
-        if not model_exists(policy if inner is None else inner):
-            raise FileNotFoundError(f"--policy {policy!r}: not nh-orca, orca or straight, and not a model "
-                                    "directory (planner:DIR for the planner around one)")
+    make_controller(policy)  # fail early on a bad spec or a missing model (its own message)
     ns = argparse.Namespace(suite=None, scenario=args.scenario, scenario_file=args.scenario_file,
                             jitter=args.jitter)
     cases: List = _cases(ns, None)

@@ -143,11 +143,8 @@ class DemoSet:
         for k, v in laser.items():
             if k not in LASER_KEYS:
                 raise KeyError(f"unknown laser key {k!r}; choose from {LASER_KEYS}")
-            mine = self.meta[k]
-            same = (mine is None and v is None) or (mine is not None and v is not None
-                                                     and np.isclose(float(mine), float(v), rtol=1e-6, atol=1e-9))
-            if not same:
-                bad.append(f"{k} {mine} (the run: {v})")
+            if not np.isclose(float(self.meta[k]), float(v), rtol=1e-6, atol=1e-9):
+                bad.append(f"{k} {self.meta[k]} (the run: {v})")
         if bad:
             raise ValueError("the demonstrations were recorded with another laser or bounds: " + ", ".join(bad)
                              + "; record them again with a model of this run's laser")

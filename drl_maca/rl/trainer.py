@@ -326,13 +326,13 @@ class Trainer:
         #: SHA-256 of their files
         self.demos, self.demo_digest = None, None
         if cfg.demo_imitation > 0:
-            from drl_maca.rl.demos import DemoSet, files_digest
+            from drl_maca.rl.demos import DemoSet, files_digest, laser_meta
 
             self.demos = DemoSet.load_many(cfg.demo_path)
             if len(self.demos) == 0:
                 raise ValueError(f"demo_path {cfg.demo_path!r} holds no demonstrations")
-            self.demos.check_compatible(frames=sc.frames, beams=sc.num_beams, range_max=sc.range_max,
-                                        fov=sc.fov, v_max=sc.v_max, w_max=sc.w_max, dt=sc.dt)
+            # every key but the mount, which may differ by up to laser_offset_jitter (below)
+            self.demos.check_compatible(**{k: v for k, v in laser_meta(sc).items() if k != "laser_offset"})
             mount, j = float(self.demos.meta["laser_offset"]), float(cfg.laser_offset_jitter)
             if abs(mount - float(cfg.laser_offset)) > j + 1e-6:
                 raise ValueError(f"the demonstrations were recorded with the laser {mount:g} m ahead of the "
