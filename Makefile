@@ -39,7 +39,7 @@ $(info note: ROS_DISTRO=$(ROS_DISTRO) is sourced in this shell; make uses the ve
 unexport PYTHONPATH LD_LIBRARY_PATH CMAKE_PREFIX_PATH COLCON_PREFIX_PATH
 endif
 
-.PHONY: help venv test demo bench reproduce reproduce-stage1 reproduce-direct reproduce-crowd clean distclean
+.PHONY: help venv test demo bench reproduce reproduce-stage1 reproduce-direct reproduce-crowd reproduce-corridor clean distclean
 
 help:
 	@echo "make demo    run the demo (creates .venv on first use)"
@@ -48,7 +48,8 @@ help:
 	@echo "make bench   simulator benchmark: drl-maca bench sim --robots 58 --json"
 	@echo "make reproduce  train stage 1 then stage 2 from scratch into runs/ (the ninth release, models/stage2_ninth)"
 	@echo "make reproduce-direct  the 2-hour recipe of models/stage2_direct (stage 1, one run, two steps)"
-	@echo "make reproduce-crowd  the default models/stage2: both recipes above, then the ninth taught by stage2_direct"
+	@echo "make reproduce-crowd  models/stage2_tenth: both recipes above, then the ninth taught by stage2_direct"
+	@echo "make reproduce-corridor  the default models/stage2: the tenth taught the planner's corridor passes (CORRIDOR_FROM=models/stage2_tenth: from the shipped tenth, ~32 min)"
 	@echo "make clean   remove build outputs (build/ install/ log/ out/ caches); keeps .venv"
 	@echo "make distclean  clean and also remove .venv"
 
@@ -164,7 +165,8 @@ reproduce-direct: reproduce-stage1
 	cp config/ppo_fast_stage2_direct_step.yaml runs/shipped/stage2_direct/config.yaml
 	@echo "trained; to ship: cp -r runs/shipped/stage2_direct models/"
 
-# The default model (models/stage2, the tenth release, session 31): the ninth release
+# The tenth release (models/stage2_tenth, the default models/stage2 in sessions 31-34;
+# `reproduce-corridor` below starts from it): the ninth release
 # (`reproduce`'s runs/shipped/stage2_ninth = models/stage2_ninth) continued with its critic for
 # 50 iterations on 2zt's mix plus two converging flows, an open group swap and a 15-robot
 # random group, the 2-hour model (`reproduce-direct`'s runs/shipped/stage2_direct =
@@ -179,9 +181,54 @@ reproduce-crowd: reproduce reproduce-direct
 	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/shipped/stage2_ninth --out runs/stage2_crowd \
 	  --config fast_stage2_crowd --seed 91 --iterations $(STAGE2_CROWD_ITERATIONS) --resume $(TRAIN_ARGS) \
 	  --set teacher_model=runs/shipped/stage2_direct --set teacher_others=runs/shipped/stage2_ninth
-	"$(VENV)/bin/drl-maca" ship-model runs/stage2_crowd runs/shipped/stage2 --keep-value
-	cp config/ppo_fast_stage2_crowd.yaml runs/shipped/stage2/config.yaml
-	@echo "trained; to ship: cp -r runs/shipped/stage1 runs/shipped/stage2 runs/shipped/stage2_ninth runs/shipped/stage2_direct models/"
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2_crowd runs/shipped/stage2_tenth --keep-value
+	cp config/ppo_fast_stage2_crowd.yaml runs/shipped/stage2_tenth/config.yaml
+	@echo "trained; to ship: cp -r runs/shipped/stage1 runs/shipped/stage2_tenth runs/shipped/stage2_ninth runs/shipped/stage2_direct models/"
+
+# The default model (models/stage2, the eleventh release, session 35): the tenth release
+# taught the corridor passes of the privileged look-ahead planner around it (`--policy
+# planner:DIR`) by recorded demonstrations (`drl-maca demos`, PPOConfig.demo_imitation), in three
+# rounds; each round records the planner around the latest model on the three corridor-family
+# training groups and continues that model with config/ppo_fast_stage2_corridor.yaml, held to
+# itself by the teacher term except on those groups (docs/experiments.md, "Session 34" and
+# "Session 35"). CORRIDOR_FROM is the tenth: by default the copy `reproduce-crowd` trains
+# (which runs every recipe above first, hours); CORRIDOR_FROM=models/stage2_tenth runs this
+# recipe alone from the shipped tenth (the shipped models/stage2 was trained so: 1,935 s in
+# fp32 on the 2-core AMD EPYC of session 35). Resumable: a demonstration file that exists is
+# kept, every run continues from its checkpoint.
+CORRIDOR_FROM ?= runs/shipped/stage2_tenth
+STAGE2_CORRIDOR1_ITERATIONS ?= 100
+STAGE2_CORRIDOR_ITERATIONS ?= 75
+CORRIDOR_DEMOS := runs/corridor_demos
+CORRIDOR_GROUPS := --scenario train_squeeze_corridor:6 --scenario train_blocked_corridor:6 --scenario train_lane_block:4
+# the planned steps of rounds 1..k, listed twice, then round 1's own steps (a1)
+CORRIDOR_R1 := $(CORRIDOR_DEMOS)/r1.npz
+CORRIDOR_R12 := $(CORRIDOR_R1),$(CORRIDOR_DEMOS)/r2.npz
+CORRIDOR_R123 := $(CORRIDOR_R12),$(CORRIDOR_DEMOS)/r3.npz
+CORRIDOR_A1 := $(CORRIDOR_DEMOS)/a1.npz
+reproduce-corridor: $(if $(filter runs/shipped/stage2_tenth,$(CORRIDOR_FROM)),reproduce-crowd,$(STAMP))
+	test -f $(CORRIDOR_DEMOS)/r1.npz || "$(VENV)/bin/drl-maca" demos --policy planner:$(CORRIDOR_FROM) \
+	  $(CORRIDOR_GROUPS) --repeats 30 --seed 21000 --out $(CORRIDOR_DEMOS)/r1.npz
+	test -f $(CORRIDOR_DEMOS)/a1.npz || "$(VENV)/bin/drl-maca" demos --policy planner:$(CORRIDOR_FROM) \
+	  $(CORRIDOR_GROUPS) --repeats 30 --seed 21000 --all-steps --out $(CORRIDOR_DEMOS)/a1.npz
+	"$(VENV)/bin/drl-maca" train --stage 2 --init $(CORRIDOR_FROM) --out runs/stage2_corridor1 \
+	  --config fast_stage2_corridor --seed 112 --iterations $(STAGE2_CORRIDOR1_ITERATIONS) --snapshot-every 25 --resume $(TRAIN_ARGS) \
+	  --set teacher_model=$(CORRIDOR_FROM) --set teacher_others=$(CORRIDOR_FROM) --set demo_path=$(CORRIDOR_R1),$(CORRIDOR_A1)
+	test -f $(CORRIDOR_DEMOS)/r2.npz || "$(VENV)/bin/drl-maca" demos --policy planner:runs/stage2_corridor1/snapshots/it000075 \
+	  $(CORRIDOR_GROUPS) --repeats 30 --seed 22000 --out $(CORRIDOR_DEMOS)/r2.npz
+	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/stage2_corridor1/model --out runs/stage2_corridor2 \
+	  --config fast_stage2_corridor --seed 113 --iterations $(STAGE2_CORRIDOR_ITERATIONS) --resume $(TRAIN_ARGS) \
+	  --set teacher_model=runs/stage2_corridor1/model --set teacher_others=runs/stage2_corridor1/model \
+	  --set demo_path=$(CORRIDOR_R12),$(CORRIDOR_R12),$(CORRIDOR_A1)
+	test -f $(CORRIDOR_DEMOS)/r3.npz || "$(VENV)/bin/drl-maca" demos --policy planner:runs/stage2_corridor2/model \
+	  $(CORRIDOR_GROUPS) --repeats 30 --seed 23000 --out $(CORRIDOR_DEMOS)/r3.npz
+	"$(VENV)/bin/drl-maca" train --stage 2 --init runs/stage2_corridor2/model --out runs/stage2_corridor3 \
+	  --config fast_stage2_corridor --seed 114 --iterations $(STAGE2_CORRIDOR_ITERATIONS) --resume $(TRAIN_ARGS) \
+	  --set teacher_model=runs/stage2_corridor2/model --set teacher_others=runs/stage2_corridor2/model \
+	  --set demo_path=$(CORRIDOR_R123),$(CORRIDOR_R123),$(CORRIDOR_A1)
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2_corridor3 runs/shipped/stage2 --keep-value
+	cp config/ppo_fast_stage2_corridor.yaml runs/shipped/stage2/config.yaml
+	@echo "trained; to ship: cp -r runs/shipped/stage2 models/"
 
 clean:
 	rm -rf build install log out .pytest_cache *.egg-info

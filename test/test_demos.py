@@ -21,7 +21,9 @@ from drl_maca.sim import SimConfig
 from test_trainer import SMALL_FAST, open_area
 
 ROOT = Path(__file__).resolve().parents[1]
-MODEL = str(ROOT / "models" / "stage2")
+#: the tenth release (the default until session 35), whose corridor robots 2 and 3 the planner
+#: takes past their blocks (the shipped eleventh release learnt those passes from it)
+MODEL = str(ROOT / "models" / "stage2_tenth")
 
 
 def _set(n=5, frames=3, beams=512, seed=0, config=None, **meta):

@@ -13,7 +13,9 @@ from drl_maca.eval.policies import make_controller
 from drl_maca.eval.runner import ScenarioSpec, repeat_seed, run_episode
 
 ROOT = Path(__file__).resolve().parents[1]
-MODEL = str(ROOT / "models" / "stage2")
+#: the tenth release (the default until session 35), whose corridor robots 2 and 3 the planner
+#: takes past their blocks (the shipped eleventh release learnt those passes from it)
+MODEL = str(ROOT / "models" / "stage2_tenth")
 #: the evaluation corridor's blocks (config/scenarios/corridor.yaml)
 UPPER = [[-1.9, 0.5], [-1.1, 0.5], [-1.1, 1.1], [-1.9, 1.1]]
 LOWER = [[1.1, -1.1], [1.9, -1.1], [1.9, -0.5], [1.1, -0.5]]
@@ -63,14 +65,14 @@ def test_planner_params_and_specs_are_checked():
 
 
 def test_planner_takes_the_corridor_robots_past_their_blocks():
-    """On the evaluation corridor the shipped model alone loses robots 2 and 3 at the blocks on
+    """On the evaluation corridor the tenth release alone loses robots 2 and 3 at the blocks on
     their left walls (deterministically: 19-20 of 20 repeats on the results page); the planner
     around it plans for them and every robot arrives, on the same seeds. Where no block stands
     in any lane (the 4-robot circle) it drives exactly like the model."""
     gen = ScenarioSpec("corridor").generator()
     alone = make_controller(MODEL, threads=1)
     planned = make_controller("planner:" + MODEL, threads=1)
-    assert isinstance(planned, LookaheadPlanner) and planned.name == "stage2+planner"
+    assert isinstance(planned, LookaheadPlanner) and planned.name == "stage2_tenth+planner"
     assert planned.frames == alone.frames and planned.sim_laser == alone.sim_laser
     for k in range(2):
         seed = repeat_seed(0, k)
@@ -95,8 +97,8 @@ def test_cli_names_the_planner(tmp_path):
                  "--no-plots", "--out", str(out)]) == 0
     res = json.loads((out / "results.json").read_text())
     rec = res["records"][0]
-    assert rec["policy"] == "stage2+planner" and rec["arrived"] == 6
-    st = res["settings"]["methods"]["stage2+planner"]
+    assert rec["policy"] == "stage2_tenth+planner" and rec["arrived"] == 6
+    st = res["settings"]["methods"]["stage2_tenth+planner"]
     assert st["model_dir"] == MODEL and st["planner"]["horizon"] == PlannerParams().horizon
     assert main(["--policy", "planner:" + str(tmp_path / "missing"), "--suite", "corridor", "--repeats", "1",
                  "--out", str(tmp_path / "m")]) == 2

@@ -212,8 +212,8 @@ def test_shipped_direct_model_is_what_make_reproduce_direct_repeats():
         train_cli.resolve_config_path("fast_stage2_direct_step").read_text()
 
 
-def test_shipped_default_model_is_what_make_reproduce_crowd_repeats():
-    """models/stage2 (the tenth release, session 31) records the run that the Makefile's
+def test_shipped_tenth_model_is_what_make_reproduce_crowd_repeats():
+    """models/stage2_tenth (the tenth release, session 31; the default until session 35) records the run that the Makefile's
     `reproduce-crowd` repeats: the ninth release (models/stage2_ninth, `reproduce`'s last copy)
     continued with fast_stage2_crowd and the recipe's seed and iterations, taught by the 2-hour
     model (`reproduce-direct`'s copy) and by the ninth itself; its lineage is the ninth's with
@@ -231,9 +231,9 @@ def test_shipped_default_model_is_what_make_reproduce_crowd_repeats():
     direct_ship = re.search(r"ship-model runs/stage2_direct_s2 (\S+)", make).group(1)
     assert init == ninth_ship == sets["teacher_others"] == "runs/shipped/stage2_ninth"
     assert sets["teacher_model"] == direct_ship == "runs/shipped/stage2_direct"
-    assert "ship-model runs/stage2_crowd runs/shipped/stage2 --keep-value" in recipe
+    assert "ship-model runs/stage2_crowd runs/shipped/stage2_tenth --keep-value" in recipe
 
-    m = load_model(ROOT / "models" / "stage2")
+    m = load_model(ROOT / "models" / "stage2_tenth")
     ninth = load_model(ROOT / "models" / "stage2_ninth")
     crowd = PPOConfig().with_yaml(str(train_cli.resolve_config_path("fast_stage2_crowd")))
     # trained when the ninth was models/stage2 (renamed models/stage2_ninth in session 31)
@@ -250,10 +250,96 @@ def test_shipped_default_model_is_what_make_reproduce_crowd_repeats():
     assert lineage[2:] == ninth.meta["lineage"][1:]
     assert m.meta["lineage_total"]["robot_steps"] == sum(x["robot_steps"] for x in lineage)
     assert m.value is not None and m.laser["offset"] == ninth.laser["offset"] == crowd.laser_offset
-    assert (ROOT / "models" / "stage2" / "config.yaml").read_text() == \
+    assert (ROOT / "models" / "stage2_tenth" / "config.yaml").read_text() == \
         train_cli.resolve_config_path("fast_stage2_crowd").read_text()
     assert (ROOT / "models" / "stage2_ninth" / "config.yaml").read_text() == \
         train_cli.resolve_config_path("fast_stage2zt").read_text()
+
+
+def _make_commands(target: str, *assignments: str) -> list:
+    """The commands ``make -n`` prints for ``target`` (with these variable assignments), each
+    split into words (continued lines joined; a ``test -f F || cmd`` guard dropped)."""
+    import shlex
+    import subprocess
+
+    out = subprocess.run(["make", "--no-print-directory", "-n", target, *assignments], cwd=ROOT,
+                         capture_output=True, text=True, timeout=60, check=True).stdout
+    cmds = []
+    for line in out.replace("\\\n", " ").splitlines():
+        words = shlex.split(line)
+        if "||" in words:
+            words = words[words.index("||") + 1:]
+        cmds.append(words)
+    return cmds
+
+
+def test_shipped_default_model_is_what_make_reproduce_corridor_repeats():
+    """models/stage2 (the eleventh release, session 35) is what `make reproduce-corridor`
+    trains from the shipped tenth (CORRIDOR_FROM=models/stage2_tenth): its config is the last
+    run's, built from the commands make runs exactly as `drl-maca train` builds it; each round
+    starts from the model before it and imitates the planner around the model recorded for it;
+    its lineage is the three runs on top of the tenth's; the critic kept, the config copied."""
+    make = MAKEFILE.read_text()
+    assert ("\nreproduce-corridor: $(if $(filter runs/shipped/stage2_tenth,$(CORRIDOR_FROM)),"
+            "reproduce-crowd,$(STAMP))\n") in make
+    # by default it starts from the tenth that reproduce-crowd trains
+    assert re.search(r"^CORRIDOR_FROM \?= (\S+)$", make, re.M).group(1) == \
+        re.search(r"ship-model runs/stage2_crowd (\S+)", make).group(1) == "runs/shipped/stage2_tenth"
+    cmds = _make_commands("reproduce-corridor", "CORRIDOR_FROM=models/stage2_tenth")
+    tools = [c[1] for c in cmds if c and c[0].endswith("/drl-maca")]
+    assert tools == ["demos", "demos", "train", "demos", "train", "demos", "train", "ship-model"]
+    trains = [train_cli.build_parser().parse_args(c[2:]) for c in cmds if c[1:2] == ["train"]]
+    demos = [c[2:] for c in cmds if c[1:2] == ["demos"]]
+    configs = [train_cli.config_from_args(a) for a in trains]
+
+    def opt(words, name):
+        return words[words.index(name) + 1]
+
+    # round k continues round k-1 and is held to it; its demonstrations: the planner around
+    # the model before it (round 2's around round 1's snapshot of iteration 75)
+    assert [a.init for a in trains] == ["models/stage2_tenth", "runs/stage2_corridor1/model",
+                                        "runs/stage2_corridor2/model"]
+    assert [a.out for a in trains] == ["runs/stage2_corridor1", "runs/stage2_corridor2", "runs/stage2_corridor3"]
+    assert all(c.teacher_model == c.teacher_others == a.init for a, c in zip(trains, configs))
+    assert [opt(d, "--policy") for d in demos] == [
+        "planner:models/stage2_tenth", "planner:models/stage2_tenth",
+        "planner:runs/stage2_corridor1/snapshots/it000075", "planner:runs/stage2_corridor2/model"]
+    assert 75 % trains[0].snapshot_every == 0 and trains[0].iterations >= 75
+    assert ["--all-steps" in d for d in demos] == [False, True, False, False]
+    r1, a1, r2, r3 = (opt(d, "--out") for d in demos)
+    assert [c.demo_path.split(",") for c in configs] == [
+        [r1, a1], [r1, r2, r1, r2, a1], [r1, r2, r3, r1, r2, r3, a1]]
+    ship = cmds[[c[1:2] for c in cmds].index(["ship-model"])]
+    assert ship[2:] == [trains[-1].out, "runs/shipped/stage2", "--keep-value"]
+
+    m = load_model(ROOT / "models" / "stage2")
+    tenth = load_model(ROOT / "models" / "stage2_tenth")
+    assert PPOConfig.from_dict(m.meta["config"]) == configs[-1]
+    assert m.meta["init_model"] == trains[-1].init and m.meta["iterations"] == trains[-1].iterations
+    assert m.meta["demos"]["path"] == configs[-1].demo_path
+    lineage = m.meta["lineage"]  # newest first: the three rounds, then the tenth's own chain
+    assert [x["model"] for x in lineage[:3]] == [trains[2].out, trains[2].init, trains[1].init]
+    assert [x["iterations"] for x in lineage[:3]] == [a.iterations for a in trains[::-1]]
+    # the tenth as the first round's init: its run (T22), shipped; then the same ancestors
+    assert lineage[3]["model"] == trains[0].init and lineage[3]["shipped_from"] == tenth.meta["lineage"][0]["model"]
+    assert {k: lineage[3][k] for k in ("stage", "iterations", "robot_steps", "wall_time_s")} == \
+        {k: tenth.meta["lineage"][0][k] for k in ("stage", "iterations", "robot_steps", "wall_time_s")}
+    assert lineage[4:] == tenth.meta["lineage"][1:]
+    assert m.meta["lineage_total"]["robot_steps"] == sum(x["robot_steps"] for x in lineage)
+    assert m.value is not None and m.laser["offset"] == tenth.laser["offset"] == configs[-1].laser_offset
+    assert (ROOT / "models" / "stage2" / "config.yaml").read_text() == \
+        train_cli.resolve_config_path("fast_stage2_corridor").read_text()
+    # the config file: the crowd distillation's settings in fp32, the corridor groups added to
+    # the mix and taught by PPO and the demonstrations alone, the --init model as the teacher
+    crowd = PPOConfig().with_yaml(str(train_cli.resolve_config_path("fast_stage2_crowd")))
+    corridor = PPOConfig().with_yaml(str(train_cli.resolve_config_path("fast_stage2_corridor")))
+    assert corridor.stage2_mix == crowd.stage2_mix + ",train_lane_block:4,train_squeeze_corridor:6"
+    assert dataclasses.replace(corridor, bf16=True, stage2_mix=crowd.stage2_mix, teacher_model=crowd.teacher_model,
+                               teacher_others=crowd.teacher_others, teacher_free="", demo_path="",
+                               demo_imitation=0.0) == crowd
+    assert (corridor.teacher_free, corridor.demo_imitation) == (
+        "train_blocked_corridor,train_lane_block,train_squeeze_corridor", 300.0)
+
 
 def test_config_errors_name_the_key(tmp_path):
     bad = tmp_path / "bad.yaml"

@@ -69,22 +69,30 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def config_from_args(args: argparse.Namespace, base=None):
+    """The run's :class:`~drl_maca.rl.config.PPOConfig` from parsed arguments: ``base`` (with
+    ``--resume``, the checkpointed run's config; else Table I for ``--stage``), then
+    ``--config``, ``--set`` and ``--seed``, later ones winning."""
+    from drl_maca.rl.config import PPOConfig
+
+    cfg = base if base is not None else PPOConfig.for_stage(args.stage)
+    if args.config:
+        cfg = cfg.with_yaml(str(resolve_config_path(args.config)))
+    cfg = cfg.with_overrides(args.overrides)
+    if args.seed is not None:
+        cfg = cfg.replace(seed=args.seed)
+    return cfg
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     args = build_parser().parse_args(list(argv) if argv is not None else None)
     from drl_maca.rl.checkpoint import CheckpointError
-    from drl_maca.rl.config import ConfigError, PPOConfig
+    from drl_maca.rl.config import ConfigError
     from drl_maca.rl.trainer import DEFAULT_ITERATIONS, Trainer
 
     prog = "drl-maca train"
     try:
-        cfg = Trainer.saved_config(args.out) if args.resume else None
-        if cfg is None:
-            cfg = PPOConfig.for_stage(args.stage)
-        if args.config:
-            cfg = cfg.with_yaml(str(resolve_config_path(args.config)))
-        cfg = cfg.with_overrides(args.overrides)
-        if args.seed is not None:
-            cfg = cfg.replace(seed=args.seed)
+        cfg = config_from_args(args, Trainer.saved_config(args.out) if args.resume else None)
         iterations = (args.iterations if args.iterations is not None
                       else DEFAULT_ITERATIONS[args.stage])
         if iterations < 0:
