@@ -1,4 +1,4 @@
-# Fast mode, stage 2 "crowd": the recipe of the tenth release (models/stage2, session 31; run
+# Fast mode, stage 2 "crowd": the recipe of the tenth release (models/stage2_tenth, session 31; run
 # T22 of session 30, seed 91, 50 iterations): the ninth release (models/stage2_ninth; it was
 # models/stage2 until session 31, the path its student's training.config records) taught the
 # 2-hour model's crowd behaviour by distillation. 2zt's settings with bf16 and the --init

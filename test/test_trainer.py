@@ -213,8 +213,8 @@ def test_shipped_direct_model_is_what_make_reproduce_direct_repeats():
 
 
 def test_shipped_tenth_model_is_what_make_reproduce_crowd_repeats():
-    """models/stage2_tenth (the tenth release, session 31; the default until session 35) records the run that the Makefile's
-    `reproduce-crowd` repeats: the ninth release (models/stage2_ninth, `reproduce`'s last copy)
+    """models/stage2_tenth (the tenth release, session 31; the default until session 35)
+    records the run that the Makefile's `reproduce-crowd` repeats: the ninth release (models/stage2_ninth, `reproduce`'s last copy)
     continued with fast_stage2_crowd and the recipe's seed and iterations, taught by the 2-hour
     model (`reproduce-direct`'s copy) and by the ninth itself; its lineage is the ninth's with
     that run on top; the critic kept and the laser where it was trained."""
