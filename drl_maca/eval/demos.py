@@ -69,12 +69,10 @@ def collect_demos(controller_factory, scenarios, repeats: int, seed: int = 0, wo
     :func:`collect_episode` (in task order, independent of ``workers``)."""
     from drl_maca.rl.demos import stack
 
-    from .runner import map_tasks, repeat_seed
+    from .runner import check_count, map_tasks, repeat_seed
 
-    if isinstance(repeats, bool) or not isinstance(repeats, (int, np.integer)) or repeats < 1:
-        raise ValueError(f"repeats must be an integer >= 1, got {repeats!r}")
-    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
-        raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
+    check_count("repeats", repeats)
+    check_count("workers", workers)
     tasks = [(controller_factory, sc, repeat_seed(seed, k), bool(all_steps))
              for sc in scenarios for k in range(int(repeats))]
     results = map_tasks(_task, tasks, int(workers), progress)

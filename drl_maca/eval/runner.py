@@ -229,6 +229,12 @@ def make_pool(workers: int):
     return mp.get_context("spawn").Pool(int(workers), initializer=_worker_init)
 
 
+def check_count(name: str, value) -> None:
+    """ValueError unless ``value`` (named ``name`` in the message) is an integer >= 1."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+
+
 def map_tasks(fn: Callable, tasks: list, workers: int = 1, progress: Optional[Callable[[int, int], None]] = None,
               pool=None) -> list:
     """``[fn(t) for t in tasks]`` in order: in ``pool`` if given (:func:`make_pool`), else in
@@ -272,10 +278,8 @@ def evaluate(controller_factory: Callable, scenario_spec, repeats: int = 50, see
     Returns ``{"episodes": [metrics per repeat], "seeds": [...], "aggregate": {...},
     "first": EpisodeResult of repeat 0}``.
     """
-    if isinstance(repeats, bool) or not isinstance(repeats, (int, np.integer)) or repeats < 1:
-        raise ValueError(f"repeats must be an integer >= 1, got {repeats!r}")
-    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
-        raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
+    check_count("repeats", repeats)
+    check_count("workers", workers)
     seeds = [repeat_seed(seed, k) for k in range(int(repeats))]
     tasks = [(controller_factory, scenario_spec, s, record_first and k == 0) for k, s in enumerate(seeds)]
     results = map_tasks(_run_task, tasks, workers, progress, pool)

@@ -197,3 +197,21 @@ def stack(parts: List[dict], meta: dict) -> DemoSet:
         raise ValueError("no demonstrations to stack")
     return DemoSet(*(np.concatenate([p[k] for p in parts]) for k in ("scans", "goal", "vel", "action")),
                    meta=meta)
+
+
+def load_for_run(cfg, sim_config) -> tuple:
+    """``(DemoSet, SHA-256)`` of ``cfg.demo_path`` (a :class:`~drl_maca.rl.config.PPOConfig`),
+    checked against the run's :class:`~drl_maca.sim.SimConfig`: the same laser and bounds, the
+    mount within ``cfg.laser_offset_jitter`` of ``cfg.laser_offset``; ValueError otherwise, or
+    where the files hold no demonstrations."""
+    demos = DemoSet.load_many(cfg.demo_path)
+    if len(demos) == 0:
+        raise ValueError(f"demo_path {cfg.demo_path!r} holds no demonstrations")
+    # every key but the mount, which may differ by up to laser_offset_jitter (below)
+    demos.check_compatible(**{k: v for k, v in laser_meta(sim_config).items() if k != "laser_offset"})
+    mount, j = float(demos.meta["laser_offset"]), float(cfg.laser_offset_jitter)
+    if abs(mount - float(cfg.laser_offset)) > j + 1e-6:
+        raise ValueError(f"the demonstrations were recorded with the laser {mount:g} m ahead of the "
+                         f"centre, the run's is {cfg.laser_offset:g} m (laser_offset_jitter {j:g}): "
+                         "record them with a model of this run's laser mount")
+    return demos, files_digest(cfg.demo_path)

@@ -326,19 +326,9 @@ class Trainer:
         #: SHA-256 of their files
         self.demos, self.demo_digest = None, None
         if cfg.demo_imitation > 0:
-            from drl_maca.rl.demos import DemoSet, files_digest, laser_meta
+            from drl_maca.rl.demos import load_for_run
 
-            self.demos = DemoSet.load_many(cfg.demo_path)
-            if len(self.demos) == 0:
-                raise ValueError(f"demo_path {cfg.demo_path!r} holds no demonstrations")
-            # every key but the mount, which may differ by up to laser_offset_jitter (below)
-            self.demos.check_compatible(**{k: v for k, v in laser_meta(sc).items() if k != "laser_offset"})
-            mount, j = float(self.demos.meta["laser_offset"]), float(cfg.laser_offset_jitter)
-            if abs(mount - float(cfg.laser_offset)) > j + 1e-6:
-                raise ValueError(f"the demonstrations were recorded with the laser {mount:g} m ahead of the "
-                                 f"centre, the run's is {cfg.laser_offset:g} m (laser_offset_jitter {j:g}): "
-                                 "record them with a model of this run's laser mount")
-            self.demo_digest = files_digest(cfg.demo_path)
+            self.demos, self.demo_digest = load_for_run(cfg, sc)
             d = self.demos
             self._demo_tensors = tuple(torch.from_numpy(x) for x in (d.scans, d.goal, d.vel, d.action))
             self._say(f"{len(self.demos)} demonstrations from {cfg.demo_path} (demo_imitation "
