@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drl_maca.eval.planner import (LookaheadPlanner, PlannerParams, block_ahead, planner_model,
-                                   pursue_action)
+from drl_maca.eval.planner import (LookaheadPlanner, PlannerParams, YieldParams, YieldPlanner, block_ahead,
+                                   planner_kind, planner_model, pursue_action)
 from drl_maca.eval.policies import make_controller
 from drl_maca.eval.runner import ScenarioSpec, repeat_seed, run_episode
 
@@ -16,6 +16,11 @@ ROOT = Path(__file__).resolve().parents[1]
 #: the tenth release (the default until session 35), whose corridor robots 2 and 3 the planner
 #: takes past their blocks (the shipped eleventh release learnt those passes from it)
 MODEL = str(ROOT / "models" / "stage2_tenth")
+#: the shipped default, whose group-swap collisions the conflict planner clears
+DEFAULT = str(ROOT / "models" / "stage2")
+#: seeds of the group swap where DEFAULT alone has a robot collision (validation set A's repeats
+#: 0 and 3, drl-maca eval --seed 1000)
+SWAP_SEEDS = (repeat_seed(1000, 0), repeat_seed(1000, 3))
 #: the evaluation corridor's blocks (config/scenarios/corridor.yaml)
 UPPER = [[-1.9, 0.5], [-1.1, 0.5], [-1.1, 1.1], [-1.9, 1.1]]
 LOWER = [[1.1, -1.1], [1.9, -1.1], [1.9, -0.5], [1.1, -0.5]]
@@ -102,3 +107,69 @@ def test_cli_names_the_planner(tmp_path):
     assert st["model_dir"] == MODEL and st["planner"]["horizon"] == PlannerParams().horizon
     assert main(["--policy", "planner:" + str(tmp_path / "missing"), "--suite", "corridor", "--repeats", "1",
                  "--out", str(tmp_path / "m")]) == 2
+
+
+# ----------------------------------------------------------------------------- the conflict planner
+def test_yield_params_and_specs_are_checked():
+    for bad in (dict(horizon=0), dict(replan_every=True), dict(react_within=-3), dict(holds=()),
+                dict(holds=((0, 0.0, 0.0),)), dict(holds=((10, 1.5, 0.0),)), dict(holds=((10, 0.0, float("nan")),)),
+                dict(holds=((10, 0.0),))):
+        with pytest.raises(ValueError, match="YieldParams"):
+            YieldParams(**bad)
+    assert planner_kind("yield:models/stage2") == "yield" and planner_kind(" Planner:m") == "planner"
+    assert planner_kind("models/stage2") is None and planner_model("yield: m ") == "m"
+    assert isinstance(make_controller("yield:" + DEFAULT), YieldPlanner)
+    with pytest.raises(ValueError, match="model directory"):
+        make_controller("yield:straight")
+
+
+def test_yield_plan_modulates_the_inner_action_by_hand():
+    """A plan ``(first step, end step, speed scale, turn offset)`` scales ``v`` and adds to ``w``
+    (clipped to the robot's limit) from its first step up to, not including, its end step; the
+    robots it drove are marked; an inactive robot's action is left alone."""
+    from drl_maca.eval.policies import GroundTruth
+    from drl_maca.sim import MultiRobotSim
+
+    sim = MultiRobotSim([ScenarioSpec("circle", num_robots=4).generator()], seed=0, mode="eval")
+    sim.reset()
+    st = GroundTruth.from_sim(sim)
+    st.active[3] = False
+    planner = YieldPlanner(make_controller("straight"))
+    plans = {0: (10, 20, 0.0, 0.0), 1: (10, 20, 0.5, 0.6), 3: (0, 50, 0.0, 0.0)}
+    act = np.tile([0.8, 0.7], (4, 1))
+    for t, expect in ((9, [[0.8, 0.7], [0.8, 0.7]]), (10, [[0.0, 0.7], [0.4, st.w_max]]),
+                      (19, [[0.0, 0.7], [0.4, st.w_max]]), (20, [[0.8, 0.7], [0.8, 0.7]])):
+        driven = np.zeros(4, dtype=bool)
+        out = planner._apply(act.copy(), t, plans, st, driven)
+        np.testing.assert_allclose(out[:2], expect)
+        np.testing.assert_allclose(out[2:], [[0.8, 0.7], [0.8, 0.7]])
+        assert driven.tolist() == ([True, True, False, False] if 10 <= t < 20 else [False] * 4)
+    out = planner._apply(np.tile([0.8, -0.7], (4, 1)), 12, {1: (10, 20, 1.0, -0.6)}, st)
+    np.testing.assert_allclose(out[1], [0.8, -st.w_max])
+
+
+def test_yield_planner_clears_the_shipped_models_collisions():
+    """Where the shipped model alone collides (two seeds of the group swap), the
+    conflict planner around it plans and nobody collides; where nobody collides (the 4-robot
+    circle) it never plans and drives exactly like the model."""
+    alone = make_controller(DEFAULT, threads=1)
+    planned = make_controller("yield:" + DEFAULT, threads=1)
+    assert planned.name == "stage2+yield" and planned.frames == alone.frames
+    gen = ScenarioSpec("group_swap").generator()
+    for seed in SWAP_SEEDS:
+        a = run_episode(alone, gen, seed, record=False)
+        p = run_episode(planned, gen, seed, record=False)
+        assert "2" in a.metrics["outcomes"], a.metrics["outcomes"]
+        assert set(p.metrics["outcomes"]) <= {"1", "4"} and "2" not in p.metrics["outcomes"], p.metrics["outcomes"]
+        assert planned.plans_made >= 1
+    other = ScenarioSpec("circle", num_robots=4).generator()
+    a = run_episode(alone, other, 5)
+    p = run_episode(planned, other, 5)
+    assert planned.plans_made == 0
+    np.testing.assert_array_equal(a.traj, p.traj)
+    assert planned.settings()["yield"] == YieldParams().to_dict()
+    from drl_maca.eval.demos import collect_episode
+
+    arrays, info = collect_episode(planned, gen, SWAP_SEEDS[0])  # drl-maca demos --policy yield:DIR
+    assert 0 < info["demonstrated"] == len(arrays["action"]) < info["steps"] * 12
+    assert collect_episode(planned, other, 5)[1]["demonstrated"] == 0

@@ -611,6 +611,32 @@ def test_train_random_obstacles_redrawn_and_spread():
     assert not np.array_equal(a.circles, b.circles) or len(a.polygons) != len(b.polygons)
 
 
+def test_train_random_dense_draws_new_layouts_at_the_evaluations_density():
+    """random_eval's distribution (15 robots in [-5, 5]^2, goals >= 4 m away, 8 obstacles with
+    centres in [-3.5, 3.5]^2) with a new layout every episode, none of them an evaluation layout,
+    and the training time limit."""
+    gen = S.get_generator("train_random_dense")
+    evals = [S.get_generator("random_eval", index=k)(rng(0)) for k in range(5)]
+    seen = []
+    for seed in range(5):
+        sc = gen(rng(seed))
+        assert sc.name == "train_random_dense" and sc.num_robots == 15
+        assert len(sc.circles) + len(sc.polygons) == 8
+        starts = np.array([r.start[:2] for r in sc.robots])
+        goals = np.array([r.goal for r in sc.robots])
+        assert np.abs(starts).max() <= 5.0 and np.abs(goals).max() <= 5.0
+        assert min(math.dist(a, b) for a, b in zip(starts, goals)) >= 4.0
+        centres = [c[:2] for c in sc.circles] + [np.mean(p, axis=0) for p in sc.polygons]
+        assert np.abs(np.array(centres)).max() <= 3.5
+        trips = [math.dist(a, b) for a, b in zip(starts, goals)]
+        assert sc.time_limit == S.time_limit_for(trips, train=True)
+        for ev in evals:
+            assert not np.allclose(starts, [r.start[:2] for r in ev.robots], atol=0.1)
+        seen.append(starts)
+    assert not np.allclose(seen[0], seen[1])
+    assert S.get_generator("train_random_dense", 10)(rng(0)).num_robots == 10
+
+
 def test_train_arrival_goals_near_their_starts_clear_of_obstacles_and_other_robots():
     trips, behind = [], 0
     for seed in range(20):

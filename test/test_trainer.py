@@ -341,6 +341,26 @@ def test_shipped_default_model_is_what_make_reproduce_corridor_repeats():
         "train_blocked_corridor,train_lane_block,train_squeeze_corridor", 300.0)
 
 
+def test_yield_config_is_the_corridor_config_with_the_crowded_groups_taught_by_the_conflict_planner():
+    """config/ppo_fast_stage2_yield.yaml (session 36's candidates, not shipped): the corridor
+    recipe's settings with the dense random group added, the three crowded groups free of the
+    teacher, models/stage2 the teacher elsewhere, the conflict planner's demonstrations beside
+    the corridor planner's."""
+    corridor = PPOConfig().with_yaml(str(train_cli.resolve_config_path("fast_stage2_corridor")))
+    y = PPOConfig().with_yaml(str(train_cli.resolve_config_path("fast_stage2_yield")))
+    assert y.stage2_mix == corridor.stage2_mix + ",train_random_dense:15"
+    assert (y.teacher_model, y.teacher_others) == ("models/stage2", "models/stage2")
+    assert y.teacher_free == "train_random,train_random_dense,train_group_swap"
+    assert y.demo_path.split(",") == ["runs/yield_demos/y2.npz"] + [f"runs/corridor_demos/r{k}.npz" for k in (1, 2, 3)]
+    assert dataclasses.replace(y, stage2_mix=corridor.stage2_mix, teacher_model=corridor.teacher_model,
+                               teacher_others=corridor.teacher_others, teacher_free=corridor.teacher_free,
+                               demo_path=corridor.demo_path) == corridor
+    from drl_maca.sim.scenarios import SCENARIOS
+
+    for name in y.teacher_free.split(","):
+        assert name in SCENARIOS and name in y.stage2_mix
+
+
 def test_config_errors_name_the_key(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("t_max: 100\nepoch_policy: 3\n")

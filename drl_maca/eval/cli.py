@@ -44,8 +44,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--policy", action="append", required=True, metavar="P",
                    help="a model directory, nh-orca, orca or straight; repeat to compare several; "
-                   "planner:DIR drives the model through a privileged lookahead planner "
-                   "(drl_maca.eval.planner: true states and copies of the simulator, not deployable)")
+                   "planner:DIR drives the model through a privileged lookahead planner for the corridor "
+                   "family, yield:DIR through one for conflicts of any kind (drl_maca.eval.planner: true "
+                   "states and copies of the simulator, not deployable)")
     p.add_argument("--suite", choices=sorted(SUITES), default=None,
                    help="circle (4..20 robots), random (5 layouts x 15 robots), group_swap, group_crossing, "
                         "corridor, heterogeneous, noncooperative, circle100")
@@ -160,9 +161,9 @@ def _parse_scenario(text: str):
 
 def _method_names(policies: Sequence[str], shielded: bool = False) -> List[str]:
     """Report names: NH-ORCA / ORCA / Straight, a model by its folder's name (+shield where the
-    learned policies drive through the shield, +planner for ``planner:DIR``), the full path where
-    two names collide."""
-    from .planner import planner_model
+    learned policies drive through the shield, +planner / +yield for ``planner:DIR`` /
+    ``yield:DIR``), the full path where two names collide."""
+    from .planner import planner_kind, planner_model
 
     fixed = {"nh-orca": "NH-ORCA", "orca": "ORCA", "straight": "Straight"}
     names = []
@@ -170,7 +171,7 @@ def _method_names(policies: Sequence[str], shielded: bool = False) -> List[str]:
         tail = "" if p.lower() in fixed or not shielded else "+shield"
         inner = planner_model(p)
         if inner is not None:
-            n = (Path(inner).name or inner) + tail + "+planner"
+            n = (Path(inner).name or inner) + tail + "+" + planner_kind(p)
         else:
             n = fixed.get(p.lower()) or ((Path(p).name or str(p)) + tail)
         if n in names:
@@ -220,7 +221,7 @@ def run(args) -> dict:
     from drl_maca.sim.scenarios import DEFAULT_JITTER
 
     from .metrics import IMPACT_KEYS
-    from .planner import PlannerParams, planner_model
+    from .planner import PlannerParams, YieldParams, planner_kind, planner_model
     from .policies import make_controller, scan_errors_from_args, scanner_from_args, shield_from_args
     from .runner import ControllerSpec, evaluate, make_pool
 
@@ -253,13 +254,14 @@ def run(args) -> dict:
                 raise FileNotFoundError(
                     f"--policy {p!r}: not nh-orca, orca or straight, and not a model directory "
                     "(it must hold the model.json and weights written by the trainer, e.g. models/stage2; "
-                    "planner:DIR for the privileged planner around it)")
+                    "planner:DIR / yield:DIR for a privileged planner around it)")
             settings_by_method[name] = {"name": name, "model_dir": p if inner is None else inner,
                                         "deterministic": not args.stochastic,
                                         "scanner": None if scanner is None else asdict(scanner),
                                         **errors, "shield": None if shield is None else shield.to_dict()}
             if inner is not None:
-                settings_by_method[name]["planner"] = PlannerParams().to_dict()
+                params = YieldParams() if planner_kind(p) == "yield" else PlannerParams()
+                settings_by_method[name][planner_kind(p)] = params.to_dict()
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -1,6 +1,9 @@
-"""A privileged lookahead planner on top of a controller: a would-be teacher for the corridor.
+"""Privileged lookahead planners on top of a controller: teachers and measures, not controllers.
 
-Not a deployable controller and not in the paper: it reads every robot's true state and steps
+:class:`LookaheadPlanner` (``planner:DIR``) for the corridor family, :class:`YieldPlanner`
+(``yield:DIR``, session 36) for conflicts of any kind in any layout.
+
+The corridor planner. Not a deployable controller and not in the paper: it reads every robot's true state and steps
 *copies of the simulator* to look ahead, which no robot can do. It exists to show what a
 teacher for the corridor family has to do (session 33, ``docs/experiments.md``): the learned
 policy keeps to the left of oncoming robots, so a robot whose lane runs into a block on the
@@ -34,14 +37,27 @@ import numpy as np
 
 from .policies import Controller, GroundTruth
 
-#: ``--policy`` prefix of the planner (``planner:MODEL_DIR``).
+#: ``--policy`` prefix of the corridor planner (``planner:MODEL_DIR``).
 PLANNER_PREFIX = "planner:"
+#: ``--policy`` prefix of the conflict planner (``yield:MODEL_DIR``, :class:`YieldPlanner`).
+YIELD_PREFIX = "yield:"
+
+
+def planner_kind(spec: str) -> Optional[str]:
+    """``"planner"`` for a ``planner:MODEL_DIR`` policy spec, ``"yield"`` for ``yield:MODEL_DIR``,
+    else None."""
+    key = str(spec).strip().lower()
+    for prefix in (PLANNER_PREFIX, YIELD_PREFIX):
+        if key.startswith(prefix):
+            return prefix[:-1]
+    return None
 
 
 def planner_model(spec: str) -> Optional[str]:
-    """The model directory of a ``planner:MODEL_DIR`` policy spec, else None."""
-    key = str(spec).strip()
-    return key[len(PLANNER_PREFIX):].strip() if key.lower().startswith(PLANNER_PREFIX) else None
+    """The model directory of a ``planner:MODEL_DIR`` or ``yield:MODEL_DIR`` policy spec, else
+    None."""
+    kind = planner_kind(spec)
+    return None if kind is None else str(spec).strip()[len(kind) + 1:].strip()
 
 
 @dataclass(frozen=True)
@@ -239,3 +255,94 @@ class LookaheadPlanner(Controller):
 
     def settings(self) -> dict:
         return {**self.inner.settings(), "name": self.name, "planner": self.params.to_dict()}
+
+
+@dataclass(frozen=True)
+class YieldParams:
+    """Settings of :class:`YieldPlanner` (the defaults are session 36's probe)."""
+
+    horizon: int = 60
+    """Steps of every lookahead rollout (6 s at the paper's 0.1 s step)."""
+    replan_every: int = 5
+    """Steps between two lookaheads."""
+    react_within: int = 40
+    """A robot gets a plan only when its first collision in the rollout comes within this many
+    steps (a later one is left to a later lookahead, when the situation is clearer)."""
+    holds: Tuple[Tuple[int, float, float], ...] = (
+        (10, 0.0, 0.0), (20, 0.0, 0.0), (10, 1.0, 0.6), (10, 1.0, -0.6), (30, 0.0, 0.0),
+        (20, 0.5, 0.0), (50, 0.0, 0.0))
+    """The plans tried, in order: ``(steps, speed scale, turn offset [rad/s])``, i.e. for that
+    many steps the inner controller's ``v`` times the scale and its ``w`` plus the offset
+    (clipped to the robot's limit); then the inner controller again."""
+
+    def __post_init__(self):
+        for key in ("horizon", "replan_every", "react_within"):
+            v = getattr(self, key)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise ValueError(f"YieldParams.{key} must be an integer >= 1, got {v!r}")
+        ok = bool(self.holds)
+        for h in self.holds or ():
+            ok = ok and len(h) == 3 and int(h[0]) == h[0] and h[0] >= 1 and 0.0 <= h[1] <= 1.0 and np.isfinite(h[2])
+        if not ok:
+            raise ValueError("YieldParams.holds must be (steps >= 1, speed scale in [0, 1], finite turn "
+                             f"offset) triples, got {self.holds!r}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+class YieldPlanner(LookaheadPlanner):
+    """A privileged look-ahead planner for conflicts of any kind, around ``inner``.
+
+    Like :class:`LookaheadPlanner` it reads the true state and rolls copies of the simulator
+    ``horizon`` steps ahead with every robot on the inner controller and the plans already made,
+    every ``replan_every`` steps; unlike it, it plans for every robot that collides in that
+    rollout within ``react_within`` steps (with a robot or an obstacle, in any layout), soonest
+    first. A plan modulates the robot's own policy for a while (:attr:`YieldParams.holds`:
+    stand, slow down, or turn harder left or right), the first with which nobody collides over
+    the horizon, else the one whose first collision comes latest (if later than without a
+    plan); the planning stops as soon as a rollout with the plans made is collision-free. Not a
+    deployable controller: a teacher (``drl-maca demos --policy yield:DIR``) and a measure of
+    what the policy lacks where it collides."""
+
+    def __init__(self, inner: Controller, params: Optional[YieldParams] = None):
+        super().__init__(inner)
+        self.params = params or YieldParams()
+        self.name = f"{inner.name}+yield"
+        #: robot -> (first step, end step, speed scale, turn offset)
+        self.plans: dict = {}
+
+    def _apply(self, act: np.ndarray, t: int, plans: dict, st: GroundTruth, driven=None) -> np.ndarray:
+        for i, (t0, t_end, scale, dw) in plans.items():
+            if st.active[i] and t0 <= t < t_end:
+                act[i, 0] = act[i, 0] * scale
+                act[i, 1] = float(np.clip(act[i, 1] + dw, -st.w_max, st.w_max))
+                if driven is not None:
+                    driven[i] = True
+        return act
+
+    def _plan(self, obs, state: GroundTruth) -> None:
+        p = self.params
+        self.plans = {i: pl for i, pl in self.plans.items() if state.active[i] and pl[1] > self.t}
+        hits = {i: s for i, s in self._rollout(obs, self.plans).items() if state.active[i]}
+        for i in sorted(hits, key=lambda j: (hits[j], j)):
+            if i in self.plans or not state.controlled[i] or hits[i] > p.react_within:
+                continue
+            best, best_s = None, hits[i]
+            for steps, scale, dw in p.holds:
+                plan = (self.t, self.t + int(steps), float(scale), float(dw))
+                h = [s for j, s in self._rollout(obs, {**self.plans, i: plan}).items() if state.active[j]]
+                first = min(h) if h else p.horizon
+                if first > best_s:
+                    best, best_s = plan, first
+                if not h:
+                    break
+            if best is None:
+                continue
+            self.plans[i] = best
+            self.plans_made += 1
+            if not any(state.active[j] for j in self._rollout(obs, self.plans)):
+                return  # the plans made so far clear everybody
+
+    def settings(self) -> dict:
+        return {**self.inner.settings(), "name": self.name, "yield": self.params.to_dict()}

@@ -50,7 +50,7 @@ class ControllerSpec:
     """How to build a controller (picklable, so that worker processes can build their own)."""
 
     policy: str
-    """``nh-orca``, ``orca``, ``straight``, a model directory or ``planner:`` + a model directory."""
+    """``nh-orca``, ``orca``, ``straight``, a model directory or ``planner:`` / ``yield:`` + a model directory."""
     deterministic: bool = True
     """Learned policy: mean action (True) or sampled (False)."""
     nh_params: Optional[object] = None

@@ -771,12 +771,12 @@ def _random_layout(rng, *, name, n, radius, n_obs, robot_half, obs_half, min_tri
     return starts, goals, theta, circles, polygons, time_limit_for(lengths, train=train)
 
 
-def _build_train_random(rng, *, n, radius, n_obs, robot_half, obs_half, min_trip):
+def _build_train_random(rng, *, n, radius, n_obs, robot_half, obs_half, min_trip, name="train_random"):
     starts, goals, theta, circles, polygons, tl = _random_layout(
-        rng, name="train_random", n=n, radius=radius, n_obs=n_obs, robot_half=robot_half,
+        rng, name=name, n=n, radius=radius, n_obs=n_obs, robot_half=robot_half,
         obs_half=obs_half, min_trip=min_trip, gap=1.0, train=True)
     robots = [_disc((*starts[i], theta[i]), goals[i], radius) for i in range(n)]
-    return Scenario("train_random", robots, circles=circles, polygons=polygons, time_limit=tl)
+    return Scenario(name, robots, circles=circles, polygons=polygons, time_limit=tl)
 
 
 def make_train_random(num_robots=None, *, radius=DEFAULT_RADIUS, num_obstacles=9, min_trip=6.0):
@@ -786,6 +786,21 @@ def make_train_random(num_robots=None, *, radius=DEFAULT_RADIUS, num_obstacles=9
     n = 10 if num_robots is None else num_robots
     return NamedGenerator("train_random", _build_train_random, n, n=n, radius=radius, n_obs=int(num_obstacles),
                           robot_half=6.0, obs_half=4.0, min_trip=float(min_trip))
+
+
+def make_train_random_dense(num_robots=None, *, radius=DEFAULT_RADIUS, num_obstacles=8, min_trip=4.0):
+    """Not in the paper: ``train_random`` at the density of the evaluation's random scenarios
+    (``random_eval``'s distribution, new layouts every episode: starts / goals in [-5, 5]^2 m,
+    each goal >= ``min_trip`` (4) m from its start, ``num_obstacles`` (8) obstacles with centres
+    in [-3.5, 3.5]^2 m, >= 1 m apart; the training time limit). Default 15 robots: 1.44 times
+    the robots per square metre of ``train_random:15``. Added in session 36 for the conflict
+    planner's demonstrations (``drl-maca demos --policy yield:DIR``): in ``train_random`` the
+    shipped model seldom meets the crowding where it collides in the evaluation. The evaluation
+    layouts themselves (seeds 1000-1004) are never drawn for training."""
+    n = 15 if num_robots is None else num_robots
+    return NamedGenerator("train_random_dense", _build_train_random, n, n=n, radius=radius,
+                          n_obs=int(num_obstacles), robot_half=5.0, obs_half=3.5, min_trip=float(min_trip),
+                          name="train_random_dense")
 
 
 def _build_train_arrival(rng, *, n, radius, n_obs, half, trip):
@@ -1201,6 +1216,7 @@ SCENARIOS: dict = {
     "train_group_crossing": make_train_group_crossing,
     "train_cluttered": make_train_cluttered,
     "train_random": make_train_random,
+    "train_random_dense": make_train_random_dense,
     "circle": make_circle,
     "random_eval": make_random_eval,
     "group_swap": make_group_swap,
@@ -1226,7 +1242,7 @@ DEFAULT_NUM_ROBOTS: dict = {
     "train_lane_block": 4, "train_squeeze_corridor": 6,
     "train_squeeze_flow": 3, "train_arrival": 10, "train_converge": 12, "train_group_swap": 12,
     "train_group_crossing": 12,
-    "train_cluttered": 8, "train_random": 10,
+    "train_cluttered": 8, "train_random": 10, "train_random_dense": 15,
     "circle": 20, "random_eval": 15, "group_swap": 12, "group_crossing": 12, "corridor": 6,
     "heterogeneous": 8, "noncooperative": 8, "circle100": 100,
 }
