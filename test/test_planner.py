@@ -113,7 +113,7 @@ def test_cli_names_the_planner(tmp_path):
 def test_yield_params_and_specs_are_checked():
     for bad in (dict(horizon=0), dict(replan_every=True), dict(react_within=-3), dict(holds=()),
                 dict(holds=((0, 0.0, 0.0),)), dict(holds=((10, 1.5, 0.0),)), dict(holds=((10, 0.0, float("nan")),)),
-                dict(holds=((10, 0.0),))):
+                dict(holds=((10, 0.0),)), dict(holds=(("ten", 0.0, 0.0),))):
         with pytest.raises(ValueError, match="YieldParams"):
             YieldParams(**bad)
     assert planner_kind("yield:models/stage2") == "yield" and planner_kind(" Planner:m") == "planner"

@@ -5,7 +5,8 @@ Runs evaluation episodes (:func:`~drl_maca.eval.runner.run_episode`, the same se
 controller says the action is a demonstration (:meth:`Controller.demonstrated
 <drl_maca.eval.policies.Controller.demonstrated>`): for the privileged look-ahead planner
 (``--policy planner:DIR``, or the conflict planner ``yield:DIR``) the steps its plans drove,
-for any other controller every step of every robot it drives. The file is a :class:`~drl_maca.rl.demos.DemoSet`.
+for any other controller every step of every robot it drives. The file is a
+:class:`~drl_maca.rl.demos.DemoSet`.
 
 Record on training scenarios (``--scenario train_lane_block:4``...) and seeds of your own, not
 on the evaluation's: the evaluation seeds and scenarios judge what the demonstrations taught.
@@ -92,11 +93,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="drl-maca demos",
         description="Record a controller's demonstrations (observation, action) for PPOConfig.demo_path: "
-                    "the planned steps of planner:DIR, every step of any other controller.")
+                    "the planned steps of planner:DIR / yield:DIR, every step of any other controller.")
     p.add_argument("--policy", required=True, metavar="P",
                    help="planner:DIR or yield:DIR (the privileged corridor / conflict planner around a model: "
-                        "its plans' steps), "
-                        "a model directory, nh-orca, orca or straight (every step)")
+                        "its plans' steps), a model directory, nh-orca, orca or straight (every step)")
     p.add_argument("--scenario", action="append", default=[], metavar="NAME[:N]",
                    help="a registered scenario generator, N robots (default: its own count); repeatable")
     p.add_argument("--scenario-file", action="append", default=[], metavar="F.yaml",

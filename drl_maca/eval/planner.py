@@ -3,8 +3,9 @@
 :class:`LookaheadPlanner` (``planner:DIR``) for the corridor family, :class:`YieldPlanner`
 (``yield:DIR``, session 36) for conflicts of any kind in any layout.
 
-The corridor planner. Not a deployable controller and not in the paper: it reads every robot's true state and steps
-*copies of the simulator* to look ahead, which no robot can do. It exists to show what a
+The corridor planner. Not a deployable controller and not in the paper: it reads every robot's
+true state and steps *copies of the simulator* to look ahead, which no robot can do. It exists
+to show what a
 teacher for the corridor family has to do (session 33, ``docs/experiments.md``): the learned
 policy keeps to the left of oncoming robots, so a robot whose lane runs into a block on the
 wall to its left must cross into the other flow's half, and the policy alone drives into the
@@ -280,9 +281,11 @@ class YieldParams:
             v = getattr(self, key)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
                 raise ValueError(f"YieldParams.{key} must be an integer >= 1, got {v!r}")
-        ok = bool(self.holds)
-        for h in self.holds or ():
-            ok = ok and len(h) == 3 and int(h[0]) == h[0] and h[0] >= 1 and 0.0 <= h[1] <= 1.0 and np.isfinite(h[2])
+        try:
+            ok = bool(self.holds) and all(len(h) == 3 and int(h[0]) == h[0] and h[0] >= 1 and 0.0 <= h[1] <= 1.0
+                                          and np.isfinite(h[2]) for h in self.holds)
+        except (TypeError, ValueError):
+            ok = False
         if not ok:
             raise ValueError("YieldParams.holds must be (steps >= 1, speed scale in [0, 1], finite turn "
                              f"offset) triples, got {self.holds!r}")

@@ -462,11 +462,11 @@ def make_controller(spec: str, seed: int = 0, deterministic: bool = True, thread
                     nh_params: Optional[NHORCAParams] = None,
                     scanner: Optional[SimulatedScanner] = None, scan_noise: float = 0.0,
                     scan_dropout: float = 0.0, fill_gaps: int = 0, shield=None) -> Controller:
-    """``nh-orca``, ``orca``, ``straight``, a model directory or ``planner:`` / ``yield:`` + a model directory
-    (:class:`~drl_maca.eval.planner.LookaheadPlanner`, privileged) -> a controller (``scanner``,
-    ``scan_noise``, ``scan_dropout``, ``fill_gaps``: the robots' scanner, its errors and the
-    gap filter, and ``shield`` the safety shield, for a learned policy only; see
-    :class:`LearnedController`).
+    """``nh-orca``, ``orca``, ``straight``, a model directory or ``planner:`` / ``yield:`` + a model
+    directory (:class:`~drl_maca.eval.planner.LookaheadPlanner` / ``YieldPlanner``, privileged)
+    -> a controller (``scanner``, ``scan_noise``, ``scan_dropout``, ``fill_gaps``: the robots'
+    scanner, its errors and the gap filter, and ``shield`` the safety shield, for a learned
+    policy only; see :class:`LearnedController`).
 
     Raises FileNotFoundError (with the reason) for a path that is not a model directory."""
     key = str(spec).strip()
@@ -478,8 +478,8 @@ def make_controller(spec: str, seed: int = 0, deterministic: bool = True, thread
             raise ValueError(f"--policy {spec!r}: the planner drives around a model directory, not {inner}")
         cls = YieldPlanner if planner_kind(key) == "yield" else LookaheadPlanner
         return cls(make_controller(inner, seed=seed, deterministic=deterministic, threads=threads,
-                                                scanner=scanner, scan_noise=scan_noise,
-                                                scan_dropout=scan_dropout, fill_gaps=fill_gaps, shield=shield))
+                                   scanner=scanner, scan_noise=scan_noise, scan_dropout=scan_dropout,
+                                   fill_gaps=fill_gaps, shield=shield))
     if key.lower() == "nh-orca":
         return NHORCAController(nh_params)
     if key.lower() == "orca":
