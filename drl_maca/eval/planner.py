@@ -37,6 +37,7 @@ from typing import Optional, Tuple
 import numpy as np
 
 from .policies import Controller, GroundTruth
+from .runner import check_count
 
 #: ``--policy`` prefix of the corridor planner (``planner:MODEL_DIR``).
 PLANNER_PREFIX = "planner:"
@@ -89,9 +90,7 @@ class PlannerParams:
 
     def __post_init__(self):
         for key in ("horizon", "replan_every"):
-            v = getattr(self, key)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise ValueError(f"PlannerParams.{key} must be an integer >= 1, got {v!r}")
+            check_count(f"PlannerParams.{key}", getattr(self, key))
         for key in ("lookahead", "margin", "clearance"):
             v = getattr(self, key)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
@@ -278,9 +277,7 @@ class YieldParams:
 
     def __post_init__(self):
         for key in ("horizon", "replan_every", "react_within"):
-            v = getattr(self, key)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise ValueError(f"YieldParams.{key} must be an integer >= 1, got {v!r}")
+            check_count(f"YieldParams.{key}", getattr(self, key))
         try:
             ok = bool(self.holds) and all(len(h) == 3 and int(h[0]) == h[0] and h[0] >= 1 and 0.0 <= h[1] <= 1.0
                                           and np.isfinite(h[2]) for h in self.holds)
