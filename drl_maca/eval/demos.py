@@ -24,7 +24,6 @@ from typing import List, Optional, Sequence
 
 import numpy as np
 
-EXIT_USAGE = 2
 
 
 def collect_episode(controller, generator, seed: int, all_steps: bool = False) -> tuple:
@@ -146,12 +145,11 @@ def run(args) -> dict:
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    args = build_parser().parse_args(list(argv) if argv is not None else None)
-    try:
-        out = run(args)
-    except (ValueError, FileNotFoundError) as exc:
-        print(f"drl-maca demos: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
+    from .runner import parse_and_run
+
+    out, status = parse_and_run("drl-maca demos", build_parser(), run, argv)
+    if out is None:
+        return status
     print(f"wrote {out['path']}: {out['samples']} demonstrated robot-steps from {out['episodes']} episodes "
           f"({out['elapsed_s']:.1f} s; mean v {out['v_mean']:.2f} m/s, standing {out['standing']:.0%})")
     return 0

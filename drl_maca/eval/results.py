@@ -259,12 +259,11 @@ def _v_gain_text(arch: dict) -> str:
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    args = build_parser().parse_args(list(argv) if argv is not None else None)
-    try:
-        page = run(args)
-    except (ValueError, FileNotFoundError) as exc:
-        print(f"drl-maca results: error: {exc}", file=sys.stderr)
-        return 2
+    from .runner import parse_and_run
+
+    page, status = parse_and_run("drl-maca results", build_parser(), run, argv)
+    if page is None:
+        return status
     print(f"wrote {page}")
     return 0
 

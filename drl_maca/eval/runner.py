@@ -8,6 +8,7 @@ Episodes are independent, so the results do not depend on the number of worker p
 from __future__ import annotations
 
 import os
+import sys
 from dataclasses import dataclass
 from typing import Callable, Optional
 
@@ -227,6 +228,18 @@ def make_pool(workers: int):
     import multiprocessing as mp
 
     return mp.get_context("spawn").Pool(int(workers), initializer=_worker_init)
+
+
+def parse_and_run(prog: str, parser, run: Callable, argv=None):
+    """The ``main`` of an evaluation command: ``(run(args), 0)`` for ``argv`` parsed by
+    ``parser``, or ``(None, 2)`` after printing ``prog: error: ...`` where ``run`` raised
+    ValueError (a ScenarioError is one) or FileNotFoundError."""
+    args = parser.parse_args(list(argv) if argv is not None else None)
+    try:
+        return run(args), 0
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return None, 2
 
 
 def check_count(name: str, value) -> None:

@@ -217,6 +217,14 @@ class PPOConfig:
     Unlike ``teacher_imitation`` the labelled states are the demonstrator's, not the rollout's:
     for a skill the policy does not show on its own (session 34: the privileged planner's
     passes of a block in the corridor family). 0 = off. Not in the paper."""
+    conflict_bank: str = ""
+    """Stage 2: conflict-bank files (``drl-maca conflicts`` output, comma-separated to join
+    several) that the mix's ``train_conflicts:N`` group draws its layouts from
+    (:class:`~drl_maca.sim.conflicts.ConflictGenerator`): episodes cut out a few seconds before
+    a collision of the model the bank was mined with, so that PPO meets the situations where it
+    fails more often than the random draws bring them. Loaded when the trainer starts and on
+    ``--resume`` (which refuses files that changed since the checkpoint). "" = none (and no
+    ``train_conflicts`` group). Not in the paper (session 37)."""
     demo_batch: int = 256
     """Fast mode, with ``demo_imitation``: demonstrations drawn (with replacement) for every
     minibatch's imitation term."""
@@ -381,12 +389,22 @@ class PPOConfig:
         need(self.preact_penalty >= 0, "preact_penalty", "must be >= 0 (0 = off)")
         need(self.preact_margin >= 0, "preact_margin",
              "must be >= 0 (0 = penalise the whole pre-activation)")
-        from drl_maca.sim.scenarios import stage2_generators
+        from drl_maca.sim.conflicts import CONFLICT_GROUP, split_banks
+        from drl_maca.sim.scenarios import get_generator, stage2_mix_entries
 
         try:  # a named mix or a custom one; the generators check the robot counts
-            stage2_generators(self.stage2_mix)
+            entries = stage2_mix_entries(self.stage2_mix)
+            for name, n in entries:
+                if name != CONFLICT_GROUP:  # the banks are read when the trainer starts
+                    get_generator(name, n)
         except ValueError as exc:
             raise ConfigError(f"stage2_mix: {exc}") from None
+        wants = any(name == CONFLICT_GROUP for name, _ in entries)
+        need(not wants or bool(split_banks(self.conflict_bank)), "conflict_bank",
+             f"is empty while stage2_mix has a {CONFLICT_GROUP} group: give the bank files it draws from "
+             "(drl-maca conflicts --out FILE.json)")
+        need(wants or not split_banks(self.conflict_bank), "conflict_bank",
+             f"is set while stage2_mix has no {CONFLICT_GROUP}:N group to draw from it: add one, or conflict_bank: ''")
         try:  # the simulator's own rules (SimConfig's fields of the same names)
             self.sim_config()
         except ValueError as exc:

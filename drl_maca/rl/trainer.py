@@ -58,15 +58,19 @@ KL_STARVED_ITERATIONS = 10
 TB_SUBDIR = "tb"
 
 
-def stage_generators(stage: int, mix: str = "paper") -> list:
+def stage_generators(stage: int, mix: str = "paper", conflict_bank: str = "") -> list:
     """The scenario generators of a curriculum stage (paper Sec. IV-C); ``mix``: the stage-2
-    mix (``PPOConfig.stage2_mix``)."""
+    mix (``PPOConfig.stage2_mix``), ``conflict_bank`` its ``train_conflicts`` group's banks
+    (``PPOConfig.conflict_bank``)."""
     from drl_maca.sim import scenarios
 
     if stage == 1:
+        if str(conflict_bank).strip():
+            raise ValueError("PPOConfig.conflict_bank is a stage-2 setting (its train_conflicts group); "
+                             "clear it for stage 1")
         return scenarios.stage1_generators()
     if stage == 2:
-        return scenarios.stage2_generators(mix)
+        return scenarios.stage2_generators(mix, conflict_bank)
     raise ValueError(f"stage must be 1 or 2, got {stage!r}")
 
 
@@ -157,6 +161,7 @@ class Trainer:
     snapshot_every: int = 0
     stop_requested: bool = False
     init_value: Optional[str] = None
+    conflict_digest: Optional[str] = None
 
     def __init__(self, cfg: PPOConfig, stage: int, out_dir, generators: Optional[Sequence] = None,
                  init_model=None, resume: bool = False, sim_config=None,
@@ -204,9 +209,18 @@ class Trainer:
         self.sim_config = sim_config or cfg.sim_config()
         sc = self.sim_config
         self.generators = (list(generators) if generators is not None
-                           else stage_generators(stage, cfg.stage2_mix))
+                           else stage_generators(stage, cfg.stage2_mix, cfg.conflict_bank))
         self.sim = MultiRobotSim(self.generators, seed=seeds["sim"], mode="train", config=sc,
                                  respawn=cfg.respawn)
+        #: SHA-256 of PPOConfig.conflict_bank's files (None without), checked on --resume
+        self.conflict_digest = None
+        if cfg.conflict_bank.strip():
+            from drl_maca.sim.conflicts import ConflictGenerator, banks_digest
+
+            self.conflict_digest = banks_digest(cfg.conflict_bank)
+            gens = [g for g in self.generators if isinstance(g, ConflictGenerator)]
+            n = len(gens[0]) if gens else 0  # every train_conflicts group reads the same banks
+            self._say(f"{len(gens)} train_conflicts group(s) draw from {n} conflict layouts of {cfg.conflict_bank}")
         # Stage-1 density curriculum (PPOConfig.curriculum_side): the square of random_open
         # generators starts large and shrinks to the scenario's own side as success rises.
         self._curriculum = [g for g in self.generators
@@ -395,6 +409,7 @@ class Trainer:
             "group_names": list(self.sim.group_names),
             "curriculum_side": self.curriculum_side,
             "demo_digest": self.demo_digest,
+            "conflict_digest": self.conflict_digest,
         }
         return {
             "meta_json": json.dumps(meta),
@@ -413,6 +428,10 @@ class Trainer:
 
     def _restore(self, saved: dict) -> None:
         meta = json.loads(saved["meta_json"])
+        if self.conflict_digest is not None and meta.get("conflict_digest") not in (None, self.conflict_digest):
+            raise ValueError(f"{self.ckpt_path}: the conflict banks {self.cfg.conflict_bank!r} changed since the "
+                             "run was checkpointed (their SHA-256 differs): restore them, or start a new run "
+                             "(--init from this run's model) with the new banks")
         if self.demo_digest is not None and meta.get("demo_digest") not in (None, self.demo_digest):
             raise ValueError(f"{self.ckpt_path}: the demonstration files {self.cfg.demo_path!r} changed since "
                              "the run was checkpointed (their SHA-256 differs): restore them, or start a new "
@@ -461,6 +480,8 @@ class Trainer:
             "init_value": self.init_value,
             "demos": None if self.demos is None else {"path": self.cfg.demo_path, "sha256": self.demo_digest,
                                                       "samples": len(self.demos)},
+            "conflict_bank": None if self.conflict_digest is None else {"path": self.cfg.conflict_bank,
+                                                                        "sha256": self.conflict_digest},
             "sim_config": sc.to_dict() if hasattr(sc, "to_dict") else None,
             "laser": {"beams": int(sc.num_beams), "fov_rad": float(sc.fov),
                       "range_max": float(sc.range_max), "offset": float(sc.laser_offset),

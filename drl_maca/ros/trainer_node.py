@@ -66,6 +66,9 @@ def check_topic_config(cfg) -> None:
     if cfg.demo_imitation != 0:
         raise ValueError("PPOConfig.demo_imitation joins the in-process trainer's update only: set it "
                          "to 0 (or train with `drl-maca train`)")
+    if cfg.conflict_bank.strip():
+        raise ValueError("PPOConfig.conflict_bank feeds a train_conflicts group of the in-process simulator; "
+                         "sim_node draws its own scenario: clear it (or train with `drl-maca train`)")
     if cfg.anchor_kl != 0:
         raise ValueError("the topic trainer starts from scratch (no --init model), so it has no "
                          "anchor for PPOConfig.anchor_kl: set it to 0 (or train with `drl-maca "

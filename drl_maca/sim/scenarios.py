@@ -1352,7 +1352,9 @@ def stage2_mix_entries(mix: str = "paper") -> list:
     if mix not in STAGE2_MIXES and ":" not in mix and "," not in mix:
         raise ValueError(f"unknown stage-2 mix {mix!r}; valid: {', '.join(STAGE2_MIXES)}, or a custom mix "
                          "'scenario:robots,scenario:robots,...' of training scenarios and mix names")
-    train = [k for k, kind in SCENARIO_KIND.items() if kind == "train"]
+    from .conflicts import CONFLICT_GROUP
+
+    train = [k for k, kind in SCENARIO_KIND.items() if kind == "train"] + [CONFLICT_GROUP]
     entries = []
     for item in mix.replace(" ", "").split(","):
         if item in STAGE2_MIXES:
@@ -1364,13 +1366,27 @@ def stage2_mix_entries(mix: str = "paper") -> list:
                              f"{', '.join(train)}; mixes: {', '.join(STAGE2_MIXES)}")
         if not sep or not (count.isascii() and count.isdigit()) or int(count) < 1:
             raise ValueError(f"stage-2 mix {mix!r}: {item!r} needs a positive robot count, e.g. {name}:"
-                             f"{DEFAULT_NUM_ROBOTS[name]}")
+                             f"{DEFAULT_NUM_ROBOTS.get(name, 15)}")
         entries.append((name, int(count)))
     return entries
 
 
-def stage2_generators(mix: str = "paper") -> list:
+def stage2_generators(mix: str = "paper", conflict_bank: str = "") -> list:
     """The stage-2 training generators of ``mix`` (:func:`stage2_mix_entries`: a name of
     :data:`STAGE2_MIXES` or a custom ``scenario:robots,...``; ``paper``: the 7 of :data:`STAGE2`
-    in order, 58 robots)."""
-    return [get_generator(name, n) for name, n in stage2_mix_entries(mix)]
+    in order, 58 robots). A ``train_conflicts:N`` entry draws from the conflict banks
+    ``conflict_bank`` (comma-separated files, ``PPOConfig.conflict_bank``;
+    :class:`~drl_maca.sim.conflicts.ConflictGenerator`); a bank without such an entry, or such an
+    entry without a bank, is an error."""
+    from .conflicts import CONFLICT_GROUP, ConflictGenerator, split_banks
+
+    entries = stage2_mix_entries(mix)
+    wants = any(name == CONFLICT_GROUP for name, _ in entries)
+    if wants and not split_banks(conflict_bank):
+        raise ValueError(f"stage-2 mix {mix!r} has a {CONFLICT_GROUP} group, which draws from conflict banks: "
+                         "set PPOConfig.conflict_bank (files of drl-maca conflicts)")
+    if split_banks(conflict_bank) and not wants:
+        raise ValueError(f"PPOConfig.conflict_bank is set ({conflict_bank!r}) but the stage-2 mix has no "
+                         f"{CONFLICT_GROUP}:N group to draw from it: add one to stage2_mix, or clear conflict_bank")
+    return [ConflictGenerator(conflict_bank, n) if name == CONFLICT_GROUP else get_generator(name, n)
+            for name, n in entries]
