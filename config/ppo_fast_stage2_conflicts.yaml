@@ -9,8 +9,9 @@
 # (the corridor groups are held to the model that learnt their passes). fp32.
 # Session 37: run conf1 (`--init models/stage2 --config fast_stage2_conflicts --seed 121
 # --iterations 75`, bank runs/conflicts/c1.json) validation A 0.965 / 0.958 / 0.966 at it 25 /
-# 50 / 75 against the eleventh's 0.973; conf2 (four conflict groups, banks c1 + c2) and conf3
-# (also shield_imitation 200) no better: not shipped (docs/experiments.md, "Session 37").
+# 50 / 75 against the eleventh's 0.973; conf2 (four conflict groups, banks c1 + c2), conf3
+# (also shield_imitation 200), conf4 (and fast_kl_stop 0.1) and conf5 (no teacher) no better:
+# not shipped (docs/experiments.md, "Session 37").
 # Not in the paper: the mix, the gain, the margin, the imitation terms, the conflict starts.
 mode: fast
 t_max: 8000
