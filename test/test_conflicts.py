@@ -175,6 +175,8 @@ def test_mix_group_and_config_need_each_other(tmp_path):
     assert stage2_mix_entries("train_random:4,train_conflicts:6") == [("train_random", 4), (CONFLICT_GROUP, 6)]
     gens = stage2_generators("train_random:4,train_conflicts:6", p)
     assert isinstance(gens[1], ConflictGenerator) and gens[1].num_robots == 6
+    two = stage2_generators("train_conflicts:6,train_random:4,train_conflicts:6,train_conflicts:3", p)
+    assert two[0] is two[2] and two[3].num_robots == 3  # the banks read once per group size
     with pytest.raises(ValueError, match="set PPOConfig.conflict_bank"):
         stage2_generators("train_conflicts:6")
     with pytest.raises(ValueError, match="no train_conflicts:N group"):

@@ -25,7 +25,6 @@ from typing import List, Optional, Sequence
 import numpy as np
 
 
-
 def collect_episode(controller, generator, seed: int, all_steps: bool = False) -> tuple:
     """One episode; returns ``(arrays, info)``: the demonstrated steps' ``scans`` / ``goal`` /
     ``vel`` / ``action`` arrays (``all_steps``: every step of every robot the controller drives,

@@ -1388,5 +1388,11 @@ def stage2_generators(mix: str = "paper", conflict_bank: str = "") -> list:
     if split_banks(conflict_bank) and not wants:
         raise ValueError(f"PPOConfig.conflict_bank is set ({conflict_bank!r}) but the stage-2 mix has no "
                          f"{CONFLICT_GROUP}:N group to draw from it: add one to stage2_mix, or clear conflict_bank")
-    return [ConflictGenerator(conflict_bank, n) if name == CONFLICT_GROUP else get_generator(name, n)
-            for name, n in entries]
+    banks = {}  # one generator per group size: the banks are read once per size
+
+    def conflicts(n):
+        if n not in banks:
+            banks[n] = ConflictGenerator(conflict_bank, n)
+        return banks[n]
+
+    return [conflicts(n) if name == CONFLICT_GROUP else get_generator(name, n) for name, n in entries]
