@@ -14,10 +14,11 @@ from drl_maca.eval.policies import StraightController
 from drl_maca.eval.runner import ControllerSpec, ScenarioSpec, episode_config, run_episode
 from drl_maca.rl import train_cli
 from drl_maca.rl.config import ConfigError, PPOConfig
+from drl_maca.rl.demos import files_digest
 from drl_maca.rl.trainer import Trainer, stage_generators
 from drl_maca.sim import RobotSpec, Scenario, SimConfig
 from drl_maca.sim.conflicts import (BANK_FORMAT, CONFLICT_GROUP, FILLER_MARGIN, FILLER_PITCH, FILLER_TRIP,
-                                    ConflictGenerator, banks_digest, load_bank, save_bank, snapshot_scenario,
+                                    ConflictGenerator, load_bank, save_bank, snapshot_scenario,
                                     with_fillers)
 from drl_maca.sim.scenario import ScenarioError
 from drl_maca.sim.scenarios import stage2_generators, stage2_mix_entries, time_limit_for
@@ -107,7 +108,7 @@ def test_bank_file_round_trip_and_refusals(tmp_path):
         assert x.time_limit == y.time_limit
     data = json.loads(p.read_text())
     assert data["format"] == BANK_FORMAT and data["version"] == 1
-    assert banks_digest(str(p)) == banks_digest([p]) != banks_digest(f"{p},{p}")
+    assert files_digest(str(p)) == files_digest([p]) != files_digest(f"{p},{p}")
     with pytest.raises(ValueError, match="no such file.*drl-maca conflicts"):
         load_bank(tmp_path / "missing.json")
     (tmp_path / "junk.json").write_text("{not json")
@@ -214,7 +215,7 @@ def test_trainer_draws_the_conflict_group_and_refuses_a_changed_bank_on_resume(t
     tr.iterate()
     tr.save_checkpoint()
     meta = tr.model_meta()
-    assert meta["conflict_bank"] == {"path": str(bank), "sha256": banks_digest(str(bank))}
+    assert meta["conflict_bank"] == {"path": str(bank), "sha256": files_digest(str(bank))}
     Trainer(cfg, 2, tmp_path / "run", resume=True, tensorboard=False, stream=None)
     data = json.loads(bank.read_text())
     data["meta"] = {"changed": True}

@@ -23,8 +23,20 @@ from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
 
-#: outcome codes of a collision (drl_maca.sim.world)
-_COLLISIONS = (2, 3)
+from .metrics import OUTCOME_OBSTACLE_COLLISION, OUTCOME_ROBOT_COLLISION
+
+_COLLISIONS = (OUTCOME_ROBOT_COLLISION, OUTCOME_OBSTACLE_COLLISION)
+
+
+def _tally(out: dict, outcomes: str) -> int:
+    """Add one episode's outcome digits (``EpisodeResult.metrics["outcomes"]``) to ``out``'s
+    ``collided`` / ``robots`` / ``timeouts`` / ``arrived`` counts; returns its collided robots."""
+    hit = sum(c in "23" for c in outcomes)
+    out["collided"] += hit
+    out["robots"] += sum(c != "." for c in outcomes)
+    out["timeouts"] += outcomes.count("4")
+    out["arrived"] += outcomes.count("1")
+    return hit
 
 
 def conflict_steps(end_step: np.ndarray, outcome: np.ndarray, controlled: np.ndarray, merge: int) -> List[int]:
@@ -84,8 +96,9 @@ def mine(controller_factory, scenarios, repeats: int, seed: int = 0, leads: Sequ
          merge: int = 10, workers: int = 1, progress=None) -> dict:
     """Run ``repeats`` episodes of every :class:`~drl_maca.eval.runner.ScenarioSpec` (repeat
     ``k``: seed ``repeat_seed(seed, k)``) and cut each collision event (:func:`cut_episode`);
-    returns ``scenarios``, ``sources``, ``rejected``, ``episodes``, ``collided`` (robots) and
-    ``robots`` (policy-driven robot-episodes), in task order whatever ``workers``."""
+    returns ``scenarios``, ``sources``, ``rejected``, ``episodes``, ``collided`` (robots),
+    ``robots`` (policy-driven robot-episodes), ``timeouts`` and ``arrived``, in task order
+    whatever ``workers``."""
     from .runner import check_count, map_tasks, repeat_seed
 
     check_count("repeats", repeats)
@@ -97,13 +110,13 @@ def mine(controller_factory, scenarios, repeats: int, seed: int = 0, leads: Sequ
         check_count("lead", lead)
     tasks = [(controller_factory, sc, repeat_seed(seed, k), tuple(int(x) for x in leads), int(merge))
              for sc in scenarios for k in range(int(repeats))]
-    out = {"scenarios": [], "sources": [], "rejected": 0, "episodes": len(tasks), "collided": 0, "robots": 0}
+    out = {"scenarios": [], "sources": [], "rejected": 0, "episodes": len(tasks), "collided": 0, "robots": 0,
+           "timeouts": 0, "arrived": 0}
     for (scs, srcs, rej), outcomes in map_tasks(_task, tasks, int(workers), progress):
         out["scenarios"] += scs
         out["sources"] += srcs
         out["rejected"] += rej
-        out["collided"] += sum(c in "23" for c in outcomes)
-        out["robots"] += sum(c != "." for c in outcomes)
+        _tally(out, outcomes)
     return out
 
 
@@ -131,12 +144,7 @@ def replay(controller_factory, banks, seed: int = 0, workers: int = 1, progress=
     out = {"cuts": len(scenarios), "cuts_collided": 0, "robots": 0, "collided": 0, "timeouts": 0, "arrived": 0}
     for outcomes in map_tasks(_replay_task, [(controller_factory, sc, int(seed)) for sc in scenarios],
                               int(workers), progress):
-        hit = sum(c in "23" for c in outcomes)
-        out["cuts_collided"] += hit > 0
-        out["collided"] += hit
-        out["robots"] += sum(c != "." for c in outcomes)
-        out["timeouts"] += outcomes.count("4")
-        out["arrived"] += outcomes.count("1")
+        out["cuts_collided"] += _tally(out, outcomes) > 0
     return out
 
 

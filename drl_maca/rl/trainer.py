@@ -215,9 +215,10 @@ class Trainer:
         #: SHA-256 of PPOConfig.conflict_bank's files (None without), checked on --resume
         self.conflict_digest = None
         if cfg.conflict_bank.strip():
-            from drl_maca.sim.conflicts import ConflictGenerator, banks_digest
+            from drl_maca.rl.demos import files_digest
+            from drl_maca.sim.conflicts import ConflictGenerator
 
-            self.conflict_digest = banks_digest(cfg.conflict_bank)
+            self.conflict_digest = files_digest(cfg.conflict_bank)
             gens = [g for g in self.generators if isinstance(g, ConflictGenerator)]
             n = len(gens[0]) if gens else 0  # every train_conflicts group reads the same banks
             self._say(f"{len(gens)} train_conflicts group(s) draw from {n} conflict layouts of {cfg.conflict_bank}")

@@ -19,7 +19,6 @@ Pure numpy; never imports rclpy.
 from __future__ import annotations
 
 import copy
-import hashlib
 import json
 import math
 import os
@@ -132,15 +131,6 @@ def split_banks(paths: Union[str, Sequence[str]]) -> List[str]:
     """The file names of a comma-separated ``paths`` (or a sequence of them), blanks dropped."""
     items = paths.split(",") if isinstance(paths, str) else list(paths)
     return [str(p).strip() for p in items if str(p).strip()]
-
-
-def banks_digest(paths: Union[str, Sequence[str]]) -> str:
-    """SHA-256 over the bytes of the bank files in order (a run's checkpoint keeps it)."""
-    h = hashlib.sha256()
-    for p in split_banks(paths):
-        h.update(Path(p).read_bytes())
-        h.update(b"\0")
-    return h.hexdigest()
 
 
 def with_fillers(sc: Scenario, num_robots: int) -> Scenario:
