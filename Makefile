@@ -39,7 +39,7 @@ $(info note: ROS_DISTRO=$(ROS_DISTRO) is sourced in this shell; make uses the ve
 unexport PYTHONPATH LD_LIBRARY_PATH CMAKE_PREFIX_PATH COLCON_PREFIX_PATH
 endif
 
-.PHONY: help venv test demo bench reproduce reproduce-stage1 reproduce-direct reproduce-crowd reproduce-corridor clean distclean
+.PHONY: help venv test demo bench reproduce reproduce-stage1 reproduce-direct reproduce-crowd reproduce-corridor reproduce-distill clean distclean
 
 help:
 	@echo "make demo    run the demo (creates .venv on first use)"
@@ -49,7 +49,8 @@ help:
 	@echo "make reproduce  train stage 1 then stage 2 from scratch into runs/ (the ninth release, models/stage2_ninth)"
 	@echo "make reproduce-direct  the 2-hour recipe of models/stage2_direct (stage 1, one run, two steps)"
 	@echo "make reproduce-crowd  models/stage2_tenth: both recipes above, then the ninth taught by stage2_direct"
-	@echo "make reproduce-corridor  the default models/stage2: the tenth taught the planner's corridor passes (CORRIDOR_FROM=models/stage2_tenth: from the shipped tenth, ~32 min)"
+	@echo "make reproduce-corridor  models/stage2_eleventh: the tenth taught the planner's corridor passes (CORRIDOR_FROM=models/stage2_tenth: from the shipped tenth, ~32 min)"
+	@echo "make reproduce-distill  the default models/stage2: the eleventh with the safety shield folded in (DISTILL_FROM=models/stage2_eleventh: from the shipped eleventh, ~9 min)"
 	@echo "make clean   remove build outputs (build/ install/ log/ out/ caches); keeps .venv"
 	@echo "make distclean  clean and also remove .venv"
 
@@ -185,7 +186,7 @@ reproduce-crowd: reproduce reproduce-direct
 	cp config/ppo_fast_stage2_crowd.yaml runs/shipped/stage2_tenth/config.yaml
 	@echo "trained; to ship: cp -r runs/shipped/stage1 runs/shipped/stage2_tenth runs/shipped/stage2_ninth runs/shipped/stage2_direct models/"
 
-# The default model (models/stage2, the eleventh release, session 35): the tenth release
+# The eleventh release (models/stage2_eleventh, the default of sessions 35-37): the tenth release
 # taught the corridor passes of the privileged look-ahead planner around it (`--policy
 # planner:DIR`) by recorded demonstrations (`drl-maca demos`, PPOConfig.demo_imitation), in three
 # rounds; each round records the planner around the latest model on the three corridor-family
@@ -226,9 +227,32 @@ reproduce-corridor: $(if $(filter runs/shipped/stage2_tenth,$(CORRIDOR_FROM)),re
 	  --config fast_stage2_corridor --seed 114 --iterations $(STAGE2_CORRIDOR_ITERATIONS) --resume $(TRAIN_ARGS) \
 	  --set teacher_model=runs/stage2_corridor2/model --set teacher_others=runs/stage2_corridor2/model \
 	  --set demo_path=$(CORRIDOR_R123),$(CORRIDOR_R123),$(CORRIDOR_A1)
-	"$(VENV)/bin/drl-maca" ship-model runs/stage2_corridor3 runs/shipped/stage2 --keep-value
-	cp config/ppo_fast_stage2_corridor.yaml runs/shipped/stage2/config.yaml
-	@echo "trained; to ship: cp -r runs/shipped/stage2 models/"
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2_corridor3 runs/shipped/stage2_eleventh --keep-value
+	cp config/ppo_fast_stage2_corridor.yaml runs/shipped/stage2_eleventh/config.yaml
+	@echo "trained; to ship: cp -r runs/shipped/stage2_eleventh models/"
+
+# The default model (models/stage2, the twelfth release, session 38): the eleventh release with
+# the safety shield's corrections of its own actions folded into its network (`drl-maca
+# distill`, drl_maca/rl/distill.py: inverse-range input channels added with zero weights, then
+# regression on every step of its own deterministic episodes on four crowded and the three
+# corridor-family training groups, the shield's correction where it would act, the model's own
+# action elsewhere; docs/experiments.md, "Session 38"). DISTILL_FROM is the eleventh: by default
+# the copy `reproduce-corridor` trains (which runs every recipe above first, hours);
+# DISTILL_FROM=models/stage2_eleventh runs this recipe alone from the shipped eleventh (the
+# shipped models/stage2 was made so: ~9 min on the 2-core AMD EPYC of session 38, fp32).
+# Resumable: a state file or a distilled model that exists is kept.
+DISTILL_FROM ?= runs/shipped/stage2_eleventh
+DISTILL_STATES := runs/distill_states
+DISTILL_CROWD := --scenario train_random_dense:15 --scenario train_group_swap:12 --scenario train_random:15 --scenario train_converge:12
+reproduce-distill: $(if $(filter runs/shipped/stage2_eleventh,$(DISTILL_FROM)),reproduce-corridor,$(STAMP))
+	test -f $(DISTILL_STATES)/crowd.npz || "$(VENV)/bin/drl-maca" demos --policy $(DISTILL_FROM) --all-steps \
+	  $(DISTILL_CROWD) --repeats 25 --seed 35000 --out $(DISTILL_STATES)/crowd.npz
+	test -f $(DISTILL_STATES)/corridor.npz || "$(VENV)/bin/drl-maca" demos --policy $(DISTILL_FROM) --all-steps \
+	  $(CORRIDOR_GROUPS) --repeats 25 --seed 36000 --out $(DISTILL_STATES)/corridor.npz
+	test -f runs/stage2_distill/model.json || "$(VENV)/bin/drl-maca" distill --model $(DISTILL_FROM) \
+	  --states $(DISTILL_STATES)/crowd.npz,$(DISTILL_STATES)/corridor.npz --out runs/stage2_distill
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2_distill runs/shipped/stage2 --keep-value
+	@echo "distilled; to ship: cp -r runs/shipped/stage2 models/"
 
 clean:
 	rm -rf build install log out .pytest_cache *.egg-info

@@ -21,6 +21,7 @@ COMMANDS: Mapping[str, Tuple[str, str]] = {
     "eval": ("drl_maca.eval.cli", "evaluate policies on the paper's scenarios"),
     "demos": ("drl_maca.eval.demos", "record a controller's demonstrations (observation, action) to imitate"),
     "conflicts": ("drl_maca.eval.conflicts", "mine a conflict bank (layouts cut before a model's collisions) to train on"),
+    "distill": ("drl_maca.rl.distill", "fold the safety shield's corrections into a model's network by regression"),
     "results": ("drl_maca.eval.results", "all evaluation suites, model vs NH-ORCA, one Markdown page"),
     "bench": ("drl_maca.bench", "benchmarks (sim, train, policy), JSON output"),
     "export-onnx": ("drl_maca.rl.export", "export a trained policy to ONNX"),

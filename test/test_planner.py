@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[1]
 #: takes past their blocks (the shipped eleventh release learnt those passes from it)
 MODEL = str(ROOT / "models" / "stage2_tenth")
 #: the shipped default, whose group-swap collisions the conflict planner clears
-DEFAULT = str(ROOT / "models" / "stage2")
+DEFAULT = str(ROOT / "models" / "stage2_eleventh")
 #: seeds of the group swap where DEFAULT alone has a robot collision (validation set A's repeats
 #: 0 and 3, drl-maca eval --seed 1000)
 SWAP_SEEDS = (repeat_seed(1000, 0), repeat_seed(1000, 3))

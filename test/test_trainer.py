@@ -273,8 +273,8 @@ def _make_commands(target: str, *assignments: str) -> list:
     return cmds
 
 
-def test_shipped_default_model_is_what_make_reproduce_corridor_repeats():
-    """models/stage2 (the eleventh release, session 35) is what `make reproduce-corridor`
+def test_shipped_eleventh_model_is_what_make_reproduce_corridor_repeats():
+    """models/stage2_eleventh (the eleventh release, session 35; the default until session 38) is what `make reproduce-corridor`
     trains from the shipped tenth (CORRIDOR_FROM=models/stage2_tenth): its config is the last
     run's, built from the commands make runs exactly as `drl-maca train` builds it; each round
     starts from the model before it and imitates the planner around the model recorded for it;
@@ -310,9 +310,9 @@ def test_shipped_default_model_is_what_make_reproduce_corridor_repeats():
     assert [c.demo_path.split(",") for c in configs] == [
         [r1, a1], [r1, r2, r1, r2, a1], [r1, r2, r3, r1, r2, r3, a1]]
     ship = cmds[[c[1:2] for c in cmds].index(["ship-model"])]
-    assert ship[2:] == [trains[-1].out, "runs/shipped/stage2", "--keep-value"]
+    assert ship[2:] == [trains[-1].out, "runs/shipped/stage2_eleventh", "--keep-value"]
 
-    m = load_model(ROOT / "models" / "stage2")
+    m = load_model(ROOT / "models" / "stage2_eleventh")
     tenth = load_model(ROOT / "models" / "stage2_tenth")
     assert PPOConfig.from_dict(m.meta["config"]) == configs[-1]
     assert m.meta["init_model"] == trains[-1].init and m.meta["iterations"] == trains[-1].iterations
@@ -327,7 +327,7 @@ def test_shipped_default_model_is_what_make_reproduce_corridor_repeats():
     assert lineage[4:] == tenth.meta["lineage"][1:]
     assert m.meta["lineage_total"]["robot_steps"] == sum(x["robot_steps"] for x in lineage)
     assert m.value is not None and m.laser["offset"] == tenth.laser["offset"] == configs[-1].laser_offset
-    assert (ROOT / "models" / "stage2" / "config.yaml").read_text() == \
+    assert (ROOT / "models" / "stage2_eleventh" / "config.yaml").read_text() == \
         train_cli.resolve_config_path("fast_stage2_corridor").read_text()
     # the config file: the crowd distillation's settings in fp32, the corridor groups added to
     # the mix and taught by PPO and the demonstrations alone, the --init model as the teacher
@@ -339,6 +339,59 @@ def test_shipped_default_model_is_what_make_reproduce_corridor_repeats():
                                demo_imitation=0.0) == crowd
     assert (corridor.teacher_free, corridor.demo_imitation) == (
         "train_blocked_corridor,train_lane_block,train_squeeze_corridor", 300.0)
+
+
+def test_shipped_default_model_is_what_make_reproduce_distill_repeats():
+    """models/stage2 (the twelfth release, session 38) is what `make reproduce-distill` makes from
+    the shipped eleventh (DISTILL_FROM=models/stage2_eleventh): the eleventh's own states on the
+    recipe's groups and seeds, distilled with drl-maca distill's defaults (inverse-range
+    channels added), shipped with its critic; the eleventh's lineage under it; the inverse
+    channels in use, the eleventh's statistics of the ranges, goal and velocity kept."""
+    from drl_maca.rl import distill as distill_mod
+
+    make = MAKEFILE.read_text()
+    assert ("\nreproduce-distill: $(if $(filter runs/shipped/stage2_eleventh,$(DISTILL_FROM)),"
+            "reproduce-corridor,$(STAMP))\n") in make
+    assert re.search(r"^DISTILL_FROM \?= (\S+)$", make, re.M).group(1) == \
+        re.search(r"ship-model runs/stage2_corridor3 (\S+)", make).group(1) == "runs/shipped/stage2_eleventh"
+    cmds = _make_commands("reproduce-distill", "DISTILL_FROM=models/stage2_eleventh")
+    tools = [c[1] for c in cmds if c and c[0].endswith("/drl-maca")]
+    assert tools == ["demos", "demos", "distill", "ship-model"]
+    demos = [c[2:] for c in cmds if c[1:2] == ["demos"]]
+    dist = distill_mod.build_parser().parse_args(next(c[2:] for c in cmds if c[1:2] == ["distill"]))
+    ship = next(c[2:] for c in cmds if c[1:2] == ["ship-model"])
+
+    def opt(words, name):
+        return words[words.index(name) + 1]
+
+    assert all(opt(d, "--policy") == "models/stage2_eleventh" and "--all-steps" in d for d in demos)
+    assert dist.model == "models/stage2_eleventh" and dist.states.split(",") == [opt(d, "--out") for d in demos]
+    assert ship == [dist.out, "runs/shipped/stage2", "--keep-value"]
+
+    m = load_model(ROOT / "models" / "stage2")
+    eleventh = load_model(ROOT / "models" / "stage2_eleventh")
+    d = m.meta["distill"]
+    assert d["settings"] == dataclasses.asdict(distill_mod.DistillConfig())  # the command's defaults
+    assert d["states"] == dist.states.split(",") and len(d["states_sha256"]) == 64
+    sources = d["states_source"]  # one per state file, in order
+    assert [(s["policy"], s["seed"], s["repeats"], s["all_steps"]) for s in sources] == [
+        ("models/stage2_eleventh", int(opt(x, "--seed")), int(opt(x, "--repeats")), True) for x in demos]
+    assert [[f"{c['spec']}:{c['robots']}" for c in s["scenarios"]] for s in sources] == [
+        [w for i, w in enumerate(x) if i and x[i - 1] == "--scenario"] for x in demos]
+    assert m.meta["init_model"] == dist.model and m.meta["robot_steps"] == d["samples"]
+    lineage = m.meta["lineage"]  # the distillation, then the eleventh's own chain
+    assert lineage[1]["model"] == dist.model and lineage[1]["shipped_from"] == eleventh.meta["shipped_from"]
+    assert lineage[2:] == eleventh.meta["lineage"][1:]
+    assert m.meta["lineage_total"]["robot_steps"] == sum(x["robot_steps"] for x in lineage)
+    assert m.policy.inverse and m.value is not None and m.value.inverse
+    assert m.normalizer.inverse_floor == distill_mod.DistillConfig().inverse_floor
+    for g in ("scan", "goal", "vel"):
+        np.testing.assert_array_equal(m.normalizer.mean(g), eleventh.normalizer.mean(g))
+    assert m.policy.conv1.weight[:, 3:].abs().sum() > 0  # the inverse channels are used
+    assert m.laser == eleventh.laser
+    hist = d["history"]
+    assert [h["epoch"] for h in hist] == list(range(d["settings"]["epochs"] + 1))
+    assert hist[-1]["gap_hold_out"] < hist[0]["gap_hold_out"]
 
 
 def test_yield_config_is_the_corridor_config_with_the_crowded_groups_taught_by_the_conflict_planner():
@@ -721,6 +774,39 @@ def test_v_gain_trains_the_init_model_with_the_run_gain_and_resumes_with_it(tmp_
     for bad, match in (({"v_gain": 3.0}, "v_gain"), ({"v_gain": 1.05, "mode": "paper"}, "mode: fast")):
         with pytest.raises(ConfigError, match=match):
             PPOConfig(**{**small, **bad}).validate()
+
+
+def test_ppo_continues_a_model_with_inverse_channels_saves_and_resumes(tmp_path):
+    """A model with inverse-range channels (drl-maca distill's) as --init: the run keeps them,
+    its normaliser updates their statistics, the saved model has them, --resume rebuilds them
+    from the checkpoint."""
+    from drl_maca.rl.model_io import save_model
+    from drl_maca.rl.network import add_inverse_channels
+
+    small = {**SMALL_FAST, "t_max": 200, "epochs_policy": 1, "epochs_value": 1}
+    s1 = Trainer(PPOConfig(**small), 1, tmp_path / "s1", generators=[open_area(2)],
+                 tensorboard=False, stream=None)
+    s1.train(1)
+    m = load_model(tmp_path / "s1" / "model")
+    save_model(tmp_path / "inv", add_inverse_channels(m.policy), add_inverse_channels(m.value),
+               m.normalizer.with_inverse(0.1), dict(m.meta))
+    t = Trainer(PPOConfig(**small), 2, tmp_path / "r", generators=[open_area(2)], init_model=tmp_path / "inv",
+                tensorboard=False, stream=None)
+    assert t.policy.inverse and t.value.inverse and t.normalizer.inverse_floor == 0.1
+    before = t.normalizer.count
+    t.iterate()
+    assert t.normalizer._count["scan_inv"] > 0 and t.normalizer.count > before
+    assert t.policy.conv1.weight[:, 3:].abs().sum() > 0  # PPO moved the zero weights
+    t.save_checkpoint()
+    t.save_model()
+    saved = load_model(tmp_path / "r" / "model")
+    assert saved.policy.inverse and saved.normalizer.inverse_floor == 0.1
+    back = Trainer(PPOConfig(**small), 2, tmp_path / "r", generators=[open_area(2)], resume=True,
+                   init_model=tmp_path / "inv", tensorboard=False, stream=None)
+    assert back.iteration == 1 and back.policy.inverse and back.normalizer.inverse_floor == 0.1
+    for name, p in t.policy.state_dict().items():
+        assert torch.equal(back.policy.state_dict()[name], p), name
+    np.testing.assert_array_equal(back.normalizer.mean("scan_inv"), t.normalizer.mean("scan_inv"))
 
 
 def test_init_model_widened_to_more_frames_trains_saves_and_evaluates(tmp_path):

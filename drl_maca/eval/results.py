@@ -202,7 +202,7 @@ def run(args) -> Path:
         "",
         f"Model: `{model}`: stage {meta.get('stage')}, {meta.get('iterations')} iterations, "
         f"{meta.get('robot_steps')} robot-steps, {meta.get('wall_time_s')} s of training "
-        f"(from its model.json)" + _lineage_text(meta) + "." + _laser_text(laser, meta)
+        f"(from its model.json)" + _lineage_text(meta) + "." + _distill_text(meta) + _laser_text(laser, meta)
         + _v_gain_text(arch),
         "",
     ] + ([] if args.no_shield else [
@@ -235,6 +235,18 @@ def _lineage_text(meta: dict) -> str:
     return (f"; from scratch, with the runs it was initialised from: {total['robot_steps']} "
             f"robot-steps, {total['wall_time_s']:.0f} s of training in {total['runs']} runs "
             f"({runs})")
+
+
+def _distill_text(meta: dict) -> str:
+    """' Made by drl-maca distill from M: ...' for a distilled model (``training.distill``), else ''."""
+    d = meta.get("distill")
+    if not isinstance(d, dict):
+        return ""
+    st = d.get("settings") or {}
+    return (f" Made by `drl-maca distill` from `{meta.get('init_model')}` (no PPO iteration): the safety "
+            f"shield's corrections of its actions on {d.get('samples')} recorded robot-steps folded into "
+            f"its network by regression ({st.get('epochs')} epochs, weight {st.get('weight')}, inverse-range "
+            f"channels with floor {st.get('inverse_floor')} m; `training.distill`).")
 
 
 def _laser_text(laser: dict, meta: dict) -> str:

@@ -71,6 +71,10 @@ def build_onnx(policy, normalizer, clip_mean: bool = True):
         "mean_scale": np.array([half_v, policy.w_max], f32),
         "mean_offset": np.array([half_v, 0.0], f32),
     }
+    inverse = normalizer.inverse_floor is not None
+    if inverse:  # the inverse-range channels: 1 / max(r, floor), normalised, after the ranges
+        inits.update({"inv_floor": np.array(normalizer.inverse_floor, f32),
+                      "inv_mean": p["scan_inv"][0], "inv_std": p["scan_inv"][1]})
     clip_v = clip_mean and policy.v_gain > 1  # the mean reaches past v_max: clip it
     if clip_v:
         inits["act_hi"] = np.array([policy.v_max, policy.w_max], f32)
@@ -78,7 +82,18 @@ def build_onnx(policy, normalizer, clip_mean: bool = True):
     nodes = [
         n("Sub", ["scans", "scan_mean"], ["scan_c"]),
         n("Div", ["scan_c", "scan_std"], ["scan_z"]),
-        n("Clip", ["scan_z", "clip_lo", "clip_hi"], ["scan_n"]),
+        n("Clip", ["scan_z", "clip_lo", "clip_hi"], ["scan_r" if inverse else "scan_n"]),
+    ]
+    if inverse:
+        nodes += [
+            n("Max", ["scans", "inv_floor"], ["inv_m"]),
+            n("Reciprocal", ["inv_m"], ["inv"]),
+            n("Sub", ["inv", "inv_mean"], ["inv_c"]),
+            n("Div", ["inv_c", "inv_std"], ["inv_z"]),
+            n("Clip", ["inv_z", "clip_lo", "clip_hi"], ["inv_n"]),
+            n("Concat", ["scan_r", "inv_n"], ["scan_n"], axis=1),
+        ]
+    nodes += [
         n("Concat", ["goal", "vel"], ["gv"], axis=1),
         n("Sub", ["gv", "gv_mean"], ["gv_c"]),
         n("Div", ["gv_c", "gv_std"], ["gv_z"]),

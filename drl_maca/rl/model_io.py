@@ -184,6 +184,12 @@ def save_model(directory, policy: PolicyNet, value: Optional[ValueNet],
     if value is not None and (value.num_beams, value.frames) != dims:
         raise ValueError(f"value net is for (beams, frames) = {(value.num_beams, value.frames)} "
                          f"but the policy for {dims}")
+    inverse = normalizer.inverse_floor is not None
+    for name, net in (("policy", policy), ("value net", value)):
+        if net is not None and net.inverse != inverse:
+            raise ValueError(f"the {name} {'takes' if net.inverse else 'does not take'} inverse-range "
+                             f"channels but the normaliser {'gives' if inverse else 'does not give'} them "
+                             f"(inverse_floor {normalizer.inverse_floor})")
 
     tensors = {}
     for prefix, net in (("policy", policy), ("value", value)):
@@ -348,10 +354,15 @@ def load_model(directory, map_location="cpu") -> LoadedModel:
     frames = _arch_int(arch, "frames", jpath)
     v_max = _arch_float(arch, "v_max", jpath)
     w_max = _arch_float(arch, "w_max", jpath)
+    inverse = arch.get("inverse_channels", False)
+    ncfg = info["normalizer"]
+    if inverse != (ncfg.get("inverse_floor") is not None):
+        raise ModelFormatError(f"{jpath}: architecture.inverse_channels is {inverse!r} but "
+                               f"normalizer.inverse_floor is {ncfg.get('inverse_floor')!r} (both or neither)")
     try:
         policy = PolicyNet(num_beams=num_beams, frames=frames, v_max=v_max, w_max=w_max,
                            init_log_std=arch.get("init_log_std", 0.0),
-                           v_gain=arch.get("v_gain", 1.0), _skip_init=True)
+                           v_gain=arch.get("v_gain", 1.0), inverse=inverse, _skip_init=True)
     except ValueError as e:
         raise ModelFormatError(f"{jpath}: invalid architecture: {e}") from e
     for key in ("fc1", "fc2", "flatten"):
@@ -362,15 +373,15 @@ def load_model(directory, map_location="cpu") -> LoadedModel:
     _load_net_state(policy, "policy", tensors, wpath)
     value = None
     if arch.get("value_net") is not None or any(k.startswith("value.") for k in tensors):
-        value = ValueNet(num_beams=num_beams, frames=frames, _skip_init=True)
+        value = ValueNet(num_beams=num_beams, frames=frames, inverse=inverse, _skip_init=True)
         _load_net_state(value, "value", tensors, wpath)
 
-    ncfg = info["normalizer"]
     try:
         normalizer = ObsNormalizer(num_beams=num_beams, frames=frames,
                                    clip=ncfg.get("clip", 10.0), eps=ncfg.get("eps", 1e-8),
                                    min_std=ncfg.get("min_std", 1e-2),
-                                   scan_granularity=ncfg.get("scan_granularity", "beam"))
+                                   scan_granularity=ncfg.get("scan_granularity", "beam"),
+                                   inverse_floor=ncfg.get("inverse_floor"))
     except (TypeError, ValueError) as e:
         raise ModelFormatError(f"{jpath}: invalid normalizer section: {e}") from e
     nstate = {k[len("normalizer."):]: v.numpy() for k, v in tensors.items()

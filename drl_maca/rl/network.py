@@ -9,6 +9,11 @@ found two separate networks to work better)::
     policy head: Linear(128->2) -> [sigmoid(.) * v_max, tanh(.) * w_max]  (the action mean)
     value head:  Linear(128->1), linear activation
 
+With ``inverse=True`` (not in the paper; session 38) ``conv1`` takes ``2 * frames`` channels: the
+frames' normalised ranges, then the same frames' normalised *inverse* ranges ``1 / max(r, floor)``
+(:class:`~drl_maca.rl.normalizer.ObsNormalizer` ``inverse_floor`` computes them), which spread
+the near field that decides a collision (0.1-0.5 m) over as many units as the whole far field.
+
 The policy's Gaussian has a state-independent log standard deviation (``PolicyNet.log_std``, a
 ``(2,)`` parameter "updated solely during training"). All inputs must already be normalised
 (see :mod:`drl_maca.rl.normalizer`).
@@ -74,18 +79,27 @@ def _check_dims(num_beams: int, frames: int) -> None:
 class _Trunk(nn.Module):
     """Shared architecture (not parameters) of the policy and the value network."""
 
-    def __init__(self, num_beams: int, frames: int):
+    def __init__(self, num_beams: int, frames: int, inverse: bool = False):
         super().__init__()
         _check_dims(num_beams, frames)
+        if not isinstance(inverse, bool):
+            raise ValueError(f"inverse must be True or False (inverse-range input channels), got {inverse!r}")
         self.num_beams = int(num_beams)
         self.frames = int(frames)
-        self.conv1 = nn.Conv1d(self.frames, CONV1_CHANNELS, CONV1_KERNEL, stride=CONV1_STRIDE)
+        #: conv1 also takes the frames' inverse ranges (``2 * frames`` input channels)
+        self.inverse = inverse
+        self.conv1 = nn.Conv1d(self.scan_channels, CONV1_CHANNELS, CONV1_KERNEL, stride=CONV1_STRIDE)
         self.conv2 = nn.Conv1d(CONV1_CHANNELS, CONV2_CHANNELS, CONV2_KERNEL, stride=CONV2_STRIDE)
         self.fc1 = nn.Linear(flatten_size(self.num_beams), FC1_UNITS)
         self.fc2 = nn.Linear(FC1_UNITS + GOAL_DIM + VEL_DIM, FC2_UNITS)
 
+    @property
+    def scan_channels(self) -> int:
+        """Input channels of conv1: ``frames``, or ``2 * frames`` with the inverse ranges."""
+        return self.frames * (2 if self.inverse else 1)
+
     def features(self, scans: torch.Tensor, goal: torch.Tensor, vel: torch.Tensor) -> torch.Tensor:
-        """(B, 128) last hidden layer for normalised inputs."""
+        """(B, 128) last hidden layer for normalised inputs (scans (B, scan_channels, beams))."""
         x = torch.relu(self.conv1(scans))
         x = torch.relu(self.conv2(x))
         x = torch.relu(self.fc1(x.flatten(1)))
@@ -101,6 +115,7 @@ class _Trunk(nn.Module):
         return {
             "num_beams": self.num_beams,
             "frames": self.frames,
+            "inverse_channels": self.inverse,
             "conv1": {"channels": CONV1_CHANNELS, "kernel": CONV1_KERNEL, "stride": CONV1_STRIDE},
             "conv2": {"channels": CONV2_CHANNELS, "kernel": CONV2_KERNEL, "stride": CONV2_STRIDE},
             "flatten": flatten_size(self.num_beams),
@@ -145,13 +160,15 @@ class PolicyNet(_Trunk):
         seed: if given, parameters are initialised from a private ``torch.Generator`` seeded
             with it (reproducible without touching torch's global RNG); otherwise from the
             global RNG.
+        inverse: conv1 also takes the frames' inverse ranges (see the module docstring).
     """
 
     def __init__(self, num_beams: int = 512, frames: int = 3, v_max: float = 1.0,
                  w_max: float = 1.0,
                  init_log_std: Union[float, Sequence[float]] = DEFAULT_INIT_LOG_STD,
-                 seed: Optional[int] = None, *, v_gain: float = 1.0, _skip_init: bool = False):
-        super().__init__(num_beams, frames)
+                 seed: Optional[int] = None, *, v_gain: float = 1.0, inverse: bool = False,
+                 _skip_init: bool = False):
+        super().__init__(num_beams, frames, inverse)
         if not (math.isfinite(v_max) and v_max > 0):
             raise ValueError(f"v_max must be a finite positive speed [m/s], got {v_max!r}")
         v_gain = check_v_gain(v_gain)
@@ -214,11 +231,12 @@ class ValueNet(_Trunk):
         num_beams: laser beams per frame (512).
         frames: consecutive scan frames (3).
         seed: optional private initialisation seed (see :class:`PolicyNet`).
+        inverse: conv1 also takes the frames' inverse ranges (see :class:`PolicyNet`).
     """
 
     def __init__(self, num_beams: int = 512, frames: int = 3, seed: Optional[int] = None, *,
-                 _skip_init: bool = False):
-        super().__init__(num_beams, frames)
+                 inverse: bool = False, _skip_init: bool = False):
+        super().__init__(num_beams, frames, inverse)
         self.head = nn.Linear(FC2_UNITS, 1)
         if _skip_init:
             return
@@ -238,12 +256,26 @@ class ValueNet(_Trunk):
         return arch
 
 
+def _copy_with_conv1(net: _Trunk, frames: int, inverse: bool, conv1_weight: torch.Tensor) -> _Trunk:
+    """A copy of ``net`` for ``frames`` / ``inverse`` with every tensor kept but conv1's weight."""
+    if isinstance(net, PolicyNet):
+        out = PolicyNet(net.num_beams, frames, net.v_max, net.w_max, net.init_log_std,
+                        v_gain=net.v_gain, inverse=inverse, _skip_init=True)
+    else:
+        out = ValueNet(net.num_beams, frames, inverse=inverse, _skip_init=True)
+    state = {k: v.detach().clone() for k, v in net.state_dict().items()}
+    state["conv1.weight"] = conv1_weight
+    out.load_state_dict(state)
+    return out.train(net.training)
+
+
 def widen_frames(net: _Trunk, frames: int) -> _Trunk:
     """A copy of ``net`` (a :class:`PolicyNet` or :class:`ValueNet`) that takes ``frames``
     stacked scans instead of ``net.frames``: the added frames are the *older* ones (inputs are
     oldest first) and enter ``conv1`` with zero weights, so the copy computes exactly what
     ``net`` computes on the newest ``net.frames`` frames, whatever the older frames hold.
-    Training then learns how to use them (the gradient of those weights is not zero).
+    Training then learns how to use them (the gradient of those weights is not zero). With
+    inverse channels both blocks (ranges, inverse ranges) get their older frames.
 
     Not in the paper (3 frames); used to continue a 3-frame model with a longer memory
     (``PPOConfig.frames``). Raises ValueError if ``frames`` < ``net.frames``.
@@ -255,16 +287,23 @@ def widen_frames(net: _Trunk, frames: int) -> _Trunk:
     if frames < old:
         raise ValueError(f"cannot widen a {old}-frame network to {frames} frames (fewer); "
                          f"train a new one instead")
-    if isinstance(net, PolicyNet):
-        wide = PolicyNet(net.num_beams, frames, net.v_max, net.w_max, net.init_log_std,
-                         v_gain=net.v_gain, _skip_init=True)
-    else:
-        wide = ValueNet(net.num_beams, frames, _skip_init=True)
-    state = {k: v.detach().clone() for k, v in net.state_dict().items()}
-    w = state["conv1.weight"]  # (channels, old frames, kernel)
-    state["conv1.weight"] = torch.cat((w.new_zeros(w.shape[0], frames - old, w.shape[2]), w), dim=1)
-    wide.load_state_dict(state)
-    return wide.train(net.training)
+    w = net.conv1.weight.detach()  # (channels, blocks x old frames, kernel)
+    blocks = [w[:, i * old:(i + 1) * old] for i in range(2 if net.inverse else 1)]
+    zeros = w.new_zeros(w.shape[0], frames - old, w.shape[2])
+    return _copy_with_conv1(net, frames, net.inverse, torch.cat([t for b in blocks for t in (zeros, b)], dim=1))
+
+
+def add_inverse_channels(net: _Trunk) -> _Trunk:
+    """A copy of ``net`` (without inverse channels) that also takes the frames' inverse ranges:
+    they enter ``conv1`` with zero weights, so the copy computes exactly what ``net`` computes
+    whatever they hold, and training learns to use them (``PPOConfig.inverse_floor``,
+    ``drl-maca distill --inverse-floor``). Raises ValueError if ``net`` already has them."""
+    if not isinstance(net, (PolicyNet, ValueNet)):
+        raise TypeError(f"add_inverse_channels takes a PolicyNet or a ValueNet, got {type(net).__name__}")
+    if net.inverse:
+        raise ValueError("the network already takes inverse-range channels")
+    w = net.conv1.weight.detach()
+    return _copy_with_conv1(net, net.frames, True, torch.cat((w, torch.zeros_like(w)), dim=1))
 
 
 def log_prob(dist: torch.distributions.Normal, actions: torch.Tensor) -> torch.Tensor:

@@ -23,6 +23,14 @@ input is in SI units) keeps a beam that was constant during training (e.g. alway
 from turning centimetre deviations into +-clip. Before the first update the transform is the
 identity (mean 0, std 1).
 
+Inverse-range channels (``inverse_floor`` set; not in the paper, session 38): every scan value
+``r`` also gives ``1 / max(r, inverse_floor)`` [1/m] with its own per-beam statistics (group
+``scan_inv``), and :meth:`ObsNormalizer.normalize` returns the scans as ``2 * frames`` channels
+(the normalised ranges, then the normalised inverse ranges) for a network built with
+``inverse=True``. A range of 5 m and one of 6 m differ by 0.03 / m there, 0.2 m and 0.3 m by 1.7
+/ m: the near field that decides a collision is spread out instead of squeezed into a few
+hundredths of the ranges' spread.
+
 Rows with a non-finite value in any input are skipped by :meth:`ObsNormalizer.update` (and
 counted in ``rows_skipped``) so one bad reading cannot poison the statistics forever. When
 ``frozen`` is True, :meth:`update` does nothing (inference / evaluation). ``frozen`` is not part
@@ -30,12 +38,13 @@ of the saved state.
 """
 from __future__ import annotations
 
-from typing import Dict, Tuple
+from typing import Dict, Optional, Tuple
 
 import numpy as np
 
 SCAN_GRANULARITIES = ("beam", "scalar")
 _GROUPS = ("scan", "goal", "vel")
+_INVERSE = "scan_inv"
 #: Rows per float64 block in :meth:`ObsNormalizer.update` (2048 x 3 x 512 x 8 B = 25 MB).
 _CHUNK = 2048
 
@@ -56,6 +65,8 @@ class ObsNormalizer:
         min_std: lower bound of the std applied (same for every component, SI units).
         scan_granularity: ``"beam"`` (per-beam statistics shared by the frames) or
             ``"scalar"`` (one statistic for all scan values).
+        inverse_floor: None (the paper) or the floor [m] of the inverse-range channels
+            ``1 / max(r, inverse_floor)`` (see the module docstring).
 
     Attributes:
         frozen: when True, :meth:`update` is a no-op.
@@ -63,7 +74,8 @@ class ObsNormalizer:
     """
 
     def __init__(self, num_beams: int = 512, frames: int = 3, clip: float = 10.0,
-                 eps: float = 1e-8, min_std: float = 1e-2, scan_granularity: str = "beam"):
+                 eps: float = 1e-8, min_std: float = 1e-2, scan_granularity: str = "beam",
+                 inverse_floor: Optional[float] = None):
         if int(num_beams) != num_beams or num_beams < 1:
             raise ValueError(f"num_beams must be a positive integer, got {num_beams!r}")
         if int(frames) != frames or frames < 1:
@@ -79,8 +91,15 @@ class ObsNormalizer:
         if scan_granularity not in SCAN_GRANULARITIES:
             raise ValueError(f"scan_granularity must be one of {SCAN_GRANULARITIES}, "
                              f"got {scan_granularity!r}")
+        if inverse_floor is not None and (isinstance(inverse_floor, bool) or not isinstance(inverse_floor, (int, float))
+                                          or not (np.isfinite(inverse_floor) and inverse_floor > 0)):
+            raise ValueError(f"inverse_floor must be None (no inverse-range channels) or a finite range > 0 "
+                             f"[m] (e.g. 0.1), got {inverse_floor!r}")
         self.num_beams = int(num_beams)
         self.frames = int(frames)
+        self.inverse_floor = None if inverse_floor is None else float(inverse_floor)
+        #: the statistics kept: scan, goal, vel (and scan_inv with inverse channels)
+        self.groups = _GROUPS + ((_INVERSE,) if self.inverse_floor is not None else ())
         self.clip = float(clip)
         self.eps = float(eps)
         self.min_std = float(min_std)
@@ -88,11 +107,11 @@ class ObsNormalizer:
         self.frozen = False
         self.rows_skipped = 0
         scan_dim = self.num_beams if scan_granularity == "beam" else 1
-        self._shapes = {"scan": (scan_dim,), "goal": (2,), "vel": (2,)}
+        self._shapes = {"scan": (scan_dim,), "goal": (2,), "vel": (2,), _INVERSE: (scan_dim,)}
         self._mean: Dict[str, np.ndarray] = {}
         self._var: Dict[str, np.ndarray] = {}
         self._count: Dict[str, float] = {}
-        for g in _GROUPS:
+        for g in self.groups:
             self._mean[g] = np.zeros(self._shapes[g], np.float64)
             self._var[g] = np.ones(self._shapes[g], np.float64)
             self._count[g] = 0.0
@@ -104,11 +123,50 @@ class ObsNormalizer:
         """Human/JSON description of the statistic granularity."""
         return _granularity_string(self.scan_granularity)
 
+    @property
+    def scan_channels(self) -> int:
+        """Channels of the normalised scans: ``frames``, ``2 * frames`` with inverse ranges."""
+        return self.frames * (2 if self.inverse_floor is not None else 1)
+
     def config(self) -> dict:
         """Constructor arguments (JSON-serialisable), as stored in model.json."""
-        return {"num_beams": self.num_beams, "frames": self.frames, "clip": self.clip,
-                "eps": self.eps, "min_std": self.min_std,
-                "scan_granularity": self.scan_granularity, "granularity": self.granularity}
+        out = {"num_beams": self.num_beams, "frames": self.frames, "clip": self.clip,
+               "eps": self.eps, "min_std": self.min_std,
+               "scan_granularity": self.scan_granularity, "granularity": self.granularity}
+        if self.inverse_floor is not None:
+            out["inverse_floor"] = self.inverse_floor
+        return out
+
+    def inverse(self, scans):
+        """``1 / max(scans, inverse_floor)`` [1/m] (numpy or torch, the input's type)."""
+        if isinstance(scans, np.ndarray):
+            return 1.0 / np.maximum(scans, scans.dtype.type(self.inverse_floor))  # the input's precision
+        return 1.0 / scans.clamp_min(self.inverse_floor)
+
+    def with_inverse(self, inverse_floor: float, scans: Optional[np.ndarray] = None) -> "ObsNormalizer":
+        """A copy with inverse-range channels (``inverse_floor`` [m]) and every statistic kept;
+        the inverse ranges' statistics from ``scans`` (B, frames, beams) when given (the
+        distillation: the other statistics stay those the weights were trained with), else
+        empty (a trainer's updates fill them). ValueError if this one has them already."""
+        if self.inverse_floor is not None:
+            raise ValueError("the normaliser already has inverse-range channels")
+        import copy
+
+        other = copy.deepcopy(self)
+        ref = ObsNormalizer(self.num_beams, self.frames, inverse_floor=inverse_floor)  # validates
+        other.inverse_floor, other.groups = ref.inverse_floor, ref.groups
+        other._mean[_INVERSE] = np.zeros(self._shapes[_INVERSE], np.float64)
+        other._var[_INVERSE] = np.ones(self._shapes[_INVERSE], np.float64)
+        other._count[_INVERSE] = 0.0
+        other._cache = None
+        if scans is not None:
+            s = np.asarray(scans)
+            other._check(s, np.zeros((len(s), 2)), np.zeros((len(s), 2)))
+            for i in range(0, len(s), _CHUNK):
+                part = s[i:i + _CHUNK].astype(np.float64)
+                part = part[np.isfinite(part.reshape(len(part), -1)).all(axis=1)]
+                other._merge(_INVERSE, other._flat(other.inverse(part)))
+        return other
 
     def with_frames(self, frames: int) -> "ObsNormalizer":
         """A copy for observations of ``frames`` stacked scans, with the same statistics (both
@@ -193,14 +251,16 @@ class ObsNormalizer:
         if not ok.all():
             self.rows_skipped += int(b - ok.sum())
             scans, goal, vel = scans[ok], goal[ok], vel[ok]
-        if self.scan_granularity == "beam":
-            flat = scans.reshape(-1, self.num_beams)
-        else:
-            flat = scans.reshape(-1, 1)
-        self._merge("scan", flat)
+        self._merge("scan", self._flat(scans))
         self._merge("goal", goal)
         self._merge("vel", vel)
+        if self.inverse_floor is not None:
+            self._merge(_INVERSE, self._flat(self.inverse(scans)))
         self._cache = None
+
+    def _flat(self, scans: np.ndarray) -> np.ndarray:
+        """(B, frames, beams) -> the rows of the scan statistic (per beam or one scalar)."""
+        return scans.reshape(-1, self.num_beams if self.scan_granularity == "beam" else 1)
 
     # ------------------------------------------------------------------ transform
     def transform_params(self) -> Dict[str, Tuple[np.ndarray, np.ndarray]]:
@@ -211,14 +271,15 @@ class ObsNormalizer:
         """
         if self._cache is None:
             params = {}
-            for g in _GROUPS:
+            for g in self.groups:
                 std = np.maximum(np.sqrt(self._var[g] + self.eps), self.min_std)
                 params[g] = (self._mean[g].astype(np.float32), std.astype(np.float32))
             self._cache = {"np": params, "torch": None}
         return self._cache["np"]
 
     def normalize(self, scans, goal, vel) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Normalised float32 copies of (scans (B, F, beams), goal (B, 2), vel (B, 2))."""
+        """Normalised float32 copies of (scans (B, F, beams), goal (B, 2), vel (B, 2)); with
+        inverse channels the scans come back as (B, 2F, beams)."""
         scans, goal, vel = self._check(scans, goal, vel)
         p = self.transform_params()
         out = []
@@ -227,6 +288,11 @@ class ObsNormalizer:
             y = (x.astype(np.float32, copy=False) - m) / s
             np.clip(y, -self.clip, self.clip, out=y)
             out.append(y)
+        if self.inverse_floor is not None:
+            m, s = p[_INVERSE]
+            y = (self.inverse(scans.astype(np.float32, copy=False)) - m) / s
+            np.clip(y, -self.clip, self.clip, out=y)
+            out[0] = np.concatenate((out[0], y), axis=1)
         return tuple(out)
 
     def torch_params(self):
@@ -258,13 +324,19 @@ class ObsNormalizer:
             x = x.to(torch.float32)
             y = (x - m.to(x.device)) / s.to(x.device)
             out.append(torch.clamp(y, -self.clip, self.clip))
+        if self.inverse_floor is not None:
+            m, s = p[_INVERSE]
+            x = self.inverse(scans.to(torch.float32))
+            y = torch.clamp((x - m.to(x.device)) / s.to(x.device), -self.clip, self.clip)
+            out[0] = torch.cat((out[0], y), dim=1)
         return tuple(out)
 
     # ------------------------------------------------------------------ state
     def state_dict(self) -> Dict[str, np.ndarray]:
-        """float64 arrays: ``{scan,goal,vel}_{mean,var,count}`` (counts are shape (1,))."""
+        """float64 arrays: ``{scan,goal,vel}_{mean,var,count}`` (counts are shape (1,)), and
+        ``scan_inv_*`` with inverse channels."""
         d = {}
-        for g in _GROUPS:
+        for g in self.groups:
             d[f"{g}_mean"] = self._mean[g].copy()
             d[f"{g}_var"] = self._var[g].copy()
             d[f"{g}_count"] = np.array([self._count[g]], np.float64)
@@ -273,7 +345,7 @@ class ObsNormalizer:
     def expected_shapes(self) -> Dict[str, tuple]:
         """Shape of every array of :meth:`state_dict`."""
         d = {}
-        for g in _GROUPS:
+        for g in self.groups:
             d[f"{g}_mean"] = self._shapes[g]
             d[f"{g}_var"] = self._shapes[g]
             d[f"{g}_count"] = (1,)
@@ -300,7 +372,7 @@ class ObsNormalizer:
             if (k.endswith("_var") or k.endswith("_count")) and (a < 0).any():
                 raise ValueError(f"normaliser state {k!r} contains negative values")
             new[k] = a.copy()
-        for g in _GROUPS:
+        for g in self.groups:
             self._mean[g] = new[f"{g}_mean"]
             self._var[g] = new[f"{g}_var"]
             self._count[g] = float(new[f"{g}_count"][0])

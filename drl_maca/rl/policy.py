@@ -56,9 +56,11 @@ class DeterministicActor(nn.Module):
         self.w_max = float(policy.w_max)
         self.v_scale = float(policy.v_gain) * self.v_max  # mean v = sigmoid(.) * v_scale
         p = normalizer.transform_params()
-        for g in ("scan", "goal", "vel"):
+        for g in normalizer.groups:
             self.register_buffer(f"{g}_mean", torch.from_numpy(p[g][0].copy()))
             self.register_buffer(f"{g}_std", torch.from_numpy(p[g][1].copy()))
+        #: the floor [m] of the inverse-range channels, None without them
+        self.inverse_floor = normalizer.inverse_floor
         sd = {k: v.detach().to("cpu", torch.float32).clone() for k, v in
               policy.state_dict().items()}
         self.register_buffer("conv1_w", sd["conv1.weight"].contiguous())
@@ -74,6 +76,9 @@ class DeterministicActor(nn.Module):
 
     def forward(self, scans: torch.Tensor, goal: torch.Tensor, vel: torch.Tensor) -> torch.Tensor:
         s = torch.clamp((scans - self.scan_mean) / self.scan_std, -self.clip, self.clip)
+        if self.inverse_floor is not None:
+            inv = 1.0 / scans.clamp_min(self.inverse_floor)
+            s = torch.cat((s, torch.clamp((inv - self.scan_inv_mean) / self.scan_inv_std, -self.clip, self.clip)), dim=1)
         g = torch.clamp((goal - self.goal_mean) / self.goal_std, -self.clip, self.clip)
         v = torch.clamp((vel - self.vel_mean) / self.vel_std, -self.clip, self.clip)
         x = torch.relu(torch.nn.functional.conv1d(s, self.conv1_w, self.conv1_b, stride=2))
@@ -154,7 +159,8 @@ class LearnedPolicy:
                                  if k != "granularity"})
         state.load_state_dict(normalizer.state_dict())
         pol = PolicyNet(policy.num_beams, policy.frames, policy.v_max, policy.w_max,
-                        init_log_std=policy.init_log_std, v_gain=policy.v_gain, _skip_init=True)
+                        init_log_std=policy.init_log_std, v_gain=policy.v_gain,
+                        inverse=policy.inverse, _skip_init=True)
         pol.load_state_dict(policy.state_dict())
         self._init(pol.eval(), state, laser or {}, meta or {}, deterministic, seed, backend,
                    threads, spin)

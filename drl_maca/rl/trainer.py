@@ -287,16 +287,18 @@ class Trainer:
                 for p in self.value.parameters():
                     p.requires_grad_(True)
             else:
-                self.value = ValueNet(sc.num_beams, sc.frames, seed=seeds["value"])
+                self.value = ValueNet(sc.num_beams, sc.frames, seed=seeds["value"], inverse=pol.inverse)
             loaded.normalizer = loaded.normalizer.with_frames(sc.frames)
             self.normalizer = loaded.normalizer
             self.normalizer.frozen = False
             self.init_meta = loaded.meta
         else:
+            # a resumed run of a model with inverse-range channels (drl-maca distill) has them
+            floor = json.loads(saved["meta_json"]).get("inverse_floor") if saved is not None else None
             self.policy = PolicyNet(sc.num_beams, sc.frames, sc.v_max, sc.w_max,
-                                    seed=seeds["policy"], v_gain=cfg.v_gain)
-            self.value = ValueNet(sc.num_beams, sc.frames, seed=seeds["value"])
-            self.normalizer = ObsNormalizer(sc.num_beams, sc.frames)
+                                    seed=seeds["policy"], v_gain=cfg.v_gain, inverse=floor is not None)
+            self.value = ValueNet(sc.num_beams, sc.frames, seed=seeds["value"], inverse=floor is not None)
+            self.normalizer = ObsNormalizer(sc.num_beams, sc.frames, inverse_floor=floor)
             self.init_meta = None
         self.action_rng = np.random.default_rng(seeds["actions"])
         self.minibatch_rng = np.random.default_rng(seeds["minibatch"])
@@ -395,6 +397,7 @@ class Trainer:
         sim_state = ckpt.sim_state(self.sim)
         meta = {
             "stage": self.stage,
+            "inverse_floor": self.normalizer.inverse_floor,
             "iteration": self.iteration,
             "robot_steps": self.robot_steps,
             "wall_time_s": self.wall_time_s,

@@ -1,0 +1,291 @@
+"""``drl-maca distill``: fold the safety shield's corrections into the policy network by regression.
+
+Not in the paper (session 38). The learned policy's remaining collisions are a reaction away:
+the safety shield (:mod:`drl_maca.rl.shield`, a rule on the robot's own newest scan) removes
+nearly all of them, but PPO with the shield's labels in its loss (``PPOConfig.shield_imitation``)
+does not take the reaction on (session 37: the labels stay at ~1 % of the samples). This module
+fits it directly, the way a student copies a fixed teacher:
+
+1. **States.** The model's own deterministic episodes, every step of every robot (``drl-maca
+   demos --policy MODEL --all-steps`` on training scenarios, seeds of one's own): what the
+   network sees where the shield would act, and everywhere else.
+2. **Labels.** The model's action means on those states; where the shield would slow or turn a
+   mean (:func:`~drl_maca.rl.shield.imitation_targets`, ``ShieldConfig()``, disc robots of
+   ``radius``) its corrected action is the target, elsewhere the mean itself (the student must
+   not drift where nothing is near).
+3. **Inverse-range channels** (``inverse_floor``, default 0.1 m): the network gets the scans'
+   inverse ranges ``1 / max(r, floor)`` beside the ranges (:func:`~drl_maca.rl.network.add_inverse_channels`,
+   zero weights at first, so the student starts as the model; their statistics come from the
+   states, the model's own statistics stay as they were). Without them the same fit moves the
+   labelled means a fifth of the way (session 38: the shield's gap on held-out labelled states
+   0.51 -> 0.40 m/s + rad/s against 0.51 -> 0.32 with them) and drifts 0.022 m/s elsewhere,
+   enough to lose the corridor passes (validation A's corridor 0.117).
+4. **Fit.** Adam on the squared error, actions scaled by their bounds, labelled samples weighted
+   ``weight``; ``hold_out`` of the states (a seeded split) only measured. Each epoch logs the
+   share of states the shield would still correct (re-labelled with the student's own means),
+   the gap (|dv| + |dw|) to the original targets on the labelled training and held-out states
+   and the drift of the unlabelled means.
+
+The result is an ordinary model directory (the value network, if the model has one, widened the
+same way) with ``progress.csv``, the epochs' log; ``training.distill`` in its model.json records
+the settings, the states' paths, sources and SHA-256 and the same log; ``init_model`` names the
+model it was distilled from (the lineage).
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Optional, Sequence
+
+import numpy as np
+
+__all__ = ["DistillConfig", "shield_labels", "distill", "main"]
+
+
+@dataclass(frozen=True)
+class DistillConfig:
+    """Settings of a distillation (validated at construction)."""
+
+    weight: float = 10.0
+    """Loss weight of the states the shield corrects (1 for the others)."""
+    epochs: int = 5
+    """Passes over the training states."""
+    lr: float = 1e-4
+    """Adam learning rate."""
+    batch: int = 512
+    """Minibatch size [states]."""
+    hold_out: float = 0.2
+    """Share of the states kept out of the fit and only measured (0 = none)."""
+    inverse_floor: Optional[float] = 0.1
+    """Floor [m] of the inverse-range channels added to a model without them (None: keep the
+    model's input; a model with them keeps its own floor, which must then be this one)."""
+    radius: float = 0.12
+    """Disc radius [m] of the robots whose footprint the shield guards (the paper's robots)."""
+    seed: int = 0
+    """Seed of the hold-out split and of the minibatch order."""
+
+    def __post_init__(self):
+        def need(ok, name, text):
+            if not ok:
+                raise ValueError(f"DistillConfig.{name} {getattr(self, name)!r}: {text}")
+
+        def number(v):
+            return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+        need(number(self.weight) and self.weight > 0, "weight", "must be a number > 0")
+        need(isinstance(self.epochs, int) and not isinstance(self.epochs, bool) and self.epochs >= 1,
+             "epochs", "must be an integer >= 1")
+        need(number(self.lr) and self.lr > 0, "lr", "must be a number > 0")
+        need(isinstance(self.batch, int) and not isinstance(self.batch, bool) and self.batch >= 1,
+             "batch", "must be an integer >= 1")
+        need(number(self.hold_out) and 0 <= self.hold_out < 1, "hold_out", "must be in [0, 1)")
+        need(self.inverse_floor is None or (number(self.inverse_floor) and self.inverse_floor > 0),
+             "inverse_floor", "must be None or a range > 0 [m]")
+        need(number(self.radius) and self.radius > 0, "radius", "must be a radius > 0 [m]")
+        need(isinstance(self.seed, int) and not isinstance(self.seed, bool), "seed", "must be an integer")
+
+
+def _means(policy, normalizer, scans, goal, vel, chunk: int = 4096) -> np.ndarray:
+    """The policy's action means (N, 2) (float64; v may pass v_max where v_gain > 1)."""
+    import torch
+
+    out = []
+    with torch.inference_mode():
+        for k in range(0, len(scans), chunk):
+            x = normalizer.normalize(scans[k:k + chunk], goal[k:k + chunk], vel[k:k + chunk])
+            out.append(policy(*(torch.from_numpy(a) for a in x)).numpy())
+    return np.concatenate(out).astype(np.float64) if out else np.zeros((0, 2))
+
+
+def shield_labels(means, scans, laser: dict, policy, radius: float):
+    """``(targets (N, 2), mask (N,))``: the shield's correction of ``means`` on the newest frame
+    of ``scans`` (N, frames, beams) [m] for disc robots of ``radius`` [m]; ``laser`` holds
+    ``fov`` [rad], ``range_max`` [m], ``laser_offset`` [m] and ``dt`` [s]."""
+    from drl_maca.rl.shield import imitation_targets
+
+    beams = scans.shape[2]
+    angles = -0.5 * laser["fov"] + (laser["fov"] / (beams - 1)) * np.arange(beams)
+    return imitation_targets(means, scans[:, -1], angles, laser_offset=float(laser["laser_offset"]),
+                             range_max=float(laser["range_max"]), footprint=np.full(len(means), float(radius)),
+                             dt=float(laser["dt"]), v_max=policy.v_max, w_max=policy.w_max)
+
+
+def distill(loaded, states, config: DistillConfig = DistillConfig(), log=None):
+    """Fit ``loaded`` (a :class:`~drl_maca.rl.model_io.LoadedModel`) to the shield's corrections
+    of its own means on ``states`` (a :class:`~drl_maca.rl.demos.DemoSet` recorded with the
+    model's laser). Returns ``(policy, value, normalizer, history)``: the student's networks and
+    normaliser (``loaded`` is not changed) and one dict per epoch (plus ``epoch`` 0, before)."""
+    import copy
+
+    import torch
+
+    from drl_maca.rl.network import add_inverse_channels
+
+    cfg = config
+    log = log or (lambda text: None)
+    pol, val, norm = copy.deepcopy(loaded.policy), copy.deepcopy(loaded.value), copy.deepcopy(loaded.normalizer)
+    laser = loaded.laser
+    states.check_compatible(frames=pol.frames, beams=pol.num_beams, range_max=float(laser["range_max"]),
+                            fov=float(laser["fov_rad"]), laser_offset=float(laser["offset"]),
+                            v_max=pol.v_max, w_max=pol.w_max)
+    n = len(states)
+    if n < 2:
+        raise ValueError(f"the states hold {n} samples; record episodes with drl-maca demos --all-steps")
+    rng = np.random.default_rng(cfg.seed)
+    order = rng.permutation(n)
+    n_hold = int(round(cfg.hold_out * n))
+    hold, train = np.sort(order[:n_hold]), order[n_hold:]
+    S, G, V = states.scans, states.goal, states.vel
+    mu0 = _means(pol, norm, S, G, V)  # the teacher's means (before any channel is added)
+    if norm.inverse_floor is None and cfg.inverse_floor is not None:
+        pol = add_inverse_channels(pol)
+        val = add_inverse_channels(val) if val is not None else None
+        norm = norm.with_inverse(cfg.inverse_floor, S[train])
+        log(f"added inverse-range channels (floor {cfg.inverse_floor:g} m) with zero weights")
+    elif norm.inverse_floor is not None and cfg.inverse_floor not in (None, norm.inverse_floor):
+        raise ValueError(f"the model has inverse-range channels with floor {norm.inverse_floor:g} m, "
+                         f"not {cfg.inverse_floor:g} m: give its floor (or none)")
+    meta = dict(states.meta)
+    meta["laser_offset"] = float(laser["offset"])
+    tgt, msk = shield_labels(mu0, S, meta, pol, cfg.radius)
+    target = np.where(msk[:, None], tgt, mu0).astype(np.float32)
+    weight = np.where(msk, cfg.weight, 1.0).astype(np.float32)
+    held_labelled = np.zeros(n, dtype=bool)
+    held_labelled[hold] = msk[hold]
+    train_labelled = msk.copy()
+    train_labelled[hold] = False
+
+    def gap(mu, where):
+        return float(np.abs(tgt - mu)[where].sum(1).mean()) if where.any() else float("nan")
+
+    def measure(epoch, mu, seconds):
+        _, m1 = shield_labels(mu, S, meta, pol, cfg.radius)
+        row = {"epoch": epoch, "labelled_train": float(m1[train].mean()),
+               "labelled_hold_out": float(m1[hold].mean()) if n_hold else float("nan"),
+               "gap_train": gap(mu, train_labelled), "gap_hold_out": gap(mu, held_labelled),
+               "drift_v": float(np.abs(mu - mu0)[~msk, 0].mean()) if (~msk).any() else 0.0,
+               "drift_w": float(np.abs(mu - mu0)[~msk, 1].mean()) if (~msk).any() else 0.0,
+               "seconds": float(seconds)}
+        log(f"epoch {epoch}: the shield corrects {row['labelled_train']:.2%} of the training states, "
+            f"{row['labelled_hold_out']:.2%} held out; gap train {row['gap_train']:.3f}, held out "
+            f"{row['gap_hold_out']:.3f}; "
+            f"drift v {row['drift_v']:.4f} m/s, w {row['drift_w']:.4f} rad/s ({seconds:.0f} s)")
+        return row
+
+    history = [measure(0, mu0, 0.0)]
+    history[0]["labelled"] = float(msk.mean())
+    xs, xg, xv = (torch.from_numpy(a) for a in norm.normalize(S, G, V))
+    t_target, t_weight = torch.from_numpy(target), torch.from_numpy(weight)
+    scale = torch.tensor([pol.v_max, pol.w_max], dtype=torch.float32)
+    pol.train()
+    opt = torch.optim.Adam(pol.parameters(), lr=cfg.lr)
+    t0 = time.perf_counter()
+    for epoch in range(1, cfg.epochs + 1):
+        perm = rng.permutation(train)
+        for k in range(0, len(perm), cfg.batch):
+            b = torch.from_numpy(perm[k:k + cfg.batch])
+            err = (pol(xs[b], xg[b], xv[b]) - t_target[b]) / scale
+            loss = (t_weight[b] * (err ** 2).sum(1)).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        pol.eval()
+        history.append(measure(epoch, _means(pol, norm, S, G, V), time.perf_counter() - t0))
+        pol.train()
+    return pol.eval(), (val.eval() if val is not None else None), norm, history
+
+
+#: columns of the distillation's ``progress.csv`` (one row per epoch, 0 = before the fit)
+HISTORY_COLUMNS = ("epoch", "labelled_train", "labelled_hold_out", "gap_train", "gap_hold_out",
+                   "drift_v", "drift_w", "seconds")
+
+
+def write_history(path, history) -> None:
+    """The epochs' log as a CSV (the distilled model's curve; ``ship-model`` copies it)."""
+    import csv
+
+    with open(path, "w", newline="", encoding="utf-8") as f:
+        w = csv.writer(f)
+        w.writerow(HISTORY_COLUMNS)
+        for row in history:
+            w.writerow([row["epoch"]] + [f"{row[k]:.6g}" for k in HISTORY_COLUMNS[1:]])
+
+
+def build_parser() -> argparse.ArgumentParser:
+    d = DistillConfig()
+    p = argparse.ArgumentParser(
+        prog="drl-maca distill",
+        description="Fold the safety shield's corrections of a model's own actions into its network by "
+                    "regression on recorded states (drl-maca demos --policy MODEL --all-steps), with "
+                    "inverse-range input channels added; writes a new model directory.")
+    p.add_argument("--model", required=True, metavar="DIR", help="the model to distil (its own means are the teacher)")
+    p.add_argument("--states", required=True, metavar="FILE.npz[,...]",
+                   help="the model's recorded states (drl-maca demos --policy MODEL --all-steps); comma-separated")
+    p.add_argument("--out", required=True, metavar="DIR", help="the model directory to write")
+    p.add_argument("--weight", type=float, default=d.weight, help=f"loss weight of corrected states (default {d.weight:g})")
+    p.add_argument("--epochs", type=int, default=d.epochs, help=f"passes over the states (default {d.epochs})")
+    p.add_argument("--lr", type=float, default=d.lr, help=f"Adam learning rate (default {d.lr:g})")
+    p.add_argument("--batch", type=int, default=d.batch, help=f"minibatch size (default {d.batch})")
+    p.add_argument("--hold-out", type=float, default=d.hold_out,
+                   help=f"share of the states only measured (default {d.hold_out:g})")
+    p.add_argument("--inverse-floor", type=float, default=d.inverse_floor,
+                   help=f"floor [m] of the inverse-range channels (default {d.inverse_floor:g})")
+    p.add_argument("--no-inverse", action="store_true", help="keep the model's input (no inverse-range channels)")
+    p.add_argument("--radius", type=float, default=d.radius, help=f"robot disc radius [m] (default {d.radius:g})")
+    p.add_argument("--seed", type=int, default=d.seed, help=f"split and minibatch seed (default {d.seed})")
+    p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    return p
+
+
+def run(args) -> dict:
+    import torch
+
+    from drl_maca.bench import machine_info
+    from drl_maca.rl.demos import DemoSet, files_digest, split_paths
+    from drl_maca.rl.model_io import load_model, model_exists, save_model
+
+    cfg = DistillConfig(weight=args.weight, epochs=args.epochs, lr=args.lr, batch=args.batch,
+                        hold_out=args.hold_out, inverse_floor=None if args.no_inverse else args.inverse_floor,
+                        radius=args.radius, seed=args.seed)
+    if args.threads is not None:
+        if args.threads < 1:
+            raise ValueError(f"--threads must be >= 1, got {args.threads}")
+        torch.set_num_threads(int(args.threads))
+    if model_exists(args.out):
+        raise ValueError(f"{args.out} already holds a model; give a new directory")
+    loaded = load_model(args.model)
+    paths = split_paths(args.states)
+    states = DemoSet.load_many(paths)
+    t0 = time.perf_counter()
+    policy, value, norm, history = distill(loaded, states, cfg, log=lambda text: print(text, file=sys.stderr, flush=True))
+    wall = time.perf_counter() - t0
+    src = loaded.meta
+    meta = {"stage": src.get("stage"), "init_model": str(args.model), "iterations": 0,
+            "robot_steps": len(states), "wall_time_s": wall, "config": src.get("config"),
+            "laser": loaded.laser, "machine": machine_info(),
+            "distill": {"settings": asdict(cfg), "states": paths, "states_sha256": files_digest(paths),
+                        "states_source": states.meta.get("source"), "samples": len(states), "history": history}}
+    save_model(args.out, policy, value, norm, meta, laser=loaded.laser)
+    write_history(Path(args.out) / "progress.csv", history)
+    return {"out": str(args.out), "samples": len(states), "wall_s": wall, "first": history[0], "last": history[-1]}
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    from drl_maca.eval.runner import parse_and_run
+
+    out, status = parse_and_run("drl-maca distill", build_parser(), run, argv)
+    if out is None:
+        return status
+    a, b = out["first"], out["last"]
+    print(f"wrote {out['out']}: {out['samples']} states, the shield corrects {a['labelled']:.2%} of the model's "
+          f"actions there; the student's held out {a['labelled_hold_out']:.2%} -> {b['labelled_hold_out']:.2%}, "
+          f"gap {a['gap_hold_out']:.3f} -> {b['gap_hold_out']:.3f} ({out['wall_s']:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
