@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 #: the tenth release (the default until session 35), whose corridor robots 2 and 3 the planner
 #: takes past their blocks (the shipped eleventh release learnt those passes from it)
 MODEL = str(ROOT / "models" / "stage2_tenth")
-#: the shipped default, whose group-swap collisions the conflict planner clears
+#: the eleventh release (the default of sessions 35-37), whose group-swap collisions the conflict planner clears
 DEFAULT = str(ROOT / "models" / "stage2_eleventh")
 #: seeds of the group swap where DEFAULT alone has a robot collision (validation set A's repeats
 #: 0 and 3, drl-maca eval --seed 1000)
@@ -148,13 +148,14 @@ def test_yield_plan_modulates_the_inner_action_by_hand():
     np.testing.assert_allclose(out[1], [0.8, -st.w_max])
 
 
-def test_yield_planner_clears_the_shipped_models_collisions():
-    """Where the shipped model alone collides (two seeds of the group swap), the
+def test_yield_planner_clears_the_eleventh_releases_collisions():
+    """Where the eleventh release alone collides (two seeds of the group swap), the
     conflict planner around it plans and nobody collides; where nobody collides (the 4-robot
-    circle) it never plans and drives exactly like the model."""
+    circle) it never plans and drives exactly like the model; around the shipped default (a
+    model with inverse-range channels) likewise."""
     alone = make_controller(DEFAULT, threads=1)
     planned = make_controller("yield:" + DEFAULT, threads=1)
-    assert planned.name == "stage2+yield" and planned.frames == alone.frames
+    assert planned.name == "stage2_eleventh+yield" and planned.frames == alone.frames
     gen = ScenarioSpec("group_swap").generator()
     for seed in SWAP_SEEDS:
         a = run_episode(alone, gen, seed, record=False)
@@ -167,6 +168,12 @@ def test_yield_planner_clears_the_shipped_models_collisions():
     p = run_episode(planned, other, 5)
     assert planned.plans_made == 0
     np.testing.assert_array_equal(a.traj, p.traj)
+    shipped = str(ROOT / "models" / "stage2")
+    a12 = run_episode(make_controller(shipped, threads=1), other, 5)
+    planned12 = make_controller("yield:" + shipped, threads=1)
+    p12 = run_episode(planned12, other, 5)
+    assert planned12.plans_made == 0 and set(a12.metrics["outcomes"]) == {"1"}
+    np.testing.assert_array_equal(a12.traj, p12.traj)
     assert planned.settings()["yield"] == YieldParams().to_dict()
     from drl_maca.eval.demos import collect_episode
 

@@ -273,20 +273,27 @@ def _make_commands(target: str, *assignments: str) -> list:
     return cmds
 
 
+def _chained_recipe(target: str, var: str, needs: str, run: str, default: str, shipped: str):
+    """``(commands, drl-maca tools)`` of ``make -n target var=shipped``, after checking that
+    ``target`` starts from ``var`` (default: ``default``, the copy that ``needs``'s recipe ships
+    from ``run``, which then runs first) or, given a shipped model, from it alone."""
+    make = MAKEFILE.read_text()
+    assert f"\n{target}: $(if $(filter {default},$({var})),{needs},$(STAMP))\n" in make
+    assert re.search(rf"^{var} \?= (\S+)$", make, re.M).group(1) == \
+        re.search(rf"ship-model {run} (\S+)", make).group(1) == default
+    cmds = _make_commands(target, f"{var}={shipped}")
+    return cmds, [c[1] for c in cmds if c and c[0].endswith("/drl-maca")]
+
+
 def test_shipped_eleventh_model_is_what_make_reproduce_corridor_repeats():
     """models/stage2_eleventh (the eleventh release, session 35; the default until session 38) is what `make reproduce-corridor`
     trains from the shipped tenth (CORRIDOR_FROM=models/stage2_tenth): its config is the last
     run's, built from the commands make runs exactly as `drl-maca train` builds it; each round
     starts from the model before it and imitates the planner around the model recorded for it;
     its lineage is the three runs on top of the tenth's; the critic kept, the config copied."""
-    make = MAKEFILE.read_text()
-    assert ("\nreproduce-corridor: $(if $(filter runs/shipped/stage2_tenth,$(CORRIDOR_FROM)),"
-            "reproduce-crowd,$(STAMP))\n") in make
     # by default it starts from the tenth that reproduce-crowd trains
-    assert re.search(r"^CORRIDOR_FROM \?= (\S+)$", make, re.M).group(1) == \
-        re.search(r"ship-model runs/stage2_crowd (\S+)", make).group(1) == "runs/shipped/stage2_tenth"
-    cmds = _make_commands("reproduce-corridor", "CORRIDOR_FROM=models/stage2_tenth")
-    tools = [c[1] for c in cmds if c and c[0].endswith("/drl-maca")]
+    cmds, tools = _chained_recipe("reproduce-corridor", "CORRIDOR_FROM", "reproduce-crowd",
+                                  "runs/stage2_crowd", "runs/shipped/stage2_tenth", "models/stage2_tenth")
     assert tools == ["demos", "demos", "train", "demos", "train", "demos", "train", "ship-model"]
     trains = [train_cli.build_parser().parse_args(c[2:]) for c in cmds if c[1:2] == ["train"]]
     demos = [c[2:] for c in cmds if c[1:2] == ["demos"]]
@@ -349,13 +356,8 @@ def test_shipped_default_model_is_what_make_reproduce_distill_repeats():
     channels in use, the eleventh's statistics of the ranges, goal and velocity kept."""
     from drl_maca.rl import distill as distill_mod
 
-    make = MAKEFILE.read_text()
-    assert ("\nreproduce-distill: $(if $(filter runs/shipped/stage2_eleventh,$(DISTILL_FROM)),"
-            "reproduce-corridor,$(STAMP))\n") in make
-    assert re.search(r"^DISTILL_FROM \?= (\S+)$", make, re.M).group(1) == \
-        re.search(r"ship-model runs/stage2_corridor3 (\S+)", make).group(1) == "runs/shipped/stage2_eleventh"
-    cmds = _make_commands("reproduce-distill", "DISTILL_FROM=models/stage2_eleventh")
-    tools = [c[1] for c in cmds if c and c[0].endswith("/drl-maca")]
+    cmds, tools = _chained_recipe("reproduce-distill", "DISTILL_FROM", "reproduce-corridor",
+                                  "runs/stage2_corridor3", "runs/shipped/stage2_eleventh", "models/stage2_eleventh")
     assert tools == ["demos", "demos", "distill", "ship-model"]
     demos = [c[2:] for c in cmds if c[1:2] == ["demos"]]
     dist = distill_mod.build_parser().parse_args(next(c[2:] for c in cmds if c[1:2] == ["distill"]))
