@@ -54,6 +54,12 @@ def test_shield_label_of_a_wall_ahead_by_hand():
 def test_distill_folds_the_labels_in_and_keeps_the_rest(states):
     demos, _ = states
     model = load_model(MODEL)
+    laser = dict(demos.meta)
+    means = reference_actions(model.policy, model.normalizer, demos.scans, demos.goal, demos.vel).astype(np.float64)
+    whole, blocks = (shield_labels(means, demos.scans, laser, model.policy, 0.12, chunk=c) for c in (10 ** 7, 333))
+    np.testing.assert_array_equal(whole[0], blocks[0])  # labelled in blocks: the same labels
+    np.testing.assert_array_equal(whole[1], blocks[1])
+    assert whole[1].any()
     cfg = DistillConfig(epochs=3, lr=5e-4, hold_out=0.25, seed=1)
     pol, val, norm, hist = distill(model, demos, cfg)
     first, last = hist[0], hist[-1]

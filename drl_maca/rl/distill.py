@@ -101,17 +101,23 @@ def _means(policy, normalizer, scans, goal, vel, chunk: int = 4096) -> np.ndarra
     return np.concatenate(out).astype(np.float64) if out else np.zeros((0, 2))
 
 
-def shield_labels(means, scans, laser: dict, policy, radius: float):
+def shield_labels(means, scans, laser: dict, policy, radius: float, chunk: int = 8192):
     """``(targets (N, 2), mask (N,))``: the shield's correction of ``means`` on the newest frame
     of ``scans`` (N, frames, beams) [m] for disc robots of ``radius`` [m]; ``laser`` holds
-    ``fov`` [rad], ``range_max`` [m], ``laser_offset`` [m] and ``dt`` [s]."""
+    ``fov`` [rad], ``range_max`` [m], ``laser_offset`` [m] and ``dt`` [s]. In blocks of ``chunk``
+    rows (the shield's float64 temporaries of a quarter million states would take ~10 GB)."""
     from drl_maca.rl.shield import imitation_targets
 
     beams = scans.shape[2]
     angles = -0.5 * laser["fov"] + (laser["fov"] / (beams - 1)) * np.arange(beams)
-    return imitation_targets(means, scans[:, -1], angles, laser_offset=float(laser["laser_offset"]),
-                             range_max=float(laser["range_max"]), footprint=np.full(len(means), float(radius)),
-                             dt=float(laser["dt"]), v_max=policy.v_max, w_max=policy.w_max)
+    targets, mask = np.empty((len(means), 2)), np.empty(len(means), dtype=bool)
+    for k in range(0, len(means), chunk):
+        sl = slice(k, k + chunk)
+        targets[sl], mask[sl] = imitation_targets(
+            means[sl], scans[sl, -1], angles, laser_offset=float(laser["laser_offset"]),
+            range_max=float(laser["range_max"]), footprint=np.full(len(means[sl]), float(radius)),
+            dt=float(laser["dt"]), v_max=policy.v_max, w_max=policy.w_max)
+    return targets, mask
 
 
 def distill(loaded, states, config: DistillConfig = DistillConfig(), log=None):
@@ -178,7 +184,11 @@ def distill(loaded, states, config: DistillConfig = DistillConfig(), log=None):
 
     history = [measure(0, mu0, 0.0)]
     history[0]["labelled"] = float(msk.mean())
-    xs, xg, xv = (torch.from_numpy(a) for a in norm.normalize(S, G, V))
+    xs = np.empty((n, norm.scan_channels, S.shape[2]), np.float32)  # normalised once, in blocks
+    xg, xv = np.empty((n, 2), np.float32), np.empty((n, 2), np.float32)
+    for k in range(0, n, 8192):
+        xs[k:k + 8192], xg[k:k + 8192], xv[k:k + 8192] = norm.normalize(S[k:k + 8192], G[k:k + 8192], V[k:k + 8192])
+    xs, xg, xv = torch.from_numpy(xs), torch.from_numpy(xg), torch.from_numpy(xv)
     t_target, t_weight = torch.from_numpy(target), torch.from_numpy(weight)
     scale = torch.tensor([pol.v_max, pol.w_max], dtype=torch.float32)
     pol.train()
