@@ -155,8 +155,7 @@ def distill(loaded, states, config: DistillConfig = DistillConfig(), log=None):
     elif norm.inverse_floor is not None and cfg.inverse_floor not in (None, norm.inverse_floor):
         raise ValueError(f"the model has inverse-range channels with floor {norm.inverse_floor:g} m, "
                          f"not {cfg.inverse_floor:g} m: give its floor (or none)")
-    meta = dict(states.meta)
-    meta["laser_offset"] = float(laser["offset"])
+    meta = states.meta  # the laser the states were recorded with: the model's (checked above)
     tgt, msk = shield_labels(mu0, S, meta, pol, cfg.radius)
     target = np.where(msk[:, None], tgt, mu0).astype(np.float32)
     weight = np.where(msk, cfg.weight, 1.0).astype(np.float32)
