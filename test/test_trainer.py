@@ -349,42 +349,64 @@ def test_shipped_eleventh_model_is_what_make_reproduce_corridor_repeats():
 
 
 def test_shipped_default_model_is_what_make_reproduce_distill_repeats():
-    """models/stage2 (the twelfth release, session 38) is what `make reproduce-distill` makes from
-    the shipped eleventh (DISTILL_FROM=models/stage2_eleventh): the eleventh's own states on the
-    recipe's groups and seeds, distilled with drl-maca distill's defaults (inverse-range
-    channels added), shipped with its critic; the eleventh's lineage under it; the inverse
-    channels in use, the eleventh's statistics of the ranges, goal and velocity kept."""
+    """models/stage2 (the thirteenth release, session 39) is what `make reproduce-distill` makes
+    from the shipped eleventh (DISTILL_FROM=models/stage2_eleventh) in two rounds: each round
+    records its model's own states on the recipe's groups (new seeds each round) and distils
+    that model on them with drl-maca distill's defaults; round 1 (inverse-range channels added)
+    is shipped as the twelfth, each later round starts from the round before it, the last is
+    shipped with its critic; the earlier rounds' and the eleventh's lineage under it; the
+    inverse channels in use, the eleventh's statistics of the ranges, goal and velocity kept."""
     from drl_maca.rl import distill as distill_mod
 
     cmds, tools = _chained_recipe("reproduce-distill", "DISTILL_FROM", "reproduce-corridor",
                                   "runs/stage2_corridor3", "runs/shipped/stage2_eleventh", "models/stage2_eleventh")
-    assert tools == ["demos", "demos", "distill", "ship-model"]
+    rounds = 2
+    assert tools == ["demos", "demos", "distill", "ship-model"] * rounds
     demos = [c[2:] for c in cmds if c[1:2] == ["demos"]]
-    dist = distill_mod.build_parser().parse_args(next(c[2:] for c in cmds if c[1:2] == ["distill"]))
-    ship = next(c[2:] for c in cmds if c[1:2] == ["ship-model"])
+    dists = [distill_mod.build_parser().parse_args(c[2:]) for c in cmds if c[1:2] == ["distill"]]
+    ships = [c[2:] for c in cmds if c[1:2] == ["ship-model"]]
 
     def opt(words, name):
         return words[words.index(name) + 1]
 
-    assert all(opt(d, "--policy") == "models/stage2_eleventh" and "--all-steps" in d for d in demos)
-    assert dist.model == "models/stage2_eleventh" and dist.states.split(",") == [opt(d, "--out") for d in demos]
-    assert ship == [dist.out, "runs/shipped/stage2", "--keep-value"]
+    # round k distils its model on that model's own states; round k + 1 starts from k's ship
+    assert [d.model for d in dists] == ["models/stage2_eleventh"] + [s[1] for s in ships[:-1]]
+    assert ships == [[d.out, s[1], "--keep-value"] for d, s in zip(dists, ships)]
+    assert ships[0][1] == "runs/shipped/stage2_twelfth" and ships[-1][1] == "runs/shipped/stage2"
+    for k, dist in enumerate(dists):
+        mine = demos[2 * k:2 * k + 2]
+        assert all(opt(d, "--policy") == dist.model and "--all-steps" in d for d in mine)
+        assert dist.states.split(",") == [opt(d, "--out") for d in mine]
+        assert mine[0][mine[0].index("--scenario"):mine[0].index("--repeats")] == \
+            demos[0][demos[0].index("--scenario"):demos[0].index("--repeats")]  # the same groups
+    assert len({opt(d, "--seed") for d in demos}) == len(demos) == 2 * rounds  # new episodes every round
+    assert len({opt(d, "--out") for d in demos}) == 2 * rounds and len({d.out for d in dists}) == rounds
 
     m = load_model(ROOT / "models" / "stage2")
     eleventh = load_model(ROOT / "models" / "stage2_eleventh")
     d = m.meta["distill"]
     assert d["settings"] == dataclasses.asdict(distill_mod.DistillConfig())  # the command's defaults
-    assert d["states"] == dist.states.split(",") and len(d["states_sha256"]) == 64
+    assert d["states"] == dists[-1].states.split(",") and len(d["states_sha256"]) == 64
     sources = d["states_source"]  # one per state file, in order
     assert [(s["policy"], s["seed"], s["repeats"], s["all_steps"]) for s in sources] == [
-        ("models/stage2_eleventh", int(opt(x, "--seed")), int(opt(x, "--repeats")), True) for x in demos]
+        (dists[-1].model, int(opt(x, "--seed")), int(opt(x, "--repeats")), True) for x in demos[-2:]]
     assert [[f"{c['spec']}:{c['robots']}" for c in s["scenarios"]] for s in sources] == [
-        [w for i, w in enumerate(x) if i and x[i - 1] == "--scenario"] for x in demos]
-    assert m.meta["init_model"] == dist.model and m.meta["robot_steps"] == d["samples"]
-    lineage = m.meta["lineage"]  # the distillation, then the eleventh's own chain
-    assert lineage[1]["model"] == dist.model and lineage[1]["shipped_from"] == eleventh.meta["shipped_from"]
-    assert lineage[2:] == eleventh.meta["lineage"][1:]
+        [w for i, w in enumerate(x) if i and x[i - 1] == "--scenario"] for x in demos[-2:]]
+    assert m.meta["init_model"] == dists[-1].model and m.meta["robot_steps"] == d["samples"]
+    # the lineage: the last round, each round before it (shipped from its run), the eleventh's chain
+    lineage = m.meta["lineage"]
+    assert lineage[0]["model"] == dists[-1].out
+    for k in range(1, rounds):
+        link = lineage[k]
+        assert (link["model"], link["shipped_from"]) == (dists[rounds - k].model, dists[rounds - k - 1].out)
+        assert link["iterations"] == 0 and link["robot_steps"] > 0
+    assert lineage[rounds]["model"] == dists[0].model
+    assert lineage[rounds]["shipped_from"] == eleventh.meta["shipped_from"]
+    assert lineage[rounds + 1:] == eleventh.meta["lineage"][1:]
     assert m.meta["lineage_total"]["robot_steps"] == sum(x["robot_steps"] for x in lineage)
+    curves = {p.name for p in (ROOT / "models" / "stage2").glob("progress*.csv")}
+    assert {"progress.csv"} | {f"progress_{Path(d.out).name}.csv" for d in dists[:-1]} <= curves
+    assert {p.name for p in (ROOT / "models" / "stage2_eleventh").glob("progress_*.csv")} < curves
     assert m.policy.inverse and m.value is not None and m.value.inverse
     assert m.normalizer.inverse_floor == distill_mod.DistillConfig().inverse_floor
     for g in ("scan", "goal", "vel"):
