@@ -434,6 +434,35 @@ def test_ship_model_from_a_shipped_init_takes_its_recorded_lineage(tmp_path):
             ("progress.csv", "progress_s2.csv", "progress_s1.csv")] == ["s3", "s2", "s1"]
 
 
+def test_ship_model_through_distilled_directories_keeps_every_ancestors_curve(tmp_path):
+    """drl-maca distill writes its model and progress.csv into one directory: a model distilled
+    from such a directory (not shipped) and shipped gets that directory's curve and, past it,
+    the curves of the shipped model under it (its own and those it carries)."""
+    from drl_maca.rl import ship
+    from drl_maca.rl.model_io import load_model, save_model
+    from drl_maca.rl.network import PolicyNet
+    from drl_maca.rl.normalizer import ObsNormalizer
+
+    def model(path, steps, init=None, curve=None):
+        meta = {"stage": 2, "iterations": 0 if init else 3, "robot_steps": steps, "wall_time_s": 1.0}
+        if init:
+            meta["init_model"] = str(init)
+        save_model(path, PolicyNet(512, 3, seed=0), None, ObsNormalizer(512, 3), meta)
+        if curve:
+            (curve / "progress.csv").write_text(f"iteration\n{curve.name}\n")
+
+    model(tmp_path / "s1" / "model", 100, curve=tmp_path / "s1")
+    assert ship.main([str(tmp_path / "s1"), str(tmp_path / "shipped")]) == 0
+    (tmp_path / "shipped" / "progress_s0.csv").write_text("iteration\ns0\n")  # an older ancestor's
+    model(tmp_path / "d1", 20, init=tmp_path / "shipped", curve=tmp_path / "d1")  # distill's layout
+    model(tmp_path / "d2", 30, init=tmp_path / "d1", curve=tmp_path / "d2")
+    assert ship.main([str(tmp_path / "d2"), str(tmp_path / "out")]) == 0
+    out = tmp_path / "out"
+    assert [x["robot_steps"] for x in load_model(out).meta["lineage"]] == [30, 20, 100]
+    assert {f.name: f.read_text().split()[1] for f in out.glob("progress*.csv")} == {
+        "progress.csv": "d2", "progress_d1.csv": "d1", "progress_s1.csv": "s1", "progress_s0.csv": "s0"}
+
+
 def test_a_shipped_snapshot_names_its_curve_after_its_run(tmp_path):
     """models/stage2 shipped from RUN/snapshots/itN and continued: the next ship-model names
     that ancestor's curve progress_RUN.csv (not progress_itN.csv), cut at iteration N."""

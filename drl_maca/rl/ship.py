@@ -182,11 +182,13 @@ def ship(run_dir, dest, average: Sequence = (), keep_value: bool = False,
         if link.get("missing"):
             break
         model = Path(link["model"])
-        if (model / "progress.csv").is_file():  # a shipped copy: its curve and its ancestors'
+        if (model / "progress.csv").is_file():  # a shipped copy or a distilled model's directory
             origin = Path(link.get("shipped_from") or model)  # a run, or RUN/snapshots/itN
             name = origin.parents[1].name if origin.parent.name == "snapshots" else origin.name
             shutil.copy2(model / "progress.csv", dest / f"progress_{name}.csv")
-            for curve in sorted(model.glob("progress_*.csv")):
+            if "shipped_from" not in link:  # not shipped (drl-maca distill's output): go on
+                continue
+            for curve in sorted(model.glob("progress_*.csv")):  # the curves it carries
                 shutil.copy2(curve, dest / curve.name)
             break
         in_snapshots = model.parent.name == "snapshots"  # RUN/snapshots/itN: RUN's curve up to N
