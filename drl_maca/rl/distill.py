@@ -101,7 +101,11 @@ def _means(policy, normalizer, scans, goal, vel, chunk: int = 4096) -> np.ndarra
     return np.concatenate(out).astype(np.float64) if out else np.zeros((0, 2))
 
 
-def shield_labels(means, scans, laser: dict, policy, radius: float, chunk: int = 8192):
+#: rows labelled / normalised at a time (bounds the float64 temporaries; session 38: 18.8 -> 5.6 GB)
+_BLOCK = 8192
+
+
+def shield_labels(means, scans, laser: dict, policy, radius: float, chunk: int = _BLOCK):
     """``(targets (N, 2), mask (N,))``: the shield's correction of ``means`` on the newest frame
     of ``scans`` (N, frames, beams) [m] for disc robots of ``radius`` [m]; ``laser`` holds
     ``fov`` [rad], ``range_max`` [m], ``laser_offset`` [m] and ``dt`` [s]. In blocks of ``chunk``
@@ -185,8 +189,9 @@ def distill(loaded, states, config: DistillConfig = DistillConfig(), log=None):
     history[0]["labelled"] = float(msk.mean())
     xs = np.empty((n, norm.scan_channels, S.shape[2]), np.float32)  # normalised once, in blocks
     xg, xv = np.empty((n, 2), np.float32), np.empty((n, 2), np.float32)
-    for k in range(0, n, 8192):
-        xs[k:k + 8192], xg[k:k + 8192], xv[k:k + 8192] = norm.normalize(S[k:k + 8192], G[k:k + 8192], V[k:k + 8192])
+    for k in range(0, n, _BLOCK):
+        sl = slice(k, k + _BLOCK)
+        xs[sl], xg[sl], xv[sl] = norm.normalize(S[sl], G[sl], V[sl])
     xs, xg, xv = torch.from_numpy(xs), torch.from_numpy(xg), torch.from_numpy(xv)
     t_target, t_weight = torch.from_numpy(target), torch.from_numpy(weight)
     scale = torch.tensor([pol.v_max, pol.w_max], dtype=torch.float32)

@@ -296,8 +296,8 @@ def widen_frames(net: _Trunk, frames: int) -> _Trunk:
 def add_inverse_channels(net: _Trunk) -> _Trunk:
     """A copy of ``net`` (without inverse channels) that also takes the frames' inverse ranges:
     they enter ``conv1`` with zero weights, so the copy computes exactly what ``net`` computes
-    whatever they hold, and training learns to use them (``PPOConfig.inverse_floor``,
-    ``drl-maca distill --inverse-floor``). Raises ValueError if ``net`` already has them."""
+    whatever they hold, and training learns to use them (``drl-maca distill --inverse-floor``;
+    the PPO trainer continues and resumes such a model). Raises ValueError if ``net`` already has them."""
     if not isinstance(net, (PolicyNet, ValueNet)):
         raise TypeError(f"add_inverse_channels takes a PolicyNet or a ValueNet, got {type(net).__name__}")
     if net.inverse:
