@@ -12,7 +12,7 @@ import torch
 from drl_maca.eval.demos import collect_demos
 from drl_maca.eval.runner import ControllerSpec, ScenarioSpec
 from drl_maca.rl.demos import DemoSet, files_digest
-from drl_maca.rl.distill import HISTORY_COLUMNS, DistillConfig, distill, main, shield_labels
+from drl_maca.rl.distill import GO_COLUMNS, HISTORY_COLUMNS, DistillConfig, distill, go_labels, main, shield_labels
 from drl_maca.rl.model_io import load_model
 from drl_maca.rl.policy import LearnedPolicy, reference_actions
 
@@ -49,6 +49,51 @@ def test_shield_label_of_a_wall_ahead_by_hand():
     assert msk.tolist() == [True, False]
     np.testing.assert_allclose(tgt[0], [cap, 0.0], rtol=1e-5)
     np.testing.assert_allclose(tgt[1], [0.3, 0.2])
+
+
+def test_go_labels_by_hand():
+    """A robot stalled beside a wall (returns 0.25 m away at 80-90 deg to its right in the newest
+    frame, 6 m everywhere else) with its goal 3 m off: the go label drives on at go_speed with the
+    mean's own turn (the shield lets it: nothing ahead). No label where the mean already drives,
+    where something is within go_clear ahead (in any stacked frame), where nothing is beside it,
+    where the goal is near, where the shield would cut the go action to the mean's speed, or
+    with go_speed None."""
+    model = load_model(MODEL)
+    laser = {"fov": math.pi, "range_max": 6.0, "laser_offset": 0.04, "dt": 0.1}
+    cfg = DistillConfig(go_speed=0.5)
+    ang = -0.5 * math.pi + (math.pi / 511) * np.arange(512)
+    right = (ang > -0.5 * math.pi + 1e-9) & (ang < -0.5 * math.pi + math.radians(10))
+    scans = np.full((7, 3, 512), 6.0, np.float32)
+    scans[:, -1, right] = 0.25
+    scans[2, 0, 256] = 1.2          # something ahead in the oldest frame
+    scans[3, -1, right] = 6.0        # nothing beside
+    scans[5, -1, np.abs(ang) < 0.05] = 0.5  # a return ahead at 0.5 m: inside go_clear anyway
+    means = np.array([[0.03, -0.2], [0.6, 0.0], [0.03, 0.0], [0.03, 0.0], [0.03, 0.0], [0.03, 0.0],
+                      [-0.1, 0.3]])
+    goal = np.array([[3.0, -1.2], [3.0, 0.0], [3.0, 0.0], [3.0, 0.0], [0.8, 0.0], [3.0, 0.0], [3.0, 0.0]])
+    tgt, msk = go_labels(means, scans, goal, laser, model.policy, 0.12, cfg)
+    assert msk.tolist() == [True, False, False, False, False, False, True]
+    np.testing.assert_allclose(tgt[0], [0.5, -0.2])
+    np.testing.assert_allclose(tgt[6], [0.5, 0.3])  # a negative mean runs at 0 and is lifted
+    # a wall along the right flank (beyond 1.05 rad right, the newest frame): at 0.3 m the go
+    # action passes the shield; at 0.15 m the shield slows it and turns it away (the label is
+    # the shield's action); at 0.13 m it stops it, no faster than the mean: no label
+    side = (ang > -0.5 * math.pi + 1e-9) & (ang < -1.05)
+    flank = np.full((3, 3, 512), 6.0, np.float32)
+    for k, r in enumerate((0.3, 0.15, 0.13)):
+        flank[k, -1, side] = r
+    m3 = np.array([[0.03, -1.0]] * 3)
+    t1, m1 = go_labels(m3, flank, np.array([[3.0, -1.0]] * 3), laser, model.policy, 0.12, cfg)
+    shielded, cut = shield_labels(np.array([[0.5, -1.0]] * 3), flank, laser, model.policy, 0.12)
+    assert cut.tolist() == [False, True, True] and 0.08 < shielded[1, 0] < 0.5 and shielded[2, 0] < 0.08
+    assert m1.tolist() == [True, True, False]
+    np.testing.assert_allclose(t1[:2], [[0.5, -1.0], shielded[1]])
+    none_t, none_m = go_labels(means, scans, goal, laser, model.policy, 0.12, DistillConfig())
+    assert not none_m.any() and not none_t.any()
+    with pytest.raises(ValueError, match="DistillConfig.go_speed"):
+        DistillConfig(go_speed=0.0)
+    with pytest.raises(ValueError, match="DistillConfig.go_side"):
+        DistillConfig(go_cone=1.2)
 
 
 def test_distill_folds_the_labels_in_and_keeps_the_rest(states):
@@ -113,16 +158,33 @@ def test_distill_command_writes_a_model_and_refuses_bad_input(states, tmp_path, 
 
     text = _distill_text(info["training"])
     assert f"from `{MODEL}`" in text and f"on {d['samples']} recorded robot-steps" in text
-    assert _distill_text({"stage": 2}) == ""
+    assert _distill_text({"stage": 2}) == "" and "go labels" not in text
+    go = dict(info["training"], distill=dict(d, settings=dict(d["settings"], go_speed=0.5)))
+    assert "driving on at 0.5 m/s as far as the shield lets it (go labels)" in _distill_text(go)
     pol = LearnedPolicy(out)  # the default backend (ONNX, verified against torch at load)
     act = pol.act(np.full((2, 3, 512), 2.0, np.float32), np.array([[3.0, 0.0], [3.0, 1.0]], np.float32),
                   np.zeros((2, 2), np.float32))
     assert act.shape == (2, 2) and np.isfinite(act).all()
+    # with go labels: the settings recorded, the curve with the go labels' columns
+    out2 = tmp_path / "student_go"
+    try:
+        assert main(["--model", MODEL, "--states", str(path), "--out", str(out2), "--epochs", "1",
+                     "--threads", "1", "--go-speed", "0.5", "--go-side", "0.5"]) == 0
+    finally:
+        torch.set_num_threads(threads)
+    capsys.readouterr()
+    d2 = json.loads((out2 / "model.json").read_text())["training"]["distill"]
+    assert (d2["settings"]["go_speed"], d2["settings"]["go_side"]) == (0.5, 0.5) and d2["history"][0]["go_labelled"] > 0
+    rows = (out2 / "progress.csv").read_text().splitlines()
+    assert rows[0].split(",") == list(HISTORY_COLUMNS + GO_COLUMNS) and len(rows) == 3
+    assert float(rows[1].split(",")[-2]) == pytest.approx(d2["history"][0]["go_labelled"], rel=1e-5)
     # refusals: exit status 2 and what is wrong
     assert main(["--model", MODEL, "--states", str(path), "--out", str(out)]) == 2
     assert "already holds a model" in capsys.readouterr().err
     assert main(["--model", MODEL, "--states", str(path), "--out", str(tmp_path / "x"), "--epochs", "0"]) == 2
     assert "DistillConfig.epochs" in capsys.readouterr().err
+    assert main(["--model", MODEL, "--states", str(path), "--out", str(tmp_path / "x"), "--go-speed", "-1"]) == 2
+    assert "DistillConfig.go_speed" in capsys.readouterr().err
     assert main(["--model", MODEL, "--states", str(tmp_path / "none.npz"), "--out", str(tmp_path / "x")]) == 2
     capsys.readouterr()
     d = states[0]

@@ -243,9 +243,12 @@ def _distill_text(meta: dict) -> str:
     if not isinstance(d, dict):
         return ""
     st = d.get("settings") or {}
+    go = st.get("go_speed")
+    go_text = (f", and where it stalled beside a surface with the way ahead clear, driving on at {go} m/s "
+               "as far as the shield lets it (go labels)") if go is not None else ""
     return (f" Made by `drl-maca distill` from `{meta.get('init_model')}` (no PPO iteration): the safety "
-            f"shield's corrections of its actions on {d.get('samples')} recorded robot-steps folded into "
-            f"its network by regression ({st.get('epochs')} epochs, weight {st.get('weight')}, inverse-range "
+            f"shield's corrections of its actions on {d.get('samples')} recorded robot-steps{go_text} folded "
+            f"into its network by regression ({st.get('epochs')} epochs, weight {st.get('weight')}, inverse-range "
             f"channels with floor {st.get('inverse_floor')} m; `training.distill`).")
 
 

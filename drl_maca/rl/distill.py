@@ -12,7 +12,9 @@ fits it directly, the way a student copies a fixed teacher:
 2. **Labels.** The model's action means on those states; where the shield would slow or turn a
    mean (:func:`~drl_maca.rl.shield.imitation_targets`, ``ShieldConfig()``, disc robots of
    ``radius``) its corrected action is the target, elsewhere the mean itself (the student must
-   not drift where nothing is near).
+   not drift where nothing is near). With ``go_speed`` (session 40, :func:`go_labels`) also
+   *go* labels where the model stalls beside a surface with the way ahead clear: drive on at
+   that speed, as far as the shield lets it (the distilled models' timeouts).
 3. **Inverse-range channels** (``inverse_floor``, default 0.1 m): the network gets the scans'
    inverse ranges ``1 / max(r, floor)`` beside the ranges (:func:`~drl_maca.rl.network.add_inverse_channels`,
    zero weights at first, so the student starts as the model; their statistics come from the
@@ -43,7 +45,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-__all__ = ["DistillConfig", "shield_labels", "distill", "main"]
+__all__ = ["DistillConfig", "shield_labels", "go_labels", "distill", "main"]
 
 
 @dataclass(frozen=True)
@@ -67,6 +69,23 @@ class DistillConfig:
     """Disc radius [m] of the robots whose footprint the shield guards (the paper's robots)."""
     seed: int = 0
     """Seed of the hold-out split and of the minibatch order."""
+    go_speed: Optional[float] = None
+    """Speed [m/s] of the *go* labels (session 40; None: none, as in sessions 38-39): where the
+    model stands beside a surface with the way ahead clear (:func:`go_labels`), the target drives
+    on at this speed with the model's own turn, as far as the shield lets it."""
+    go_clear: float = 1.5
+    """A go label needs every beam within ``go_cone`` of straight ahead, in every stacked frame,
+    to read at least this range [m]."""
+    go_cone: float = 0.5
+    """Half-width [rad] of the sector ahead that must be clear."""
+    go_near: float = 0.4
+    """... and a surface nearer than this range [m] beside the robot (beyond ``go_side`` of
+    straight ahead) in the newest frame: the robot hugs it."""
+    go_side: float = 1.0
+    """Angle [rad] from straight ahead beyond which a surface counts as beside the robot
+    (at least ``go_cone``)."""
+    go_goal: float = 1.0
+    """... and the goal farther than this [m] (near the goal standing slow is arriving)."""
 
     def __post_init__(self):
         def need(ok, name, text):
@@ -87,6 +106,12 @@ class DistillConfig:
              "inverse_floor", "must be None or a range > 0 [m]")
         need(number(self.radius) and self.radius > 0, "radius", "must be a radius > 0 [m]")
         need(isinstance(self.seed, int) and not isinstance(self.seed, bool), "seed", "must be an integer")
+        need(self.go_speed is None or (number(self.go_speed) and self.go_speed > 0), "go_speed",
+             "must be None or a speed > 0 [m/s]")
+        for name in ("go_clear", "go_cone", "go_near", "go_goal"):
+            need(number(getattr(self, name)) and getattr(self, name) > 0, name, "must be a number > 0")
+        need(number(self.go_side) and self.go_cone <= self.go_side < 0.5 * math.pi, "go_side",
+             f"must be an angle [rad] in [go_cone, pi/2) (go_cone is {self.go_cone!r})")
 
 
 def _means(policy, normalizer, scans, goal, vel, chunk: int = 4096) -> np.ndarray:
@@ -121,6 +146,46 @@ def shield_labels(means, scans, laser: dict, policy, radius: float, chunk: int =
             means[sl], scans[sl, -1], angles, laser_offset=float(laser["laser_offset"]),
             range_max=float(laser["range_max"]), footprint=np.full(len(means[sl]), float(radius)),
             dt=float(laser["dt"]), v_max=policy.v_max, w_max=policy.w_max)
+    return targets, mask
+
+
+def go_labels(means, scans, goal, laser: dict, policy, radius: float, config: DistillConfig,
+              chunk: int = _BLOCK):
+    """``(targets (N, 2), mask (N,))``: *go* labels (``config.go_speed``; session 40).
+
+    The distilled models time out where they stall beside a surface: a robot whose way to the
+    goal is past a block or a disc, with the surface at its side and nothing ahead, creeps at
+    ~0.03 m/s, turning to and fro (the thirteenth on random layout 4). A state is labelled where
+    the executed mean's ``v`` is below ``go_speed``, the goal is farther than ``go_goal``, every beam
+    within ``go_cone`` of straight ahead reads ``go_clear`` or more in every stacked frame, and
+    the newest frame has a return nearer than ``go_near`` beyond ``go_side`` of straight
+    ahead. Its target is ``(go_speed, the mean's w)`` as the shield would let it be executed
+    (:func:`shield_labels` on it), kept only where that still drives faster than the mean by
+    0.05 m/s. ``scans`` (N, frames, beams) [m], ``goal`` (N, 2) (distance [m], angle [rad]),
+    ``laser`` as for :func:`shield_labels`."""
+    cfg = config
+    if cfg.go_speed is None:
+        return np.zeros((len(means), 2)), np.zeros(len(means), dtype=bool)
+    beams = scans.shape[2]
+    angles = -0.5 * laser["fov"] + (laser["fov"] / (beams - 1)) * np.arange(beams)
+    ahead = np.abs(angles) <= cfg.go_cone
+    side = np.abs(angles) > cfg.go_side
+    v_exec = np.clip(means[:, 0], 0.0, policy.v_max)
+    mask = np.zeros(len(means), dtype=bool)
+    for k in range(0, len(means), chunk):
+        sl = slice(k, k + chunk)
+        s = scans[sl]
+        mask[sl] = ((v_exec[sl] < cfg.go_speed) & (goal[sl, 0] > cfg.go_goal)
+                    & (s[:, :, ahead].min(axis=(1, 2)) >= cfg.go_clear)
+                    & (s[:, -1][:, side].min(axis=1) < cfg.go_near))
+    rows = np.flatnonzero(mask)
+    targets = np.zeros((len(means), 2))
+    if rows.size:
+        go = np.stack([np.full(rows.size, min(cfg.go_speed, policy.v_max)), means[rows, 1]], axis=1)
+        t, _ = shield_labels(go, scans[rows], laser, policy, radius, chunk)
+        keep = t[:, 0] > v_exec[rows] + 0.05
+        targets[rows] = t
+        mask[rows[~keep]] = False
     return targets, mask
 
 
@@ -161,8 +226,13 @@ def distill(loaded, states, config: DistillConfig = DistillConfig(), log=None):
                          f"not {cfg.inverse_floor:g} m: give its floor (or none)")
     meta = states.meta  # the laser the states were recorded with: the model's (checked above)
     tgt, msk = shield_labels(mu0, S, meta, pol, cfg.radius)
-    target = np.where(msk[:, None], tgt, mu0).astype(np.float32)
-    weight = np.where(msk, cfg.weight, 1.0).astype(np.float32)
+    go_t, go_m = go_labels(mu0, S, G, meta, pol, cfg.radius, cfg)
+    go_m &= ~msk  # the shield's own corrections come first
+    if go_m.any():
+        log(f"go labels on {go_m.mean():.2%} of the states ({int(go_m.sum())})")
+    target = np.where(msk[:, None], tgt, np.where(go_m[:, None], go_t, mu0)).astype(np.float32)
+    weight = np.where(msk | go_m, cfg.weight, 1.0).astype(np.float32)
+    free = ~(msk | go_m)  # the states whose means the student should keep
     held_labelled = np.zeros(n, dtype=bool)
     held_labelled[hold] = msk[hold]
     train_labelled = msk.copy()
@@ -176,13 +246,17 @@ def distill(loaded, states, config: DistillConfig = DistillConfig(), log=None):
         row = {"epoch": epoch, "labelled_train": float(m1[train].mean()),
                "labelled_hold_out": float(m1[hold].mean()) if n_hold else float("nan"),
                "gap_train": gap(mu, train_labelled), "gap_hold_out": gap(mu, held_labelled),
-               "drift_v": float(np.abs(mu - mu0)[~msk, 0].mean()) if (~msk).any() else 0.0,
-               "drift_w": float(np.abs(mu - mu0)[~msk, 1].mean()) if (~msk).any() else 0.0,
+               "drift_v": float(np.abs(mu - mu0)[free, 0].mean()) if free.any() else 0.0,
+               "drift_w": float(np.abs(mu - mu0)[free, 1].mean()) if free.any() else 0.0,
                "seconds": float(seconds)}
+        if cfg.go_speed is not None:
+            row["go_labelled"] = float(go_m.mean())
+            row["gap_go"] = float(np.abs(go_t - mu)[go_m].sum(1).mean()) if go_m.any() else float("nan")
         log(f"epoch {epoch}: the shield corrects {row['labelled_train']:.2%} of the training states, "
             f"{row['labelled_hold_out']:.2%} held out; gap train {row['gap_train']:.3f}, held out "
             f"{row['gap_hold_out']:.3f}; "
-            f"drift v {row['drift_v']:.4f} m/s, w {row['drift_w']:.4f} rad/s ({seconds:.0f} s)")
+            f"drift v {row['drift_v']:.4f} m/s, w {row['drift_w']:.4f} rad/s"
+            + (f"; go gap {row['gap_go']:.3f}" if "gap_go" in row else "") + f" ({seconds:.0f} s)")
         return row
 
     history = [measure(0, mu0, 0.0)]
@@ -216,6 +290,8 @@ def distill(loaded, states, config: DistillConfig = DistillConfig(), log=None):
 #: columns of the distillation's ``progress.csv`` (one row per epoch, 0 = before the fit)
 HISTORY_COLUMNS = ("epoch", "labelled_train", "labelled_hold_out", "gap_train", "gap_hold_out",
                    "drift_v", "drift_w", "seconds")
+#: the columns added where the distillation has go labels (``DistillConfig.go_speed``)
+GO_COLUMNS = ("go_labelled", "gap_go")
 
 
 def write_history(path, history) -> None:
@@ -224,9 +300,10 @@ def write_history(path, history) -> None:
 
     with open(path, "w", newline="", encoding="utf-8") as f:
         w = csv.writer(f)
-        w.writerow(HISTORY_COLUMNS)
+        cols = HISTORY_COLUMNS + (GO_COLUMNS if history and GO_COLUMNS[0] in history[0] else ())
+        w.writerow(cols)
         for row in history:
-            w.writerow([row["epoch"]] + [f"{row[k]:.6g}" for k in HISTORY_COLUMNS[1:]])
+            w.writerow([row["epoch"]] + [f"{row[k]:.6g}" for k in cols[1:]])
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -251,8 +328,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-inverse", action="store_true", help="keep the model's input (no inverse-range channels)")
     p.add_argument("--radius", type=float, default=d.radius, help=f"robot disc radius [m] (default {d.radius:g})")
     p.add_argument("--seed", type=int, default=d.seed, help=f"split and minibatch seed (default {d.seed})")
+    p.add_argument("--go-speed", type=float, default=d.go_speed, metavar="M_PER_S",
+                   help="speed [m/s] of the go labels where the model stalls beside a surface with the way "
+                        "ahead clear (default: none)")
+    p.add_argument("--go-clear", type=float, default=d.go_clear,
+                   help=f"range [m] ahead a go label needs clear (default {d.go_clear:g})")
+    p.add_argument("--go-cone", type=float, default=d.go_cone,
+                   help=f"half-width [rad] of that sector ahead (default {d.go_cone:g})")
+    p.add_argument("--go-near", type=float, default=d.go_near,
+                   help=f"range [m] of the surface beside the robot (default {d.go_near:g})")
+    p.add_argument("--go-side", type=float, default=d.go_side,
+                   help=f"angle [rad] from straight ahead beyond which that surface lies (default {d.go_side:g})")
+    p.add_argument("--go-goal", type=float, default=d.go_goal,
+                   help=f"least goal distance [m] of a go label (default {d.go_goal:g})")
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     return p
+
+
+def config_from_args(args) -> DistillConfig:
+    """The :class:`DistillConfig` of parsed ``drl-maca distill`` arguments (validated)."""
+    return DistillConfig(weight=args.weight, epochs=args.epochs, lr=args.lr, batch=args.batch,
+                         hold_out=args.hold_out, inverse_floor=None if args.no_inverse else args.inverse_floor,
+                         radius=args.radius, seed=args.seed, go_speed=args.go_speed, go_clear=args.go_clear,
+                         go_cone=args.go_cone, go_near=args.go_near, go_side=args.go_side,
+                         go_goal=args.go_goal)
 
 
 def run(args) -> dict:
@@ -262,9 +361,7 @@ def run(args) -> dict:
     from drl_maca.rl.demos import DemoSet, files_digest, split_paths
     from drl_maca.rl.model_io import load_model, model_exists, save_model
 
-    cfg = DistillConfig(weight=args.weight, epochs=args.epochs, lr=args.lr, batch=args.batch,
-                        hold_out=args.hold_out, inverse_floor=None if args.no_inverse else args.inverse_floor,
-                        radius=args.radius, seed=args.seed)
+    cfg = config_from_args(args)
     if args.threads is not None:
         if args.threads < 1:
             raise ValueError(f"--threads must be >= 1, got {args.threads}")
