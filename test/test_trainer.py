@@ -349,18 +349,19 @@ def test_shipped_eleventh_model_is_what_make_reproduce_corridor_repeats():
 
 
 def test_shipped_default_model_is_what_make_reproduce_distill_repeats():
-    """models/stage2 (the thirteenth release, session 39) is what `make reproduce-distill` makes
-    from the shipped eleventh (DISTILL_FROM=models/stage2_eleventh) in two rounds: each round
+    """models/stage2 (the fifteenth release, session 40) is what `make reproduce-distill` makes
+    from the shipped eleventh (DISTILL_FROM=models/stage2_eleventh) in four rounds: each round
     records its model's own states on the recipe's groups (new seeds each round) and distils
-    that model on them with drl-maca distill's defaults; round 1 (inverse-range channels added)
-    is shipped as the twelfth, each later round starts from the round before it, the last is
-    shipped with its critic; the earlier rounds' and the eleventh's lineage under it; the
-    inverse channels in use, the eleventh's statistics of the ranges, goal and velocity kept."""
+    that model on them with drl-maca distill's defaults (rounds 1-2) or with go labels (rounds
+    3-4); round 1 (inverse-range channels added) is shipped as the twelfth, each later round
+    starts from the round before it, the last is shipped with its critic; the earlier rounds'
+    and the eleventh's lineage under it; the inverse channels in use, the eleventh's statistics
+    of the ranges, goal and velocity kept; the go labels fitted (their gap falls)."""
     from drl_maca.rl import distill as distill_mod
 
     cmds, tools = _chained_recipe("reproduce-distill", "DISTILL_FROM", "reproduce-corridor",
                                   "runs/stage2_corridor3", "runs/shipped/stage2_eleventh", "models/stage2_eleventh")
-    rounds = 2
+    rounds = 4
     assert tools == ["demos", "demos", "distill", "ship-model"] * rounds
     demos = [c[2:] for c in cmds if c[1:2] == ["demos"]]
     dists = [distill_mod.build_parser().parse_args(c[2:]) for c in cmds if c[1:2] == ["distill"]]
@@ -385,7 +386,8 @@ def test_shipped_default_model_is_what_make_reproduce_distill_repeats():
     m = load_model(ROOT / "models" / "stage2")
     eleventh = load_model(ROOT / "models" / "stage2_eleventh")
     d = m.meta["distill"]
-    assert d["settings"] == dataclasses.asdict(distill_mod.DistillConfig())  # the command's defaults
+    assert [x.go_speed for x in dists] == [None, None, 0.5, 0.5]  # go labels in rounds 3 and 4
+    assert d["settings"] == dataclasses.asdict(distill_mod.config_from_args(dists[-1]))  # its command's
     assert d["states"] == dists[-1].states.split(",") and len(d["states_sha256"]) == 64
     sources = d["states_source"]  # one per state file, in order
     assert [(s["policy"], s["seed"], s["repeats"], s["all_steps"]) for s in sources] == [
@@ -416,6 +418,7 @@ def test_shipped_default_model_is_what_make_reproduce_distill_repeats():
     hist = d["history"]
     assert [h["epoch"] for h in hist] == list(range(d["settings"]["epochs"] + 1))
     assert hist[-1]["gap_hold_out"] < hist[0]["gap_hold_out"]
+    assert 0 < hist[0]["go_labelled"] and hist[-1]["gap_go"] < 0.75 * hist[0]["gap_go"]  # the go labels fitted
 
 
 def test_yield_config_is_the_corridor_config_with_the_crowded_groups_taught_by_the_conflict_planner():
