@@ -130,6 +130,12 @@ def _means(policy, normalizer, scans, goal, vel, chunk: int = 4096) -> np.ndarra
 _BLOCK = 8192
 
 
+def _beam_angles(laser: dict, beams: int) -> np.ndarray:
+    """The beams' angles [rad] from the heading, right to left, of a ``laser`` with ``fov`` [rad]
+    (as ``SimConfig.beam_angles``)."""
+    return -0.5 * laser["fov"] + (laser["fov"] / (beams - 1)) * np.arange(beams)
+
+
 def shield_labels(means, scans, laser: dict, policy, radius: float, chunk: int = _BLOCK):
     """``(targets (N, 2), mask (N,))``: the shield's correction of ``means`` on the newest frame
     of ``scans`` (N, frames, beams) [m] for disc robots of ``radius`` [m]; ``laser`` holds
@@ -137,8 +143,7 @@ def shield_labels(means, scans, laser: dict, policy, radius: float, chunk: int =
     rows (the shield's float64 temporaries of a quarter million states would take ~10 GB)."""
     from drl_maca.rl.shield import imitation_targets
 
-    beams = scans.shape[2]
-    angles = -0.5 * laser["fov"] + (laser["fov"] / (beams - 1)) * np.arange(beams)
+    angles = _beam_angles(laser, scans.shape[2])
     targets, mask = np.empty((len(means), 2)), np.empty(len(means), dtype=bool)
     for k in range(0, len(means), chunk):
         sl = slice(k, k + chunk)
@@ -166,8 +171,7 @@ def go_labels(means, scans, goal, laser: dict, policy, radius: float, config: Di
     cfg = config
     if cfg.go_speed is None:
         return np.zeros((len(means), 2)), np.zeros(len(means), dtype=bool)
-    beams = scans.shape[2]
-    angles = -0.5 * laser["fov"] + (laser["fov"] / (beams - 1)) * np.arange(beams)
+    angles = _beam_angles(laser, scans.shape[2])
     ahead = np.abs(angles) <= cfg.go_cone
     side = np.abs(angles) > cfg.go_side
     v_exec = np.clip(means[:, 0], 0.0, policy.v_max)
@@ -238,8 +242,8 @@ def distill(loaded, states, config: DistillConfig = DistillConfig(), log=None):
     train_labelled = msk.copy()
     train_labelled[hold] = False
 
-    def gap(mu, where):
-        return float(np.abs(tgt - mu)[where].sum(1).mean()) if where.any() else float("nan")
+    def gap(mu, where, targets=tgt):
+        return float(np.abs(targets - mu)[where].sum(1).mean()) if where.any() else float("nan")
 
     def measure(epoch, mu, seconds):
         _, m1 = shield_labels(mu, S, meta, pol, cfg.radius)
@@ -251,7 +255,7 @@ def distill(loaded, states, config: DistillConfig = DistillConfig(), log=None):
                "seconds": float(seconds)}
         if cfg.go_speed is not None:
             row["go_labelled"] = float(go_m.mean())
-            row["gap_go"] = float(np.abs(go_t - mu)[go_m].sum(1).mean()) if go_m.any() else float("nan")
+            row["gap_go"] = gap(mu, go_m, go_t)
         log(f"epoch {epoch}: the shield corrects {row['labelled_train']:.2%} of the training states, "
             f"{row['labelled_hold_out']:.2%} held out; gap train {row['gap_train']:.3f}, held out "
             f"{row['gap_hold_out']:.3f}; "
