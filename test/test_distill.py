@@ -12,7 +12,8 @@ import torch
 from drl_maca.eval.demos import collect_demos
 from drl_maca.eval.runner import ControllerSpec, ScenarioSpec
 from drl_maca.rl.demos import DemoSet, files_digest
-from drl_maca.rl.distill import GO_COLUMNS, HISTORY_COLUMNS, DistillConfig, distill, go_labels, main, shield_labels
+from drl_maca.rl.distill import (CRUISE_COLUMNS, GO_COLUMNS, HISTORY_COLUMNS, DistillConfig, cruise_labels, distill,
+                                 go_labels, main, shield_labels)
 from drl_maca.rl.model_io import load_model
 from drl_maca.rl.policy import LearnedPolicy, reference_actions
 
@@ -96,6 +97,35 @@ def test_go_labels_by_hand():
         DistillConfig(go_cone=1.2)
 
 
+def test_cruise_labels_by_hand():
+    """Nothing within 2 m in any stacked frame, the goal 3 m away within 0.5 rad of straight
+    ahead: the cruise label drives at v_max (1 m/s) with the mean's own turn. No label where a
+    return is nearer than cruise_clear in any frame (the oldest too), where the goal's bearing
+    or distance is out of bounds, where the mean already drives at v_max (v_gain > 1 lets it
+    pass v_max: it is executed at v_max), or with cruise_clear None."""
+    model = load_model(MODEL)
+    laser = {"fov": math.pi, "range_max": 6.0, "laser_offset": 0.04, "dt": 0.1}
+    cfg = DistillConfig(cruise_clear=2.0)
+    scans = np.full((7, 3, 512), 6.0, np.float32)
+    scans[1, 0, 40] = 1.9            # a return at 1.9 m in the oldest frame, far to the right
+    scans[6, -1, 500] = 2.0          # exactly at cruise_clear: still clear
+    means = np.array([[0.95, 0.1], [0.95, 0.1], [0.95, 0.0], [0.95, 0.0], [1.02, 0.0], [-0.1, -0.4],
+                      [0.5, 0.2]])
+    goal = np.array([[3.0, 0.2], [3.0, 0.2], [3.0, 0.8], [0.3, 0.0], [3.0, 0.0], [3.0, -0.5], [3.0, 0.0]])
+    tgt, msk = cruise_labels(means, scans, goal, laser, model.policy, 0.12, cfg)
+    assert msk.tolist() == [True, False, False, False, False, True, True]
+    np.testing.assert_allclose(tgt[[0, 5, 6]], [[1.0, 0.1], [1.0, -0.4], [1.0, 0.2]])
+    assert not tgt[~msk].any()
+    wide = DistillConfig(cruise_clear=1.5, cruise_bearing=1.0, cruise_goal=0.2)
+    assert cruise_labels(means, scans, goal, laser, model.policy, 0.12, wide)[1].tolist() == \
+        [True, True, True, True, False, True, True]
+    none_t, none_m = cruise_labels(means, scans, goal, laser, model.policy, 0.12, DistillConfig())
+    assert not none_m.any() and not none_t.any()
+    for bad in ({"cruise_clear": 0.0}, {"cruise_bearing": 0.0}, {"cruise_goal": -1.0}):
+        with pytest.raises(ValueError, match=f"DistillConfig.{next(iter(bad))}"):
+            DistillConfig(**bad)
+
+
 def test_distill_folds_the_labels_in_and_keeps_the_rest(states):
     demos, _ = states
     model = load_model(MODEL)
@@ -169,15 +199,25 @@ def test_distill_command_writes_a_model_and_refuses_bad_input(states, tmp_path, 
     out2 = tmp_path / "student_go"
     try:
         assert main(["--model", MODEL, "--states", str(path), "--out", str(out2), "--epochs", "1",
-                     "--threads", "1", "--go-speed", "0.5", "--go-side", "0.5"]) == 0
+                     "--threads", "1", "--go-speed", "0.5", "--go-side", "0.5", "--cruise-clear", "1.5"]) == 0
     finally:
         torch.set_num_threads(threads)
     capsys.readouterr()
     d2 = json.loads((out2 / "model.json").read_text())["training"]["distill"]
     assert (d2["settings"]["go_speed"], d2["settings"]["go_side"]) == (0.5, 0.5) and d2["history"][0]["go_labelled"] > 0
+    assert d2["settings"]["cruise_clear"] == 1.5 and d2["settings"]["cruise_bearing"] == 0.5
     rows = (out2 / "progress.csv").read_text().splitlines()
-    assert rows[0].split(",") == list(HISTORY_COLUMNS + GO_COLUMNS) and len(rows) == 3
-    assert float(rows[1].split(",")[-2]) == pytest.approx(d2["history"][0]["go_labelled"], rel=1e-5)
+    assert rows[0].split(",") == list(HISTORY_COLUMNS + GO_COLUMNS + CRUISE_COLUMNS) and len(rows) == 3
+    assert float(rows[1].split(",")[-4]) == pytest.approx(d2["history"][0]["go_labelled"], rel=1e-5)
+    # the cruise labels' share: those of cruise_labels the shield and the go labels leave
+    m = load_model(MODEL)
+    d = states[0]
+    mu = reference_actions(m.policy, m.normalizer, d.scans, d.goal, d.vel).astype(np.float64)
+    cfg2 = DistillConfig(go_speed=0.5, go_side=0.5, cruise_clear=1.5)
+    taken = shield_labels(mu, d.scans, d.meta, m.policy, 0.12)[1] | go_labels(mu, d.scans, d.goal, d.meta, m.policy, 0.12, cfg2)[1]
+    share = (cruise_labels(mu, d.scans, d.goal, d.meta, m.policy, 0.12, cfg2)[1] & ~taken).mean()
+    assert share > 0 and float(rows[1].split(",")[-2]) == pytest.approx(share, abs=3 / len(d))
+    assert "cruise labels" in _distill_text(dict(info["training"], distill=d2))
     # refusals: exit status 2 and what is wrong
     assert main(["--model", MODEL, "--states", str(path), "--out", str(out)]) == 2
     assert "already holds a model" in capsys.readouterr().err

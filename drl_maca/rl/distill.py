@@ -14,7 +14,10 @@ fits it directly, the way a student copies a fixed teacher:
    ``radius``) its corrected action is the target, elsewhere the mean itself (the student must
    not drift where nothing is near). With ``go_speed`` (session 40, :func:`go_labels`) also
    *go* labels where the model stalls beside a surface with the way ahead clear: drive on at
-   that speed, as far as the shield lets it (the distilled models' timeouts).
+   that speed, as far as the shield lets it (the distilled models' timeouts). With
+   ``cruise_clear`` (session 41, :func:`cruise_labels`) also *cruise* labels where nothing is
+   within that range and the goal is ahead: drive at ``v_max`` (the distilled models cruised at
+   ~0.95 m/s in the open).
 3. **Inverse-range channels** (``inverse_floor``, default 0.1 m): the network gets the scans'
    inverse ranges ``1 / max(r, floor)`` beside the ranges (:func:`~drl_maca.rl.network.add_inverse_channels`,
    zero weights at first, so the student starts as the model; their statistics come from the
@@ -45,7 +48,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-__all__ = ["DistillConfig", "shield_labels", "go_labels", "distill", "main"]
+__all__ = ["DistillConfig", "shield_labels", "go_labels", "cruise_labels", "distill", "main"]
 
 
 @dataclass(frozen=True)
@@ -86,6 +89,16 @@ class DistillConfig:
     (at least ``go_cone``)."""
     go_goal: float = 1.0
     """... and the goal farther than this [m] (near the goal standing slow is arriving)."""
+    cruise_clear: Optional[float] = None
+    """Range [m] of the *cruise* labels (session 41; None: none, as in sessions 38-40): where
+    every beam of every stacked frame reads at least this, the goal lies within
+    ``cruise_bearing`` of straight ahead and farther than ``cruise_goal``, the target drives at
+    ``v_max`` with the model's own turn (:func:`cruise_labels`: the distilled models cruise in
+    the open at ~0.95 m/s)."""
+    cruise_bearing: float = 0.5
+    """Largest goal bearing [rad] of a cruise label (at v_max the robot turns on a 1 m circle)."""
+    cruise_goal: float = 0.5
+    """Least goal distance [m] of a cruise label."""
 
     def __post_init__(self):
         def need(ok, name, text):
@@ -112,6 +125,11 @@ class DistillConfig:
             need(number(getattr(self, name)) and getattr(self, name) > 0, name, "must be a number > 0")
         need(number(self.go_side) and self.go_cone <= self.go_side < 0.5 * math.pi, "go_side",
              f"must be an angle [rad] in [go_cone, pi/2) (go_cone is {self.go_cone!r})")
+        need(self.cruise_clear is None or (number(self.cruise_clear) and self.cruise_clear > 0),
+             "cruise_clear", "must be None or a range > 0 [m]")
+        need(number(self.cruise_bearing) and 0 < self.cruise_bearing <= math.pi, "cruise_bearing",
+             "must be an angle [rad] in (0, pi]")
+        need(number(self.cruise_goal) and self.cruise_goal >= 0, "cruise_goal", "must be a distance >= 0 [m]")
 
 
 def _means(policy, normalizer, scans, goal, vel, chunk: int = 4096) -> np.ndarray:
@@ -182,15 +200,45 @@ def go_labels(means, scans, goal, laser: dict, policy, radius: float, config: Di
         mask[sl] = ((v_exec[sl] < cfg.go_speed) & (goal[sl, 0] > cfg.go_goal)
                     & (s[:, :, ahead].min(axis=(1, 2)) >= cfg.go_clear)
                     & (s[:, -1][:, side].min(axis=1) < cfg.go_near))
+    return _drive_at(min(cfg.go_speed, policy.v_max), 0.05, means, mask, v_exec, scans, laser, policy, radius, chunk)
+
+
+def _drive_at(speed, margin, means, mask, v_exec, scans, laser, policy, radius, chunk):
+    """``(targets, mask)`` of the go and cruise labels: where ``mask``, ``(speed, the mean's w)``
+    as the shield would let it be executed; ``mask`` cleared (in place) where that does not
+    drive more than ``margin`` [m/s] faster than the executed mean ``v_exec``."""
     rows = np.flatnonzero(mask)
     targets = np.zeros((len(means), 2))
     if rows.size:
-        go = np.stack([np.full(rows.size, min(cfg.go_speed, policy.v_max)), means[rows, 1]], axis=1)
-        t, _ = shield_labels(go, scans[rows], laser, policy, radius, chunk)
-        keep = t[:, 0] > v_exec[rows] + 0.05
+        act = np.stack([np.full(rows.size, float(speed)), means[rows, 1]], axis=1)
+        t, _ = shield_labels(act, scans[rows], laser, policy, radius, chunk)
         targets[rows] = t
-        mask[rows[~keep]] = False
+        mask[rows[~(t[:, 0] > v_exec[rows] + margin)]] = False
     return targets, mask
+
+
+def cruise_labels(means, scans, goal, laser: dict, policy, radius: float, config: DistillConfig,
+                  chunk: int = _BLOCK):
+    """``(targets (N, 2), mask (N,))``: *cruise* labels (``config.cruise_clear``; session 41).
+
+    Alone in the open the distilled models drive at ~0.95 m/s, not ``v_max`` (the fifteenth:
+    0.96 m/s, 0.50 s of extra time on an 8 m trip with nothing in view; the paper's 4-robot
+    circle 0.148 s). A state is labelled where every beam of every stacked frame reads at least
+    ``cruise_clear``, the goal's bearing is within ``cruise_bearing`` and its distance above
+    ``cruise_goal``; its target is ``(v_max, the mean's w)`` as the shield would let it be
+    executed (:func:`shield_labels` on it), kept only where that drives faster than the
+    executed mean. ``scans`` (N, frames, beams) [m], ``goal`` (N, 2) (distance [m], angle [rad]),
+    ``laser`` as for :func:`shield_labels`."""
+    cfg = config
+    mask = np.zeros(len(means), dtype=bool)
+    if cfg.cruise_clear is None:
+        return np.zeros((len(means), 2)), mask
+    v_exec = np.clip(means[:, 0], 0.0, policy.v_max)
+    for k in range(0, len(means), chunk):
+        sl = slice(k, k + chunk)
+        mask[sl] = ((scans[sl].min(axis=(1, 2)) >= cfg.cruise_clear) & (np.abs(goal[sl, 1]) <= cfg.cruise_bearing)
+                    & (goal[sl, 0] > cfg.cruise_goal) & (v_exec[sl] < policy.v_max))
+    return _drive_at(policy.v_max, 0.0, means, mask, v_exec, scans, laser, policy, radius, chunk)
 
 
 def distill(loaded, states, config: DistillConfig = DistillConfig(), log=None):
@@ -234,9 +282,14 @@ def distill(loaded, states, config: DistillConfig = DistillConfig(), log=None):
     go_m &= ~msk  # the shield's own corrections come first
     if go_m.any():
         log(f"go labels on {go_m.mean():.2%} of the states ({int(go_m.sum())})")
-    target = np.where(msk[:, None], tgt, np.where(go_m[:, None], go_t, mu0)).astype(np.float32)
-    weight = np.where(msk | go_m, cfg.weight, 1.0).astype(np.float32)
-    free = ~(msk | go_m)  # the states whose means the student should keep
+    cr_t, cr_m = cruise_labels(mu0, S, G, meta, pol, cfg.radius, cfg)
+    cr_m &= ~(msk | go_m)
+    if cr_m.any():
+        log(f"cruise labels on {cr_m.mean():.2%} of the states ({int(cr_m.sum())})")
+    target = np.where(msk[:, None], tgt, np.where(go_m[:, None], go_t, np.where(cr_m[:, None], cr_t, mu0)))
+    target = target.astype(np.float32)
+    weight = np.where(msk | go_m | cr_m, cfg.weight, 1.0).astype(np.float32)
+    free = ~(msk | go_m | cr_m)  # the states whose means the student should keep
     held_labelled = np.zeros(n, dtype=bool)
     held_labelled[hold] = msk[hold]
     train_labelled = msk.copy()
@@ -256,11 +309,15 @@ def distill(loaded, states, config: DistillConfig = DistillConfig(), log=None):
         if cfg.go_speed is not None:
             row["go_labelled"] = float(go_m.mean())
             row["gap_go"] = gap(mu, go_m, go_t)
+        if cfg.cruise_clear is not None:
+            row["cruise_labelled"] = float(cr_m.mean())
+            row["gap_cruise"] = gap(mu, cr_m, cr_t)
         log(f"epoch {epoch}: the shield corrects {row['labelled_train']:.2%} of the training states, "
             f"{row['labelled_hold_out']:.2%} held out; gap train {row['gap_train']:.3f}, held out "
             f"{row['gap_hold_out']:.3f}; "
             f"drift v {row['drift_v']:.4f} m/s, w {row['drift_w']:.4f} rad/s"
-            + (f"; go gap {row['gap_go']:.3f}" if "gap_go" in row else "") + f" ({seconds:.0f} s)")
+            + (f"; go gap {row['gap_go']:.3f}" if "gap_go" in row else "")
+            + (f"; cruise gap {row['gap_cruise']:.3f}" if "gap_cruise" in row else "") + f" ({seconds:.0f} s)")
         return row
 
     history = [measure(0, mu0, 0.0)]
@@ -296,6 +353,8 @@ HISTORY_COLUMNS = ("epoch", "labelled_train", "labelled_hold_out", "gap_train", 
                    "drift_v", "drift_w", "seconds")
 #: the columns added where the distillation has go labels (``DistillConfig.go_speed``)
 GO_COLUMNS = ("go_labelled", "gap_go")
+#: the columns added where the distillation has cruise labels (``DistillConfig.cruise_clear``)
+CRUISE_COLUMNS = ("cruise_labelled", "gap_cruise")
 
 
 def write_history(path, history) -> None:
@@ -304,7 +363,8 @@ def write_history(path, history) -> None:
 
     with open(path, "w", newline="", encoding="utf-8") as f:
         w = csv.writer(f)
-        cols = HISTORY_COLUMNS + (GO_COLUMNS if history and GO_COLUMNS[0] in history[0] else ())
+        cols = HISTORY_COLUMNS + tuple(c for extra in (GO_COLUMNS, CRUISE_COLUMNS)
+                                       if history and extra[0] in history[0] for c in extra)
         w.writerow(cols)
         for row in history:
             w.writerow([row["epoch"]] + [f"{row[k]:.6g}" for k in cols[1:]])
@@ -345,6 +405,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"angle [rad] from straight ahead beyond which that surface lies (default {d.go_side:g})")
     p.add_argument("--go-goal", type=float, default=d.go_goal,
                    help=f"least goal distance [m] of a go label (default {d.go_goal:g})")
+    p.add_argument("--cruise-clear", type=float, default=d.cruise_clear, metavar="M",
+                   help="range [m] every beam must read for a cruise label: drive at v_max in the open "
+                        "(default: none)")
+    p.add_argument("--cruise-bearing", type=float, default=d.cruise_bearing,
+                   help=f"largest goal bearing [rad] of a cruise label (default {d.cruise_bearing:g})")
+    p.add_argument("--cruise-goal", type=float, default=d.cruise_goal,
+                   help=f"least goal distance [m] of a cruise label (default {d.cruise_goal:g})")
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     return p
 
@@ -355,7 +422,8 @@ def config_from_args(args) -> DistillConfig:
                          hold_out=args.hold_out, inverse_floor=None if args.no_inverse else args.inverse_floor,
                          radius=args.radius, seed=args.seed, go_speed=args.go_speed, go_clear=args.go_clear,
                          go_cone=args.go_cone, go_near=args.go_near, go_side=args.go_side,
-                         go_goal=args.go_goal)
+                         go_goal=args.go_goal, cruise_clear=args.cruise_clear,
+                         cruise_bearing=args.cruise_bearing, cruise_goal=args.cruise_goal)
 
 
 def run(args) -> dict:
