@@ -50,7 +50,7 @@ help:
 	@echo "make reproduce-direct  the 2-hour recipe of models/stage2_direct (stage 1, one run, two steps)"
 	@echo "make reproduce-crowd  models/stage2_tenth: both recipes above, then the ninth taught by stage2_direct"
 	@echo "make reproduce-corridor  models/stage2_eleventh: the tenth taught the planner's corridor passes (CORRIDOR_FROM=models/stage2_tenth: from the shipped tenth, ~32 min)"
-	@echo "make reproduce-distill  the default models/stage2: the eleventh with the safety shield folded in, four rounds (DISTILL_FROM=models/stage2_eleventh: from the shipped eleventh, ~40-60 min)"
+	@echo "make reproduce-distill  the default models/stage2: the eleventh with the safety shield folded in, six rounds (DISTILL_FROM=models/stage2_eleventh: from the shipped eleventh, ~60-80 min)"
 	@echo "make clean   remove build outputs (build/ install/ log/ out/ caches); keeps .venv"
 	@echo "make distclean  clean and also remove .venv"
 
@@ -231,20 +231,22 @@ reproduce-corridor: $(if $(filter runs/shipped/stage2_tenth,$(CORRIDOR_FROM)),re
 	cp config/ppo_fast_stage2_corridor.yaml runs/shipped/stage2_eleventh/config.yaml
 	@echo "trained; to ship: cp -r runs/shipped/stage2_eleventh models/"
 
-# The default model (models/stage2, the fifteenth release, session 40): the eleventh release
-# with the safety shield's corrections of its own actions folded into its network, in four rounds
+# The default model (models/stage2, the seventeenth release, session 41): the eleventh release
+# with the safety shield's corrections of its own actions folded into its network, in six rounds
 # (`drl-maca distill`, drl_maca/rl/distill.py). Round 1 (the twelfth release, session 38):
 # inverse-range input channels added with zero weights, then regression on every step of the
 # eleventh's own deterministic episodes on four crowded and the three corridor-family training
 # groups, the shield's correction where it would act, the model's own action elsewhere. Round 2
 # (the thirteenth, session 39): the same on the twelfth's own episodes (new seeds), the states
 # the first round's changes lead to. Rounds 3 and 4 (the fourteenth and fifteenth, session 40):
-# the same with go labels where the model stalls beside a surface with the way ahead clear
-# (docs/experiments.md, "Session 38" to "Session 40"). DISTILL_FROM is the eleventh: by default
+# the same with go labels where the model stalls beside a surface with the way ahead clear.
+# Rounds 5 and 6 (the sixteenth and seventeenth, session 41): the same with cruise labels too
+# (top speed where nothing is within 2 m and the goal is ahead)
+# (docs/experiments.md, "Session 38" to "Session 41"). DISTILL_FROM is the eleventh: by default
 # the copy `reproduce-corridor` trains (which runs every recipe above first, hours);
 # DISTILL_FROM=models/stage2_eleventh runs this recipe alone from the shipped eleventh (the
-# shipped models/stage2 was made so on the 2-core AMD EPYC of sessions 38-40, fp32: round 1 alone
-# 8.5 min, rounds 3 and 4 ~9 min each). Resumable: a state file or a distilled model that exists
+# shipped models/stage2 was made so on the 2-core AMD EPYC of sessions 38-41, fp32: round 1 alone
+# 8.5 min, rounds 3-6 ~9-10 min each). Resumable: a state file or a distilled model that exists
 # is kept.
 DISTILL_FROM ?= runs/shipped/stage2_eleventh
 DISTILL_STATES := runs/distill_states
@@ -263,6 +265,9 @@ endef
 # Rounds 3 and 4's go labels (session 40): where the model stalls beside a surface with the way ahead
 # clear, drive on at 0.5 m/s as far as the shield lets it (drl_maca.rl.distill.go_labels).
 DISTILL_GO := --go-speed 0.5 --go-side 0.5
+# Rounds 5 and 6's cruise labels (session 41): where nothing is within 2 m in any stacked frame and
+# the goal within 0.5 rad ahead, drive at top speed (drl_maca.rl.distill.cruise_labels).
+DISTILL_CRUISE := $(DISTILL_GO) --cruise-clear 2.0
 reproduce-distill: $(if $(filter runs/shipped/stage2_eleventh,$(DISTILL_FROM)),reproduce-corridor,$(STAMP))
 	$(call distill_round,$(DISTILL_FROM),,35000,36000,runs/stage2_distill)
 	"$(VENV)/bin/drl-maca" ship-model runs/stage2_distill runs/shipped/stage2_twelfth --keep-value
@@ -271,7 +276,11 @@ reproduce-distill: $(if $(filter runs/shipped/stage2_eleventh,$(DISTILL_FROM)),r
 	$(call distill_round,runs/shipped/stage2_thirteenth,3,38000,38500,runs/stage2_distill3,$(DISTILL_GO))
 	"$(VENV)/bin/drl-maca" ship-model runs/stage2_distill3 runs/shipped/stage2_fourteenth --keep-value
 	$(call distill_round,runs/shipped/stage2_fourteenth,4,39000,39500,runs/stage2_distill4,$(DISTILL_GO))
-	"$(VENV)/bin/drl-maca" ship-model runs/stage2_distill4 runs/shipped/stage2 --keep-value
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2_distill4 runs/shipped/stage2_fifteenth --keep-value
+	$(call distill_round,runs/shipped/stage2_fifteenth,5,40000,40500,runs/stage2_distill5,$(DISTILL_CRUISE))
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2_distill5 runs/shipped/stage2_sixteenth --keep-value
+	$(call distill_round,runs/shipped/stage2_sixteenth,6,41000,41500,runs/stage2_distill6,$(DISTILL_CRUISE))
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2_distill6 runs/shipped/stage2 --keep-value
 	@echo "distilled; to ship: cp -r runs/shipped/stage2 models/"
 
 clean:
