@@ -370,6 +370,18 @@ def write_history(path, history) -> None:
             w.writerow([row["epoch"]] + [f"{row[k]:.6g}" for k in cols[1:]])
 
 
+#: the go and cruise labels' float options of ``drl-maca distill``: (DistillConfig field, help)
+_LABEL_OPTIONS = (
+    ("go_clear", "range [m] ahead a go label needs clear"),
+    ("go_cone", "half-width [rad] of that sector ahead"),
+    ("go_near", "range [m] of the surface beside the robot"),
+    ("go_side", "angle [rad] from straight ahead beyond which that surface lies"),
+    ("go_goal", "least goal distance [m] of a go label"),
+    ("cruise_bearing", "largest goal bearing [rad] of a cruise label"),
+    ("cruise_goal", "least goal distance [m] of a cruise label"),
+)
+
+
 def build_parser() -> argparse.ArgumentParser:
     d = DistillConfig()
     p = argparse.ArgumentParser(
@@ -395,23 +407,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--go-speed", type=float, default=d.go_speed, metavar="M_PER_S",
                    help="speed [m/s] of the go labels where the model stalls beside a surface with the way "
                         "ahead clear (default: none)")
-    p.add_argument("--go-clear", type=float, default=d.go_clear,
-                   help=f"range [m] ahead a go label needs clear (default {d.go_clear:g})")
-    p.add_argument("--go-cone", type=float, default=d.go_cone,
-                   help=f"half-width [rad] of that sector ahead (default {d.go_cone:g})")
-    p.add_argument("--go-near", type=float, default=d.go_near,
-                   help=f"range [m] of the surface beside the robot (default {d.go_near:g})")
-    p.add_argument("--go-side", type=float, default=d.go_side,
-                   help=f"angle [rad] from straight ahead beyond which that surface lies (default {d.go_side:g})")
-    p.add_argument("--go-goal", type=float, default=d.go_goal,
-                   help=f"least goal distance [m] of a go label (default {d.go_goal:g})")
     p.add_argument("--cruise-clear", type=float, default=d.cruise_clear, metavar="M",
                    help="range [m] every beam must read for a cruise label: drive at v_max in the open "
                         "(default: none)")
-    p.add_argument("--cruise-bearing", type=float, default=d.cruise_bearing,
-                   help=f"largest goal bearing [rad] of a cruise label (default {d.cruise_bearing:g})")
-    p.add_argument("--cruise-goal", type=float, default=d.cruise_goal,
-                   help=f"least goal distance [m] of a cruise label (default {d.cruise_goal:g})")
+    for field, text in _LABEL_OPTIONS:
+        p.add_argument("--" + field.replace("_", "-"), type=float, default=getattr(d, field),
+                       help=f"{text} (default {getattr(d, field):g})")
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     return p
 
@@ -420,10 +421,8 @@ def config_from_args(args) -> DistillConfig:
     """The :class:`DistillConfig` of parsed ``drl-maca distill`` arguments (validated)."""
     return DistillConfig(weight=args.weight, epochs=args.epochs, lr=args.lr, batch=args.batch,
                          hold_out=args.hold_out, inverse_floor=None if args.no_inverse else args.inverse_floor,
-                         radius=args.radius, seed=args.seed, go_speed=args.go_speed, go_clear=args.go_clear,
-                         go_cone=args.go_cone, go_near=args.go_near, go_side=args.go_side,
-                         go_goal=args.go_goal, cruise_clear=args.cruise_clear,
-                         cruise_bearing=args.cruise_bearing, cruise_goal=args.cruise_goal)
+                         radius=args.radius, seed=args.seed, go_speed=args.go_speed,
+                         cruise_clear=args.cruise_clear, **{f: getattr(args, f) for f, _ in _LABEL_OPTIONS})
 
 
 def run(args) -> dict:
