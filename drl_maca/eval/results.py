@@ -244,14 +244,14 @@ def _distill_text(meta: dict) -> str:
         return ""
     st = d.get("settings") or {}
     go = st.get("go_speed")
-    go_text = (f", and where it stalled beside a surface with the way ahead clear, driving on at {go} m/s "
+    labels_text = (f", and where it stalled beside a surface with the way ahead clear, driving on at {go} m/s "
                "as far as the shield lets it (go labels)") if go is not None else ""
     cruise = st.get("cruise_clear")
     if cruise is not None:
-        go_text += (f", and where nothing was within {cruise} m and the goal within {st.get('cruise_bearing')} rad "
+        labels_text += (f", and where nothing was within {cruise} m and the goal within {st.get('cruise_bearing')} rad "
                     "of straight ahead, driving at top speed (cruise labels)")
     return (f" Made by `drl-maca distill` from `{meta.get('init_model')}` (no PPO iteration): the safety "
-            f"shield's corrections of its actions on {d.get('samples')} recorded robot-steps{go_text} folded "
+            f"shield's corrections of its actions on {d.get('samples')} recorded robot-steps{labels_text} folded "
             f"into its network by regression ({st.get('epochs')} epochs, weight {st.get('weight')}, inverse-range "
             f"channels with floor {st.get('inverse_floor')} m; `training.distill`).")
 

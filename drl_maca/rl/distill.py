@@ -278,18 +278,26 @@ def distill(loaded, states, config: DistillConfig = DistillConfig(), log=None):
                          f"not {cfg.inverse_floor:g} m: give its floor (or none)")
     meta = states.meta  # the laser the states were recorded with: the model's (checked above)
     tgt, msk = shield_labels(mu0, S, meta, pol, cfg.radius)
-    go_t, go_m = go_labels(mu0, S, G, meta, pol, cfg.radius, cfg)
-    go_m &= ~msk  # the shield's own corrections come first
-    if go_m.any():
-        log(f"go labels on {go_m.mean():.2%} of the states ({int(go_m.sum())})")
-    cr_t, cr_m = cruise_labels(mu0, S, G, meta, pol, cfg.radius, cfg)
-    cr_m &= ~(msk | go_m)
-    if cr_m.any():
-        log(f"cruise labels on {cr_m.mean():.2%} of the states ({int(cr_m.sum())})")
-    target = np.where(msk[:, None], tgt, np.where(go_m[:, None], go_t, np.where(cr_m[:, None], cr_t, mu0)))
+    # the other labels, each where the ones before it leave the state free: (name, mask, targets)
+    extras = []
+    labelled = msk.copy()
+    for name, on, make in (("go", cfg.go_speed is not None, go_labels),
+                           ("cruise", cfg.cruise_clear is not None, cruise_labels)):
+        if not on:
+            continue
+        t, m = make(mu0, S, G, meta, pol, cfg.radius, cfg)
+        m &= ~labelled
+        if m.any():
+            log(f"{name} labels on {m.mean():.2%} of the states ({int(m.sum())})")
+        extras.append((name, m, t))
+        labelled |= m
+    target = mu0.copy()
+    for _, m, t in extras:
+        target[m] = t[m]
+    target[msk] = tgt[msk]
     target = target.astype(np.float32)
-    weight = np.where(msk | go_m | cr_m, cfg.weight, 1.0).astype(np.float32)
-    free = ~(msk | go_m | cr_m)  # the states whose means the student should keep
+    weight = np.where(labelled, cfg.weight, 1.0).astype(np.float32)
+    free = ~labelled  # the states whose means the student should keep
     held_labelled = np.zeros(n, dtype=bool)
     held_labelled[hold] = msk[hold]
     train_labelled = msk.copy()
@@ -306,18 +314,14 @@ def distill(loaded, states, config: DistillConfig = DistillConfig(), log=None):
                "drift_v": float(np.abs(mu - mu0)[free, 0].mean()) if free.any() else 0.0,
                "drift_w": float(np.abs(mu - mu0)[free, 1].mean()) if free.any() else 0.0,
                "seconds": float(seconds)}
-        if cfg.go_speed is not None:
-            row["go_labelled"] = float(go_m.mean())
-            row["gap_go"] = gap(mu, go_m, go_t)
-        if cfg.cruise_clear is not None:
-            row["cruise_labelled"] = float(cr_m.mean())
-            row["gap_cruise"] = gap(mu, cr_m, cr_t)
+        for name, m, t in extras:
+            row[f"{name}_labelled"] = float(m.mean())
+            row[f"gap_{name}"] = gap(mu, m, t)
         log(f"epoch {epoch}: the shield corrects {row['labelled_train']:.2%} of the training states, "
             f"{row['labelled_hold_out']:.2%} held out; gap train {row['gap_train']:.3f}, held out "
             f"{row['gap_hold_out']:.3f}; "
             f"drift v {row['drift_v']:.4f} m/s, w {row['drift_w']:.4f} rad/s"
-            + (f"; go gap {row['gap_go']:.3f}" if "gap_go" in row else "")
-            + (f"; cruise gap {row['gap_cruise']:.3f}" if "gap_cruise" in row else "") + f" ({seconds:.0f} s)")
+            + "".join(f"; {name} gap {row[f'gap_{name}']:.3f}" for name, _, _ in extras) + f" ({seconds:.0f} s)")
         return row
 
     history = [measure(0, mu0, 0.0)]
