@@ -13,7 +13,8 @@ beams; with ``laser_offset`` they give the robots another scanner than the model
 which every policy node then re-projects to the model's laser origin, as ``drl-maca fleet
 --scanner-offset``), ``scan_noise`` [m] and ``scan_dropout`` (the simulated scanner's range
 noise std and share of missing returns; default 0, exact scans), ``shield`` (true | false:
-policy_node's safety shield, default true, with the training robot's 0.12 m disc). Every policy node runs with ``use_sim_time`` in namespace
+policy_node's safety shield, default true, with the training robot's 0.12 m disc), ``recovery``
+(true | false: policy_node's stall recovery, default true). Every policy node runs with ``use_sim_time`` in namespace
 ``/robot_<i>``. Without ``ros2 launch`` use ``drl-maca fleet`` (same processes, plus metrics).
 """
 import math
@@ -40,7 +41,10 @@ def _nodes(context):
     shield = LaunchConfiguration("shield").perform(context).strip().lower()
     if shield not in ("true", "false"):
         raise ValueError(f"shield must be true or false, got {shield!r}")
-    policy_params = {"shield": shield == "true"}
+    recovery = LaunchConfiguration("recovery").perform(context).strip().lower()
+    if recovery not in ("true", "false"):
+        raise ValueError(f"recovery must be true or false, got {recovery!r}")
+    policy_params = {"shield": shield == "true", "recovery": recovery == "true"}
     for key in ("scan_noise", "scan_dropout"):  # the simulated scanner's errors
         sim_params[key] = float(LaunchConfiguration(key).perform(context))
     if laser_offset:
@@ -74,6 +78,8 @@ def generate_launch_description():
         DeclareLaunchArgument("controller", default_value="learned", description="learned or straight"),
         DeclareLaunchArgument("shield", default_value="true",
                               description="policy_node's safety shield (true | false)"),
+        DeclareLaunchArgument("recovery", default_value="true",
+                              description="policy_node's stall recovery (true | false)"),
         DeclareLaunchArgument("episodes", default_value="0", description="episodes (0 = forever)"),
         DeclareLaunchArgument("laser_offset", default_value="",
                               description="laser mount ahead of the robot centre [m] (empty: 0.04)"),

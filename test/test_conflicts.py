@@ -250,7 +250,7 @@ def test_mine_and_the_command(tmp_path, capsys):
     assert main(["--policy", "straight", "--replay", str(out), "--workers", "1"]) == 0
     assert f"{again['cuts_collided']} end in a collision" in capsys.readouterr().out
     for argv, why in ((["--replay", str(out), "--out", str(out)], "give neither --scenario nor --out"),
-                      (["--scenario", "train_group_swap:4", "--out", str(out), "--shield"], "--shield only with --replay"),
+                      (["--scenario", "train_group_swap:4", "--out", str(out), "--shield"], "--shield / --recovery only with --replay"),
                       (["--replay", str(tmp_path / "none.json")], "no such file")):
         assert main(["--policy", "straight", "--workers", "1"] + argv) == 2
         assert why in capsys.readouterr().err

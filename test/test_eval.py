@@ -302,9 +302,10 @@ def test_a_scanner_elsewhere_is_simulated_and_reprojected_to_the_models_laser(tm
 
 
 def test_results_page_runs_each_method_once_and_reuses_finished_evaluations(tmp_path):
-    """drl-maca results: one page with the model, the model with the safety shield and the
-    baseline on the same seeds; a second run reuses the finished evaluations (same records, no
-    new episodes); a changed model is evaluated again; --no-shield leaves the shield out."""
+    """drl-maca results: one page with the model, the model with the safety shield and the stall
+    recovery (policy_node's defaults) and the baseline on the same seeds; a second run reuses the
+    finished evaluations (same records, no new episodes); a changed model is evaluated again;
+    --no-recovery leaves the recovery out, --no-shield both."""
     import json
 
     from drl_maca.eval import results as results_mod
@@ -326,11 +327,13 @@ def test_results_page_runs_each_method_once_and_reuses_finished_evaluations(tmp_
     assert (out / "figures" / "circle_4__tiny.png").is_file()
     first = json.loads((out / "circle" / "tiny" / "results.json").read_text())
     base = json.loads((out / "circle" / "straight" / "results.json").read_text())
-    shielded = json.loads((out / "circle" / "tiny_shield" / "results.json").read_text())
+    shielded = json.loads((out / "circle" / "tiny_shield_recovery" / "results.json").read_text())
     assert first["records"][0]["seeds"] == base["records"][0]["seeds"] == shielded["records"][0]["seeds"]
-    assert "| tiny+shield |" in page and "safety shield" in page
-    assert shielded["settings"]["methods"]["tiny+shield"]["shield"]["horizon"] == 0.3
+    assert "| tiny+shield+recovery |" in page and "safety shield" in page and "stall recovery" in page
+    method = shielded["settings"]["methods"]["tiny+shield+recovery"]
+    assert method["shield"]["horizon"] == 0.3 and method["recovery"]["stall_time"] == 5.0
     assert first["settings"]["methods"]["tiny"]["shield"] is None
+    assert first["settings"]["methods"]["tiny"]["recovery"] is None
     mtime = (out / "circle" / "tiny" / "results.json").stat().st_mtime_ns
     assert results_mod.main(argv) == 0
     assert (out / "circle" / "tiny" / "results.json").stat().st_mtime_ns == mtime  # reused
@@ -348,8 +351,13 @@ def test_results_page_runs_each_method_once_and_reuses_finished_evaluations(tmp_
     assert "Evaluated on several machines: " in (out / "README.md").read_text()
     assert "not recorded: Straight (circle)" in (out / "README.md").read_text()
     assert results_mod.main(argv + ["--out", str(tmp_path / "plain"), "--no-shield"]) == 0
-    assert not (tmp_path / "plain" / "circle" / "tiny_shield").exists()
+    assert not (tmp_path / "plain" / "circle" / "tiny_shield_recovery").exists()
     assert "tiny+shield" not in (tmp_path / "plain" / "README.md").read_text()
+    assert results_mod.main(argv + ["--out", str(tmp_path / "shield"), "--no-recovery"]) == 0
+    alone = json.loads((tmp_path / "shield" / "circle" / "tiny_shield" / "results.json").read_text())
+    assert alone["settings"]["methods"]["tiny+shield"]["recovery"] is None
+    assert "--no-recovery`" in (tmp_path / "shield" / "README.md").read_text()
+    assert not (tmp_path / "shield" / "circle" / "tiny_shield_recovery").exists()
 
 
 def test_results_page_states_the_from_scratch_training_of_a_continued_model():

@@ -256,6 +256,8 @@ def test_bench_policy_reports_every_backend(capsys):
     assert rep["median_ms"] == rep["results"]["onnx"]["median_ms"]
     assert rep["shield"]["median_ms"] > 0 and rep["shield"]["p90_ms"] >= rep["shield"]["median_ms"] * 0.999
     assert rep["shield"]["per_robot_us"] == pytest.approx(rep["shield"]["median_ms"] * 1e3 / 3)
+    assert rep["recovery"]["median_ms"] > 0 and rep["recovery"]["min_ms"] <= rep["recovery"]["median_ms"]
+    assert rep["recovery"]["per_robot_us"] == pytest.approx(rep["recovery"]["median_ms"] * 1e3 / 3)
     assert "cpu_model" in rep["machine"]
 
 

@@ -127,7 +127,8 @@ def test_the_simulator_mounts_the_laser_where_the_model_had_it(tmp_path):
 
 def test_each_policy_node_gets_its_robots_footprint_for_the_shield():
     """The shield is policy_node's default; the fleet passes every robot's footprint (a disc's
-    radius, a rectangle's half sizes); --no-shield turns it off in every node."""
+    radius, a rectangle's half sizes); --no-shield turns it off in every node, --no-recovery the
+    stall recovery."""
     from drl_maca.ros import fleet
     from drl_maca.sim.scenario_io import resolve_scenario
 
@@ -144,6 +145,10 @@ def test_each_policy_node_gets_its_robots_footprint_for_the_shield():
     off = fleet.build_parser().parse_args(["--no-shield"])
     cmd = fleet.policy_command(off, 0, "m", disc)
     assert "shield:=false" in cmd and not any(a.startswith("robot_") for a in cmd)
+    # the stall recovery is policy_node's default too; --no-recovery turns it off
+    assert not any(a.startswith("recovery") for a in fleet.policy_command(args, 0, "m", disc))
+    cmd = fleet.policy_command(fleet.build_parser().parse_args(["--no-recovery"]), 0, "m", disc)
+    assert "recovery:=false" in cmd and "shield:=false" not in cmd
 
 
 def test_a_fleet_whose_robots_carry_another_scanner_reprojects_it(tmp_path):

@@ -420,15 +420,66 @@ def refused_at_start(rig, args, log, text):
 
 
 def test_shield_off_publishes_the_policy_and_bad_footprints_are_refused(rig, model_dir, reference, tmp_path):
-    """shield:=false: the policy's own command at the same wall; a negative robot_radius stops
-    the node at start-up with a message that names it."""
+    """shield:=false: the policy's own command at the same wall (and no stall recovery, whose
+    drive out goes through the shield); a negative robot_radius stops the node at start-up with
+    a message that names it."""
     wall = wall_ahead(0.12)
     r3, cmds, text = side_node(rig, tmp_path, "/r3", ["shield:=false"], wall, (0.0, 0.0, 0.0, 0.4, 0.0), (3.0, 0.2))
     assert "safety shield off" in text
+    assert "stall recovery off (it drives out through the shield)" in text
     want = expected(reference, wall, 3.0, 0.2, r3.pose)
     assert cmds and cmds[-1][1:] == pytest.approx((float(want[0]), float(want[1])), abs=1e-5)
     refused_at_start(rig, ["-r", "__ns:=/r4", "-p", f"model:={model_dir}", "-p", "robot_radius:=-0.1"],
                      tmp_path / "r4.log", "Footprint.radius")
+
+
+def pocket_ahead():
+    """Model-laser ranges of a pocket: 0.3 m within 0.4 rad ahead, 0.25 m on the left (a robot
+    beside), nothing on the right within 3 m."""
+    from drl_maca.ros.msgs import LaserSpec
+
+    a = LaserSpec().angles()
+    return np.where(np.abs(a) <= 0.4, 0.3, np.where(a > 0, 0.25, 3.0)).astype(np.float32)
+
+
+def test_stall_recovery_spins_to_open_space_drives_out_and_can_be_off(rig, model_dir, tmp_path):
+    """recovery (the default) with recovery_stall_time 1 s: the odometry stands still in a pocket,
+    so 1 s after the goal the robot spins in place towards the open right at recovery_spin_rate
+    (through the shield: a spin in place is never cut); once the way ahead is open it drives out
+    straight at recovery_drive_speed; recovery:=false keeps the policy's commands; a bad setting
+    stops the node at start-up with a message that names it."""
+    ns = "/rec"
+    args = ["-r", f"__ns:={ns}", "-p", f"model:={model_dir}", "-p", "recovery_stall_time:=1.0",
+            "-p", "recovery_spin_rate:=0.8", "-p", "recovery_drive_speed:=0.25"]
+    node = NodeProcess("drl_maca.ros.policy_node", args, tmp_path / "rec.log")
+    side = Rig(rig.bus, ns=ns)
+    side.set_ranges(pocket_ahead())
+    side.pose = (0.0, 0.0, 0.0, 0.0, 0.0)
+    try:
+        assert rig.bus.spin_until(lambda: side.cmds, 90, every=side.send), f"no answer:\n{node.text()}"
+        side.goal(5.0, 0.0)
+        t0 = time.monotonic()
+        cmds = side.drive(2.5)
+        early = [c for c in cmds if c[0] < t0 + 0.6]
+        late = [c for c in cmds if c[0] > t0 + 1.8]
+        assert early and all((v, w) != (0.0, -0.8) for _, v, w in early)  # the policy first
+        assert late and all((v, w) == (0.0, -0.8) for _, v, w in late), late
+        side.set_ranges(np.full(512, 2.5, dtype=np.float32))  # turned to open space
+        t1 = time.monotonic()
+        cmds = side.drive(1.0)
+        out = [c for c in cmds if c[0] > t1 + 0.3]
+        assert out and all((v, w) == (0.25, 0.0) for _, v, w in out), out
+        text = node.text()
+        assert "stall recovery on (after 1 s without progress)" in text
+    finally:
+        node.stop()
+    assert "1 stall recoveries" in node.text()
+    off, cmds, text = side_node(rig, tmp_path, "/rec_off", ["recovery:=false", "recovery_stall_time:=0.5"],
+                                pocket_ahead(), (0.0, 0.0, 0.0, 0.0, 0.0), (5.0, 0.0), seconds=2.0)
+    assert "stall recovery off" in text
+    assert cmds and all((v, w) != (0.0, -1.0) and (v, w) != (0.3, 0.0) for _, v, w in cmds)
+    refused_at_start(rig, ["-r", "__ns:=/rec_bad", "-p", f"model:={model_dir}", "-p", "recovery_drive_time:=0.0"],
+                     tmp_path / "rec_bad.log", "RecoveryConfig.drive_time")
 
 
 def test_diagnostics_report_driving_stalled_stale_and_arrived(rig, tmp_path):

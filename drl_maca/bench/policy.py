@@ -13,8 +13,10 @@ timings are only meaningful on an otherwise idle machine.
 
 The safety shield that ``policy_node`` runs after the policy by default
 (:func:`drl_maca.rl.shield.shield_actions` on the newest frame, the training robot's disc) is
-timed on the same batch (``shield`` in the JSON): add it to a backend's time for a shielded
-command.
+timed on the same batch (``shield`` in the JSON), and so is the stall recovery it runs before
+the shield (:class:`drl_maca.rl.recovery.StallRecovery`, ``recovery`` in the JSON; the goals
+stand still, so from the 51st call on every robot is recovering): add both to a backend's time
+for ``policy_node``'s command.
 
 The paper reports 3 ms on an i7-7700 CPU for ten robots.
 """
@@ -92,19 +94,9 @@ def _percentile(sorted_ms: list, q: float) -> float:
     return float(np.percentile(np.asarray(sorted_ms), q))
 
 
-def _time_shield(ranges, actions, beams: int, repeats: int, warmup: int) -> dict:
-    """Per-call latency [ms] of the safety shield on ``ranges`` (N, beams) and ``actions``."""
+def _time_calls(call, n: int, repeats: int, warmup: int) -> dict:
+    """Per-call latency [ms] of ``call()`` on a batch of ``n`` robots."""
     import numpy as np
-
-    from drl_maca.rl.shield import Footprint, shield_actions
-
-    # the paper's laser (180 deg, 4 m) 0.04 m ahead of the centre, the training robot's disc
-    angles = -0.5 * np.pi + (np.pi / (beams - 1)) * np.arange(beams)
-    fp = Footprint(radius=0.12)
-
-    def call():
-        shield_actions(ranges, actions, angles, laser_offset=0.04, range_max=4.0, footprint=fp,
-                       dt=0.1, w_max=1.0)
 
     for _ in range(warmup):
         call()
@@ -115,7 +107,44 @@ def _time_shield(ranges, actions, beams: int, repeats: int, warmup: int) -> dict
         t.append((time.perf_counter() - t0) * 1e3)
     t.sort()
     return {"median_ms": float(np.median(t)), "p90_ms": _percentile(t, 90), "p99_ms": _percentile(t, 99),
-            "min_ms": t[0], "per_robot_us": float(np.median(t)) * 1e3 / len(ranges)}
+            "min_ms": t[0], "per_robot_us": float(np.median(t)) * 1e3 / n}
+
+
+def _beam_angles(beams: int):
+    """The paper's laser: 180 deg, right to left."""
+    import numpy as np
+
+    return -0.5 * np.pi + (np.pi / (beams - 1)) * np.arange(beams)
+
+
+def _time_shield(ranges, actions, beams: int, repeats: int, warmup: int) -> dict:
+    """Per-call latency [ms] of the safety shield on ``ranges`` (N, beams) and ``actions``."""
+    from drl_maca.rl.shield import Footprint, shield_actions
+
+    # the paper's laser (180 deg, 4 m) 0.04 m ahead of the centre, the training robot's disc
+    angles = _beam_angles(beams)
+    fp = Footprint(radius=0.12)
+
+    def call():
+        shield_actions(ranges, actions, angles, laser_offset=0.04, range_max=4.0, footprint=fp,
+                       dt=0.1, w_max=1.0)
+
+    return _time_calls(call, len(ranges), repeats, warmup)
+
+
+def _time_recovery(ranges, actions, goal, beams: int, repeats: int, warmup: int) -> dict:
+    """Per-call latency [ms] of the stall recovery (its defaults) on ``ranges`` (N, beams),
+    ``actions`` and ``goal`` (standing still: every robot stalls after 50 calls of 0.1 s)."""
+    from drl_maca.rl.recovery import StallRecovery
+
+    rec = StallRecovery(len(ranges), _beam_angles(beams))
+    clock = [0.0]
+
+    def call():
+        rec.step(actions, goal, ranges, clock[0])
+        clock[0] += 0.1
+
+    return _time_calls(call, len(ranges), repeats, warmup)
 
 
 def main(argv: Optional[list] = None) -> int:
@@ -213,8 +242,9 @@ def main(argv: Optional[list] = None) -> int:
         del policies, any_pol  # stop this group's worker threads before the next group
     if not results:
         return 1
-    shield = _time_shield(scans[:, -1], np.stack([rng.uniform(0, 1, n), rng.uniform(-1, 1, n)], 1),
-                          ref.num_beams, args.repeats, args.warmup)
+    acts = np.stack([rng.uniform(0, 1, n), rng.uniform(-1, 1, n)], 1)
+    shield = _time_shield(scans[:, -1], acts, ref.num_beams, args.repeats, args.warmup)
+    recovery = _time_recovery(scans[:, -1], acts, goal, ref.num_beams, args.repeats, args.warmup)
     if "torch" in results:
         base = results["torch"]["median_ms"]
         for r in results.values():
@@ -239,6 +269,7 @@ def main(argv: Optional[list] = None) -> int:
         "p90_ms": results[chosen]["p90_ms"],
         "results": results,
         "shield": shield,
+        "recovery": recovery,
         "repeats": args.repeats,
         "warmup": args.warmup,
         "threads": args.threads,
@@ -262,6 +293,8 @@ def main(argv: Optional[list] = None) -> int:
               f"{r['min_ms']:>8.3f} {(f'{sp:.2f}x' if sp else '-'):>9}")
     print(f"{'shield':<12} {shield['median_ms']:>10.3f} {shield['p90_ms']:>8.3f} {shield['p99_ms']:>8.3f} "
           f"{shield['min_ms']:>8.3f} {'(after)':>9}")
+    print(f"{'recovery':<12} {recovery['median_ms']:>10.3f} {recovery['p90_ms']:>8.3f} {recovery['p99_ms']:>8.3f} "
+          f"{recovery['min_ms']:>8.3f} {'(before)':>9}")
     lb, la = report["load_avg_1min"]["before"], report["load_avg_1min"]["after"]
     if lb is not None:
         print(f"1-min load average {lb:.2f} -> {la:.2f} on {report['machine'].get('cpu_count')} "

@@ -159,16 +159,16 @@ def _parse_scenario(text: str):
     return name, int(count)
 
 
-def _method_names(policies: Sequence[str], shielded: bool = False) -> List[str]:
+def _method_names(policies: Sequence[str], shielded: bool = False, recovering: bool = False) -> List[str]:
     """Report names: NH-ORCA / ORCA / Straight, a model by its folder's name (+shield where the
-    learned policies drive through the shield, +planner / +yield for ``planner:DIR`` /
-    ``yield:DIR``), the full path where two names collide."""
+    learned policies drive through the shield, +recovery with the stall recovery, +planner /
+    +yield for ``planner:DIR`` / ``yield:DIR``), the full path where two names collide."""
     from .planner import planner_kind, planner_model
 
     fixed = {"nh-orca": "NH-ORCA", "orca": "ORCA", "straight": "Straight"}
     names = []
     for p in policies:
-        tail = "" if p.lower() in fixed or not shielded else "+shield"
+        tail = "" if p.lower() in fixed else ("+shield" if shielded else "") + ("+recovery" if recovering else "")
         inner = planner_model(p)
         if inner is not None:
             n = (Path(inner).name or inner) + tail + "+" + planner_kind(p)
@@ -222,7 +222,8 @@ def run(args) -> dict:
 
     from .metrics import IMPACT_KEYS
     from .planner import PlannerParams, YieldParams, planner_kind, planner_model
-    from .policies import make_controller, scan_errors_from_args, scanner_from_args, shield_from_args
+    from .policies import (make_controller, recovery_from_args, scan_errors_from_args, scanner_from_args,
+                           shield_from_args)
     from .runner import ControllerSpec, evaluate, make_pool
 
     robots = _parse_robots(args.robots)
@@ -238,10 +239,10 @@ def run(args) -> dict:
         c.generator()
     scanner = scanner_from_args(args)
     errors = scan_errors_from_args(args)
-    shield = shield_from_args(args)
-    names = _method_names(args.policy, shielded=shield is not None)
+    shield, recovery = shield_from_args(args), recovery_from_args(args)
+    names = _method_names(args.policy, shielded=shield is not None, recovering=recovery is not None)
     specs = [ControllerSpec(p, deterministic=not args.stochastic, nh_params=nh_params, scanner=scanner,
-                            shield=shield, **errors) for p in args.policy]
+                            shield=shield, recovery=recovery, **errors) for p in args.policy]
     settings_by_method = {}
     for name, p in zip(names, args.policy):  # fail early on a missing model
         if p.lower() in ("nh-orca", "orca", "straight"):
@@ -258,7 +259,8 @@ def run(args) -> dict:
             settings_by_method[name] = {"name": name, "model_dir": p if inner is None else inner,
                                         "deterministic": not args.stochastic,
                                         "scanner": None if scanner is None else asdict(scanner),
-                                        **errors, "shield": None if shield is None else shield.to_dict()}
+                                        **errors, "shield": None if shield is None else shield.to_dict(),
+                                        "recovery": None if recovery is None else recovery.to_dict()}
             if inner is not None:
                 params = YieldParams() if planner_kind(p) == "yield" else PlannerParams()
                 settings_by_method[name][planner_kind(p)] = params.to_dict()

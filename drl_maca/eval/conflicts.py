@@ -189,26 +189,28 @@ def run(args) -> dict:
     from drl_maca.sim.conflicts import save_bank
 
     from .cli import _cases
-    from .policies import make_controller, shield_from_args
+    from .policies import make_controller, recovery_from_args, shield_from_args
     from .runner import ControllerSpec
 
     policy = str(args.policy).strip()
     make_controller(policy)  # fail early on a bad spec or a missing model (its own message)
-    shield = shield_from_args(args)
-    spec = ControllerSpec(policy, deterministic=not args.stochastic, shield=shield)
+    shield, recovery = shield_from_args(args), recovery_from_args(args)
+    spec = ControllerSpec(policy, deterministic=not args.stochastic, shield=shield, recovery=recovery)
     if args.replay is not None:
         if args.scenario or args.out:
             raise ValueError("--replay runs a bank's cuts: give neither --scenario nor --out with it")
         t0 = time.perf_counter()
         got = replay(spec, args.replay, int(args.seed), int(args.workers))
         return {"replay": str(args.replay), "policy": policy, "shield": shield is not None,
+                "recovery": recovery is not None,
                 "elapsed_s": time.perf_counter() - t0, **got}
     if args.out is None or not str(args.out).endswith(".json"):
         raise ValueError(f"--out must be a .json file, got {args.out!r}")
     if not args.scenario:
         raise ValueError("give --scenario NAME[:N] (training scenarios, seeds of your own)")
-    if shield is not None:
-        raise ValueError("--shield only with --replay (a bank is mined from the policy's own collisions)")
+    if shield is not None or recovery is not None:
+        raise ValueError("--shield / --recovery only with --replay (a bank is mined from the policy's own "
+                         "collisions)")
     leads = _parse_leads(args.lead)
     ns = argparse.Namespace(suite=None, scenario=args.scenario, scenario_file=[], jitter=None)
     cases = _cases(ns, None)
@@ -243,7 +245,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return status
     if "replay" in out:
         r = out
-        name = r["policy"] + (" + shield" if r["shield"] else "")
+        name = r["policy"] + (" + shield" if r["shield"] else "") + (" + recovery" if r["recovery"] else "")
         print(f"{name} on {r['cuts']} cuts of {r['replay']}: {r['cuts_collided']} end in a collision "
               f"({r['cuts_collided'] / r['cuts']:.3f}); robots {r['collided']} collided, {r['timeouts']} timed out, "
               f"{r['arrived']} arrived of {r['robots']} ({r['elapsed_s']:.1f} s)")

@@ -173,7 +173,8 @@ def add_scan_error_arguments(parser) -> None:
 def add_shield_arguments(parser) -> None:
     """``--shield`` and ``--shield-set KEY=VALUE``: the learned policies drive through the safety
     shield (:mod:`drl_maca.rl.shield`), with these :class:`~drl_maca.rl.shield.ShieldConfig`
-    settings."""
+    settings; ``--recovery`` and ``--recovery-set KEY=VALUE``: the stall recovery before it
+    (:mod:`drl_maca.rl.recovery`, :class:`~drl_maca.rl.recovery.RecoveryConfig`)."""
     parser.add_argument("--shield", action="store_true",
                         help="the learned policies' actions pass through the safety shield "
                              "(drl_maca.rl.shield; policy_node's shield parameter): never drive "
@@ -181,34 +182,63 @@ def add_shield_arguments(parser) -> None:
     parser.add_argument("--shield-set", action="append", default=[], metavar="KEY=VALUE",
                         help="a ShieldConfig setting (horizon, min_gap, block_ratio, turn_rate, "
                              "min_closing), e.g. --shield-set horizon=0.5; implies --shield")
+    parser.add_argument("--recovery", action="store_true",
+                        help="the learned policies' robots recover from stalls (drl_maca.rl.recovery; "
+                             "policy_node's recovery parameter; needs --shield): after stall_time s "
+                             "without progress, spin towards open space and drive out (default: none, "
+                             "the paper)")
+    parser.add_argument("--recovery-set", action="append", default=[], metavar="KEY=VALUE",
+                        help="a RecoveryConfig setting (stall_time, stall_distance, min_goal, spin_rate, "
+                             "open_range, cone, drive_speed, drive_time, stop_range), e.g. "
+                             "--recovery-set stall_time=3; implies --recovery")
 
 
-def shield_from_args(args):
-    """The :class:`~drl_maca.rl.shield.ShieldConfig` of :func:`add_shield_arguments`' options, or
-    None (no ``--shield``); raises ValueError naming the bad option."""
+def _settings_from_args(cls, flag: str, on: bool, items):
+    """``cls(**settings)`` of ``--FLAG-set KEY=VALUE`` ``items`` (numbers), or None where neither
+    ``on`` nor any item; ValueError naming the bad option."""
     from dataclasses import fields
 
-    from drl_maca.rl.shield import ShieldConfig
-
-    items = list(getattr(args, "shield_set", None) or [])
-    if not getattr(args, "shield", False) and not items:
+    items = list(items or [])
+    if not on and not items:
         return None
-    names = {f.name for f in fields(ShieldConfig)}
+    names = {f.name for f in fields(cls)}
     kw = {}
     for item in items:
         key, sep, value = str(item).partition("=")
         key = key.strip()
         if not sep or key not in names:
-            raise ValueError(f"--shield-set {item!r}: expected KEY=VALUE with KEY one of "
+            raise ValueError(f"--{flag}-set {item!r}: expected KEY=VALUE with KEY one of "
                              f"{', '.join(sorted(names))}")
         try:
             kw[key] = float(value)
         except ValueError:
-            raise ValueError(f"--shield-set {item!r}: {value!r} is not a number") from None
+            raise ValueError(f"--{flag}-set {item!r}: {value!r} is not a number") from None
     try:
-        return ShieldConfig(**kw)
+        return cls(**kw)
     except ValueError as exc:
-        raise ValueError(f"bad --shield-set: {exc}") from None
+        raise ValueError(f"bad --{flag}-set: {exc}") from None
+
+
+def shield_from_args(args):
+    """The :class:`~drl_maca.rl.shield.ShieldConfig` of :func:`add_shield_arguments`' options, or
+    None (no ``--shield``); raises ValueError naming the bad option."""
+    from drl_maca.rl.shield import ShieldConfig
+
+    return _settings_from_args(ShieldConfig, "shield", getattr(args, "shield", False),
+                               getattr(args, "shield_set", None))
+
+
+def recovery_from_args(args):
+    """The :class:`~drl_maca.rl.recovery.RecoveryConfig` of :func:`add_shield_arguments`'
+    ``--recovery`` options, or None (no ``--recovery``); raises ValueError naming the bad option."""
+    from drl_maca.rl.recovery import RecoveryConfig
+
+    got = _settings_from_args(RecoveryConfig, "recovery", getattr(args, "recovery", False),
+                              getattr(args, "recovery_set", None))
+    if got is not None and shield_from_args(args) is None:
+        raise ValueError("--recovery needs --shield: the stall recovery drives out through the safety "
+                         "shield (policy_node runs both by default)")
+    return got
 
 
 def scan_errors_from_args(args) -> dict:
@@ -254,11 +284,14 @@ class LearnedController(Controller):
     (:func:`drl_maca.sim.scan_gaps.fill_scan_gaps`, as ``policy_node``'s ``fill_gaps``; 0 = off).
     ``shield``: a :class:`~drl_maca.rl.shield.ShieldConfig` to pass every action through the
     safety shield (each robot's newest scan and its own footprint, as ``policy_node``'s
-    ``shield``), None = the policy alone (the paper)."""
+    ``shield``), None = the policy alone (the paper). ``recovery``: a
+    :class:`~drl_maca.rl.recovery.RecoveryConfig` for the stall recovery between the policy and
+    the shield (as ``policy_node``'s ``recovery``; simulated time; only with a shield), None =
+    none."""
 
     def __init__(self, model_dir, deterministic: bool = True, seed: int = 0, threads: Optional[int] = None,
                  scanner: Optional[SimulatedScanner] = None, scan_noise: float = 0.0,
-                 scan_dropout: float = 0.0, fill_gaps: int = 0, shield=None):
+                 scan_dropout: float = 0.0, fill_gaps: int = 0, shield=None, recovery=None):
         from drl_maca.rl.policy import LearnedPolicy
 
         self.model_dir = str(model_dir)
@@ -285,6 +318,15 @@ class LearnedController(Controller):
             raise ValueError(f"shield must be a ShieldConfig or None, got {shield!r}")
         self.shield = shield
         self._footprints = None
+        from drl_maca.rl.recovery import RecoveryConfig
+
+        if recovery is not None and not isinstance(recovery, RecoveryConfig):
+            raise ValueError(f"recovery must be a RecoveryConfig or None, got {recovery!r}")
+        if recovery is not None and shield is None:
+            raise ValueError("the stall recovery drives out through the safety shield: give a shield too "
+                             "(--shield; without it the drive out collided: validation set A, session 42)")
+        self.recovery = recovery
+        self._recovery = None
         d, laser = SimConfig(), self.policy.laser
         #: the model's laser: beams, field of view [rad], range [m]
         self._model_laser = (int(laser.get("beams", d.num_beams)), float(laser.get("fov_rad", d.fov)),
@@ -321,6 +363,13 @@ class LearnedController(Controller):
         if self.shield is not None:
             self._footprints = robot_footprints(sim)
             self._dt, self._w_max = float(sim.config.dt), float(sim.config.w_max)
+        if self.recovery is not None:
+            from drl_maca.rl.recovery import StallRecovery
+
+            cfg = sim.config
+            self._recovery = StallRecovery(len(sim.state.pos), self._shield_laser[0], self.recovery,
+                                           v_max=float(cfg.v_max), w_max=float(cfg.w_max))
+            self._clock, self._step_dt = 0.0, float(cfg.dt)
 
     def _to_model(self, frames: np.ndarray) -> np.ndarray:
         """Scanner frames (..., K) -> what the policy sees (..., model beams): re-projected to
@@ -355,6 +404,9 @@ class LearnedController(Controller):
         convert = self.reprojector is not None or self.fill_gaps
         scans = self._model_scans(obs.scans) if convert else obs.scans
         act = np.asarray(self.policy.act(scans, obs.goal, obs.vel), dtype=np.float64)
+        if self._recovery is not None:
+            act, _ = self._recovery.step(act, obs.goal, scans[:, -1], self._clock)
+            self._clock += self._step_dt
         if self.shield is not None:
             from drl_maca.rl.shield import shield_actions
 
@@ -372,7 +424,8 @@ class LearnedController(Controller):
                 "scanner": None if self.scanner is None else asdict(self.scanner),
                 "scan_noise": self.scan_noise, "scan_dropout": self.scan_dropout,
                 "fill_gaps": self.fill_gaps,
-                "shield": None if self.shield is None else self.shield.to_dict()}
+                "shield": None if self.shield is None else self.shield.to_dict(),
+                "recovery": None if self.recovery is None else self.recovery.to_dict()}
 
 
 def robot_footprints(sim) -> list:
@@ -461,12 +514,12 @@ class ORCAController(NHORCAController):
 def make_controller(spec: str, seed: int = 0, deterministic: bool = True, threads: Optional[int] = None,
                     nh_params: Optional[NHORCAParams] = None,
                     scanner: Optional[SimulatedScanner] = None, scan_noise: float = 0.0,
-                    scan_dropout: float = 0.0, fill_gaps: int = 0, shield=None) -> Controller:
+                    scan_dropout: float = 0.0, fill_gaps: int = 0, shield=None, recovery=None) -> Controller:
     """``nh-orca``, ``orca``, ``straight``, a model directory or ``planner:`` / ``yield:`` + a model
     directory (:class:`~drl_maca.eval.planner.LookaheadPlanner` / ``YieldPlanner``, privileged)
     -> a controller (``scanner``, ``scan_noise``, ``scan_dropout``, ``fill_gaps``: the robots'
-    scanner, its errors and the gap filter, and ``shield`` the safety shield, for a learned
-    policy only; see :class:`LearnedController`).
+    scanner, its errors and the gap filter, ``shield`` the safety shield and ``recovery`` the
+    stall recovery, for a learned policy only; see :class:`LearnedController`).
 
     Raises FileNotFoundError (with the reason) for a path that is not a model directory."""
     key = str(spec).strip()
@@ -479,7 +532,7 @@ def make_controller(spec: str, seed: int = 0, deterministic: bool = True, thread
         cls = YieldPlanner if planner_kind(key) == "yield" else LookaheadPlanner
         return cls(make_controller(inner, seed=seed, deterministic=deterministic, threads=threads,
                                    scanner=scanner, scan_noise=scan_noise, scan_dropout=scan_dropout,
-                                   fill_gaps=fill_gaps, shield=shield))
+                                   fill_gaps=fill_gaps, shield=shield, recovery=recovery))
     if key.lower() == "nh-orca":
         return NHORCAController(nh_params)
     if key.lower() == "orca":
@@ -494,4 +547,4 @@ def make_controller(spec: str, seed: int = 0, deterministic: bool = True, thread
             "(a model directory holds model.json and the weights file written by the trainer, e.g. models/stage2)")
     return LearnedController(key, deterministic=deterministic, seed=seed, threads=threads, scanner=scanner,
                              scan_noise=scan_noise, scan_dropout=scan_dropout, fill_gaps=fill_gaps,
-                             shield=shield)
+                             shield=shield, recovery=recovery)

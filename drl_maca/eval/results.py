@@ -1,8 +1,9 @@
 """``drl-maca results``: every evaluation suite of the paper, learned model and NH-ORCA side by side.
 
-Runs ``drl-maca eval`` once per suite and method (the learned model alone, the same model with
-the safety shield of :mod:`drl_maca.rl.shield` unless ``--no-shield``, and the baseline; the
-same seeds for every method), then writes one Markdown
+Runs ``drl-maca eval`` once per suite and method (the learned model alone, the same model as
+``policy_node`` drives it by default, with the safety shield of :mod:`drl_maca.rl.shield` and the
+stall recovery of :mod:`drl_maca.rl.recovery`, unless ``--no-shield`` (``--no-recovery``: the
+shield alone), and the baseline; the same seeds for every method), then writes one Markdown
 page with all tables, the paper's own numbers (marked as the paper's) and the trajectory
 figures, ready to be linked from the README::
 
@@ -67,24 +68,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--suite", action="append", default=None, choices=[s for s, _, _ in SUITES],
                    help="only these suites (repeatable; default all)")
     p.add_argument("--no-shield", action="store_true",
-                   help="leave out the model with the safety shield (policy_node's default; "
-                        "drl_maca.rl.shield): only the model alone and the baseline")
+                   help="leave out the model as policy_node drives it by default (the safety shield, "
+                        "drl_maca.rl.shield, and the stall recovery, drl_maca.rl.recovery): only the "
+                        "model alone and the baseline")
+    p.add_argument("--no-recovery", action="store_true",
+                   help="the model with the safety shield alone, without the stall recovery")
     return p
 
 
 def _suite_args(suite: str, policy: str, out: Path, repeats: int, seed: int, workers: int,
-                robots: Optional[str] = None, shield: bool = False) -> list:
+                robots: Optional[str] = None, shield: bool = False, recovery: bool = False) -> list:
     extra = ["--robots", robots] if robots and suite == "circle" else []
     return ["--policy", policy, "--suite", suite, "--repeats", str(repeats), "--seed", str(seed),
-            "--workers", str(workers)] + extra + (["--shield"] if shield else []) + ["--out", str(out)]
+            "--workers", str(workers)] + extra + (["--shield"] if shield else []) \
+        + (["--recovery"] if recovery else []) + ["--out", str(out)]
 
 
 def _cached(sub: Path, policy: str, repeats: int, seed: int,
-            robots: Optional[str] = None, shield: Optional[dict] = None) -> Optional[dict]:
-    """A finished evaluation in ``sub`` of the same policy, repeats, seed and shield settings
-    (``shield``: ShieldConfig.to_dict() or None; a model must also be unchanged: its model.json
-    is compared), or None. Lets an interrupted page resume and the baseline be run once for
-    several models' pages."""
+            robots: Optional[str] = None, shield: Optional[dict] = None,
+            recovery: Optional[dict] = None) -> Optional[dict]:
+    """A finished evaluation in ``sub`` of the same policy, repeats, seed, shield and recovery
+    settings (``shield`` / ``recovery``: ShieldConfig / RecoveryConfig .to_dict() or None; a
+    model must also be unchanged: its model.json is compared), or None. Lets an interrupted
+    page resume and the baseline be run once for several models' pages."""
     try:
         res = json.loads((sub / "results.json").read_text(encoding="utf-8"))
     except (OSError, ValueError):
@@ -92,7 +98,8 @@ def _cached(sub: Path, policy: str, repeats: int, seed: int,
     st = res.get("settings", {})
     if st.get("policies") != [policy] or st.get("repeats") != repeats or st.get("seed") != seed:
         return None
-    if [m.get("shield") for m in (st.get("methods") or {}).values()] != [shield]:
+    methods = list((st.get("methods") or {}).values())
+    if [m.get("shield") for m in methods] != [shield] or [m.get("recovery") for m in methods] != [recovery]:
         return None
     if robots is not None and [c.get("num_robots") for c in st.get("cases", [])] != \
             [int(x) for x in robots.split(",")]:
@@ -123,10 +130,13 @@ def run(args) -> Path:
         meta, laser, arch = info.get("training", {}), info.get("laser") or {}, info.get("architecture") or {}
     except (OSError, ValueError, AttributeError):
         pass
+    from drl_maca.rl.recovery import RecoveryConfig
     from drl_maca.rl.shield import ShieldConfig
 
-    #: (policy, shield) of each method, in the order of the tables
-    runs = [(model, None)] + ([] if args.no_shield else [(model, ShieldConfig())]) + [(args.baseline, None)]
+    #: (policy, shield, recovery) of each method, in the order of the tables
+    deployed = (model, ShieldConfig(), None if args.no_recovery else RecoveryConfig())
+    runs = [(model, None, None)] + ([] if args.no_shield else [deployed]) + [(args.baseline, None, None)]
+    deployed_name = eval_cli._method_names([model], shielded=True, recovering=deployed[2] is not None)[0]
     sections = []
     machines: dict = {}  # machine description -> the methods evaluated there (per suite)
     total_eval = 0.0
@@ -138,13 +148,15 @@ def run(args) -> Path:
         if suite == "circle" and args.circle_repeats is not None:
             reps = args.circle_repeats
         parts, cmds = [], []
-        for policy, shield in runs:
-            name = eval_cli._method_names([policy], shielded=shield is not None)[0]
+        for policy, shield, recovery in runs:
+            name = eval_cli._method_names([policy], shielded=shield is not None, recovering=recovery is not None)[0]
             sub = out / suite / eval_cli._safe(name if shield is not None else (Path(policy).name or policy))
-            ev = _suite_args(suite, policy, sub, reps, args.seed, args.workers, args.robots, shield is not None)
+            ev = _suite_args(suite, policy, sub, reps, args.seed, args.workers, args.robots, shield is not None,
+                             recovery is not None)
             cmds.append("drl-maca eval " + " ".join(ev))
             cached = _cached(sub, policy, reps, args.seed, args.robots if suite == "circle" else None,
-                             None if shield is None else shield.to_dict())
+                             None if shield is None else shield.to_dict(),
+                             None if recovery is None else recovery.to_dict())
             if cached is None:
                 cached = eval_cli.run(eval_cli.build_parser().parse_args(ev))
                 if (Path(policy) / "model.json").is_file():
@@ -190,6 +202,7 @@ def run(args) -> Path:
         + (f" --robots {args.robots}" if args.robots else "")
         + "".join(f" --suite {x}" for x in (args.suite or []))
         + (" --no-shield" if args.no_shield else "")
+        + (" --no-recovery" if args.no_recovery and not args.no_shield else "")
         + "`; the evaluations "
         f"took {total_eval:.0f} s in all, this page {time.time() - t0:.0f} s (an evaluation already "
         "in the output folder with the same policy, repeats and seed is reused). "
@@ -206,11 +219,15 @@ def run(args) -> Path:
         + _v_gain_text(arch),
         "",
     ] + ([] if args.no_shield else [
-        f"`{eval_cli._method_names([model], shielded=True)[0]}`: the same model with its actions "
+        f"`{deployed_name}`: the same model with its actions "
         "passed through the safety shield (`drl_maca.rl.shield`, the `ShieldConfig` defaults "
         f"{ShieldConfig().to_dict()}; `policy_node`'s default, not in the paper): it never "
-        "drives into what the robot's newest scan sees and turns away where that holds it. "
-        "The paper's comparison and the training issue's targets are the model alone.",
+        "drives into what the robot's newest scan sees and turns away where that holds it"
+        + ("." if deployed[2] is None else
+           "; before the shield the stall recovery (`drl_maca.rl.recovery`, the `RecoveryConfig` "
+           f"defaults {RecoveryConfig().to_dict()}; `policy_node`'s default too): a robot without "
+           "progress for `stall_time` spins towards open space and drives out.")
+        + " The paper's comparison and the training issue's targets are the model alone.",
         ""])
     page = "\n".join(head) + "\n" + "\n".join(sections)
     (out / "README.md").write_text(page, encoding="utf-8")

@@ -68,6 +68,9 @@ class ControllerSpec:
     shield: Optional[object] = None
     """Learned policy: a :class:`~drl_maca.rl.shield.ShieldConfig` to pass its actions through
     the safety shield (None = the policy alone)."""
+    recovery: Optional[object] = None
+    """Learned policy: a :class:`~drl_maca.rl.recovery.RecoveryConfig` for the stall recovery
+    (None = none)."""
 
     def __call__(self, seed: int = 0):
         from .policies import BASELINES, make_controller
@@ -77,7 +80,7 @@ class ControllerSpec:
         return make_controller(self.policy, seed=seed, deterministic=self.deterministic, threads=1,
                                scanner=self.scanner, scan_noise=self.scan_noise,
                                scan_dropout=self.scan_dropout, fill_gaps=self.fill_gaps,
-                               shield=self.shield)
+                               shield=self.shield, recovery=self.recovery)
 
 
 @dataclass

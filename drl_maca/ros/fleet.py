@@ -77,6 +77,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--no-shield", action="store_true",
                     help="policy_node shield:=false: the policy's own commands, without the safety "
                          "shield (the paper; default: the shield, each robot with its footprint)")
+    ap.add_argument("--no-recovery", action="store_true",
+                    help="policy_node recovery:=false: no stall recovery (default: after "
+                         "recovery_stall_time without progress a robot spins towards open space and "
+                         "drives out; drl_maca.rl.recovery)")
     ap.add_argument("--json", action="store_true", help="also print the metrics as one JSON line")
     return ap
 
@@ -203,6 +207,8 @@ def policy_command(args, i: int, model_dir: Optional[str], robot=None) -> list:
         cmd += ["-p", "shield:=false"]
     elif robot is not None:
         cmd += footprint_params(robot)
+    if getattr(args, "no_recovery", False):
+        cmd += ["-p", "recovery:=false"]
     return cmd
 
 

@@ -22,8 +22,9 @@ Topics (relative, so inside the namespace):
   (OK: no goal, driving or arrived; WARN: *stalled*, no progress towards the goal by
   ``stall_distance`` for ``stall_timeout``; ERROR: stopped for unusable or stale input), the
   reason of the last command as its message, and the goal, its distance, the time without
-  progress and the node's counters as key-values. A stalled robot keeps driving its policy: the
-  report is for a supervisor (an operator, a recovery behaviour, a new goal), not a rule.
+  progress and the node's counters as key-values; while the stall recovery acts the reason is
+  ``recovering: spin`` or ``recovering: drive out``. The report is for a supervisor (an operator,
+  a new goal); the node's own recovery (below) acts on a shorter stall of its own.
 
 Goal frames (tf2 is not on PyPI, so no TF lookups): a goal whose ``frame_id`` is the odometry
 frame (``odom`` parameter, else the Odometry messages' ``header.frame_id``), empty (taken as the
@@ -44,8 +45,14 @@ model's action bounds. With ``shield`` (the default) every command of the learne
 through the safety shield (:mod:`drl_maca.rl.shield`): the robot never drives into what its
 newest scan sees (``robot_radius`` / ``robot_half_length`` / ``robot_half_width`` give its
 footprint) and turns away where that holds it; ``shield:=false`` publishes the policy's own
-actions (the paper). The 3-scan stack restarts (filled with the next scan) when a new goal is
-accepted and after an unusable scan.
+actions (the paper). With ``recovery`` (the default; :mod:`drl_maca.rl.recovery`; only with the
+shield, which its drive out goes through) a robot whose
+goal distance has not fallen by ``recovery_stall_distance`` for ``recovery_stall_time`` spins in
+place towards the open side of its scan until the way ahead is open, drives out straight for up
+to ``recovery_drive_time`` and hands back to the policy (a stand-off of two robots that each
+wait for the other never ends otherwise); its commands pass through the shield as the policy's
+do. The 3-scan stack restarts (filled with the next scan) when a new goal is accepted and after
+an unusable scan.
 """
 from __future__ import annotations
 
@@ -188,6 +195,7 @@ class PolicyNode(Node):
 
             self._fill = fill_scan_gaps
         self.shield = self._make_shield()
+        self.recovery = self._make_recovery()
         self.frames = int(getattr(self.controller, "frames", 3))
         self.aliases = {a.strip() for a in p["goal_frame_aliases"].split(",") if a.strip()}
 
@@ -213,7 +221,8 @@ class PolicyNode(Node):
         self._best_t = -math.inf
         self._goal_dist = math.nan
         self.stats = {"scans": 0, "commands": 0, "refused_scans": 0, "refused_odom": 0,
-                      "refused_goals": 0, "watchdog_stops": 0, "shield_slowed": 0, "shield_turned": 0}
+                      "refused_goals": 0, "watchdog_stops": 0, "shield_slowed": 0, "shield_turned": 0,
+                      "recoveries": 0}
 
         # --- graph
         self._cmd_msg = Twist()
@@ -242,6 +251,10 @@ class PolicyNode(Node):
             + (f", gaps of up to {p['fill_gaps']} beams filled" if p["fill_gaps"] else "")
             + (f", safety shield on (horizon {self.shield[0].horizon:g} s, min gap "
                f"{self.shield[0].min_gap:g} m, {self.shield[1]})" if self.shield else ", safety shield off")
+            + (f", stall recovery on (after {self.recovery.config.stall_time:g} s without progress)"
+               if self.recovery is not None else ", stall recovery off"
+               + (" (it drives out through the shield)" if p["recovery"] and self.shield is None
+                     and p["controller"] == "learned" else ""))
             + f", max_v {self.max_v:g} m/s, max_w {self.max_w:g} rad/s")
 
     # ------------------------------------------------------------------ set-up
@@ -337,6 +350,56 @@ class PolicyNode(Node):
         s = self.spec
         angles = s.angle_min + s.angle_increment * np.arange(s.num_beams)
         return config, footprint, angles
+
+    def _make_recovery(self):
+        """The :class:`~drl_maca.rl.recovery.StallRecovery` of the recovery parameters (one
+        robot), or None (``recovery`` false, the shield off -- the drive out goes through it --
+        or the straight controller)."""
+        from drl_maca.rl.recovery import RecoveryConfig, StallRecovery
+
+        p, d = self._params, RecoveryConfig()
+        p["recovery"] = declare(self, "recovery", True,
+                                "stall recovery (drl_maca.rl.recovery): after recovery_stall_time without "
+                                "stall progress, spin towards open space and drive out, then the policy "
+                                "again (through the shield where it is on); false: the policy alone")
+        p["recovery_stall_time"] = declare(self, "recovery_stall_time", d.stall_time,
+                                           "time without recovery_stall_distance of progress towards "
+                                           "the goal that starts a recovery [s]")
+        p["recovery_stall_distance"] = declare(self, "recovery_stall_distance", d.stall_distance,
+                                               "progress towards the goal that restarts the "
+                                               "recovery's stall clock [m]")
+        p["recovery_spin_rate"] = declare(self, "recovery_spin_rate", d.spin_rate,
+                                          "turning rate of the recovery's spin [rad/s] (at most max_w)")
+        p["recovery_open_range"] = declare(self, "recovery_open_range", d.open_range,
+                                           "range that counts as open space [m]: the spin ends where "
+                                           "every beam within 0.4 rad ahead reads it")
+        p["recovery_drive_speed"] = declare(self, "recovery_drive_speed", d.drive_speed,
+                                            "speed of the drive out [m/s] (at most max_v)")
+        p["recovery_drive_time"] = declare(self, "recovery_drive_time", d.drive_time,
+                                           "longest drive out [s]")
+        if not isinstance(p["recovery"], bool):
+            raise ValueError(f"parameter recovery must be true or false, got {p['recovery']!r}")
+        try:  # RecoveryConfig says which value is wrong and why
+            config = RecoveryConfig(stall_time=p["recovery_stall_time"], stall_distance=p["recovery_stall_distance"],
+                                    spin_rate=p["recovery_spin_rate"], open_range=p["recovery_open_range"],
+                                    drive_speed=p["recovery_drive_speed"], drive_time=p["recovery_drive_time"])
+        except ValueError as exc:
+            raise ValueError(f"recovery parameters: {exc}") from None
+        if not p["recovery"] or p["controller"] != "learned" or self.shield is None:
+            return None
+        s = self.spec
+        angles = s.angle_min + s.angle_increment * np.arange(s.num_beams)
+        return StallRecovery(1, angles, config, v_max=max(self.max_v, 1e-6), w_max=max(self.max_w, 1e-6))
+
+    def _recovered(self, v: float, w: float, goal, now: float):
+        """``(v, w, reason)``: the policy's (v, w) through the stall recovery."""
+        from drl_maca.rl.recovery import DRIVE, SPIN
+
+        before = self.recovery.started
+        out, mode = self.recovery.step(np.array([[v, w]]), goal[None], self._stack[-1:], now)
+        self.stats["recoveries"] += self.recovery.started - before
+        reason = {SPIN: "recovering: spin", DRIVE: "recovering: drive out"}.get(int(mode[0]), "driving")
+        return float(out[0, 0]), float(out[0, 1]), reason
 
     def _shielded(self, v: float, w: float):
         """The learned policy's (v, w) through the shield (see :meth:`_make_shield`)."""
@@ -465,9 +528,12 @@ class PolicyNode(Node):
             return 0.0, 0.0, "goal reached"
         action = self.controller.act(self._stack[None], goal[None], vel[None])
         v, w = float(action[0, 0]), float(action[0, 1])
+        reason = "driving"
+        if self.recovery is not None and math.isfinite(v) and math.isfinite(w):
+            v, w, reason = self._recovered(v, w, goal, now)
         if self.shield is not None and math.isfinite(v) and math.isfinite(w):
             v, w = self._shielded(min(max(v, 0.0), self.max_v), w)
-        return v, w, "driving"
+        return v, w, reason
 
     def _on_odom(self, msg: Odometry) -> None:
         try:
@@ -535,6 +601,8 @@ class PolicyNode(Node):
         self._goal = g
         self._goal_reached = False
         self._best_dist, self._best_t, self._goal_dist = math.inf, -math.inf, math.nan
+        if self.recovery is not None:
+            self.recovery.reset()
         self._stack_fresh = True
         self.get_logger().info(f"new goal ({g[0]:.3f}, {g[1]:.3f}) in '{odom_frame}'")
 
@@ -592,6 +660,7 @@ class PolicyNode(Node):
             "no_progress_s": f"{stall:.1f}",
             "cmd_v": f"{self._last_cmd[0]:.3f}", "cmd_w": f"{self._last_cmd[1]:.3f}",
             "shield": "on" if self.shield is not None else "off",
+            "recovery": "on" if self.recovery is not None else "off",
             **{k: str(v) for k, v in self.stats.items()},
         }
         return level, message, values
@@ -625,7 +694,7 @@ class PolicyNode(Node):
             f"stopped: {s['scans']} scans, {s['commands']} commands, refused "
             f"{s['refused_scans']} scans / {s['refused_odom']} odometry / {s['refused_goals']} "
             f"goals, {s['watchdog_stops']} watchdog stops, shield slowed {s['shield_slowed']} / "
-            f"turned {s['shield_turned']} commands")
+            f"turned {s['shield_turned']} commands, {s['recoveries']} stall recoveries")
 
 
 def main(args=None) -> int:
