@@ -77,6 +77,19 @@ from .msgs import (LaserSpec, ScanError, ScanResampler, base_to_odom, goal_from_
 CONTROLLERS = ("learned", "straight")
 #: A stamp further than this ahead of the node clock means mismatched clocks [s].
 FUTURE_STAMP_TOLERANCE = 1.0
+#: The stall recovery's parameters (``recovery_<field>``, RecoveryConfig fields) and their
+#: descriptions; the other fields keep RecoveryConfig's defaults.
+_RECOVERY_PARAMS = (
+    ("stall_time", "time without recovery_stall_distance of progress towards the goal that starts a "
+                   "recovery [s]"),
+    ("stall_distance", "progress towards the goal that restarts the recovery's stall clock [m]"),
+    ("spin_rate", "turning rate of the recovery's spin [rad/s] (at most max_w)"),
+    ("open_range", "range that counts as open space [m]: the spin ends where every beam within "
+                   "0.4 rad ahead reads it"),
+    ("drive_speed", "speed of the drive out [m/s] (at most max_v)"),
+    ("drive_time", "longest drive out [s]"),
+)
+
 #: Control period the shield assumes for its half-step heading [s] (the model's 10 Hz).
 SHIELD_DT = 0.1
 #: The same kind of warning is logged at most once per this many seconds [s].
@@ -359,30 +372,16 @@ class PolicyNode(Node):
 
         p, d = self._params, RecoveryConfig()
         p["recovery"] = declare(self, "recovery", True,
-                                "stall recovery (drl_maca.rl.recovery): after recovery_stall_time without "
-                                "stall progress, spin towards open space and drive out, then the policy "
-                                "again (through the shield where it is on); false: the policy alone")
-        p["recovery_stall_time"] = declare(self, "recovery_stall_time", d.stall_time,
-                                           "time without recovery_stall_distance of progress towards "
-                                           "the goal that starts a recovery [s]")
-        p["recovery_stall_distance"] = declare(self, "recovery_stall_distance", d.stall_distance,
-                                               "progress towards the goal that restarts the "
-                                               "recovery's stall clock [m]")
-        p["recovery_spin_rate"] = declare(self, "recovery_spin_rate", d.spin_rate,
-                                          "turning rate of the recovery's spin [rad/s] (at most max_w)")
-        p["recovery_open_range"] = declare(self, "recovery_open_range", d.open_range,
-                                           "range that counts as open space [m]: the spin ends where "
-                                           "every beam within 0.4 rad ahead reads it")
-        p["recovery_drive_speed"] = declare(self, "recovery_drive_speed", d.drive_speed,
-                                            "speed of the drive out [m/s] (at most max_v)")
-        p["recovery_drive_time"] = declare(self, "recovery_drive_time", d.drive_time,
-                                           "longest drive out [s]")
+                                "stall recovery (drl_maca.rl.recovery; only with the shield, which its "
+                                "drive out goes through): after recovery_stall_time without progress, "
+                                "spin towards open space and drive out, then the policy again; false: "
+                                "the policy's commands only")
+        for field, text in _RECOVERY_PARAMS:
+            p[f"recovery_{field}"] = declare(self, f"recovery_{field}", getattr(d, field), text)
         if not isinstance(p["recovery"], bool):
             raise ValueError(f"parameter recovery must be true or false, got {p['recovery']!r}")
         try:  # RecoveryConfig says which value is wrong and why
-            config = RecoveryConfig(stall_time=p["recovery_stall_time"], stall_distance=p["recovery_stall_distance"],
-                                    spin_rate=p["recovery_spin_rate"], open_range=p["recovery_open_range"],
-                                    drive_speed=p["recovery_drive_speed"], drive_time=p["recovery_drive_time"])
+            config = RecoveryConfig(**{field: p[f"recovery_{field}"] for field, _ in _RECOVERY_PARAMS})
         except ValueError as exc:
             raise ValueError(f"recovery parameters: {exc}") from None
         if not p["recovery"] or p["controller"] != "learned" or self.shield is None:
