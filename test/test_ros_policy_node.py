@@ -446,8 +446,9 @@ def test_stall_recovery_spins_to_open_space_drives_out_and_can_be_off(rig, model
     """recovery (the default) with recovery_stall_time 1 s: the odometry stands still in a pocket,
     so 1 s after the goal the robot spins in place towards the open right at recovery_spin_rate
     (through the shield: a spin in place is never cut); once the way ahead is open it drives out
-    straight at recovery_drive_speed; recovery:=false keeps the policy's commands; a bad setting
-    stops the node at start-up with a message that names it."""
+    straight at recovery_drive_speed; a pause of the scans (the node stops the robot) restarts
+    the stall clock; recovery:=false keeps the policy's commands; a bad setting stops the node at
+    start-up with a message that names it."""
     ns = "/rec"
     args = ["-r", f"__ns:={ns}", "-p", f"model:={model_dir}", "-p", "recovery_stall_time:=1.0",
             "-p", "recovery_spin_rate:=0.8", "-p", "recovery_drive_speed:=0.25"]
@@ -469,6 +470,13 @@ def test_stall_recovery_spins_to_open_space_drives_out_and_can_be_off(rig, model
         cmds = side.drive(1.0)
         out = [c for c in cmds if c[0] > t1 + 0.3]
         assert out and all((v, w) == (0.25, 0.0) for _, v, w in out), out
+        # scans stop for 0.8 s (> scan_timeout: the node stops the robot), then come again: the
+        # recovery starts over (the policy's commands, no drive out) instead of going on
+        rig.bus.spin(0.8, lambda: side.odom_pub.publish(side.msgs.fill_odom(side.odom, rig.bus.now(), *side.pose)))
+        t2 = time.monotonic()
+        cmds = side.drive(0.6)
+        again = [c for c in cmds if c[0] > t2 + 0.2]
+        assert again and all((v, w) not in ((0.25, 0.0), (0.0, 0.0)) for _, v, w in again), again
         text = node.text()
         assert "stall recovery on (after 1 s without progress)" in text
     finally:

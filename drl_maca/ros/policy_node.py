@@ -233,6 +233,8 @@ class PolicyNode(Node):
         self._best_dist = math.inf
         self._best_t = -math.inf
         self._goal_dist = math.nan
+        #: node time of the stall recovery's last step [s]
+        self._recovery_t = -math.inf
         self.stats = {"scans": 0, "commands": 0, "refused_scans": 0, "refused_odom": 0,
                       "refused_goals": 0, "watchdog_stops": 0, "shield_slowed": 0, "shield_turned": 0,
                       "recoveries": 0}
@@ -391,9 +393,14 @@ class PolicyNode(Node):
         return StallRecovery(1, angles, config, v_max=max(self.max_v, 1e-6), w_max=max(self.max_w, 1e-6))
 
     def _recovered(self, v: float, w: float, goal, now: float):
-        """``(v, w, reason)``: the policy's (v, w) through the stall recovery."""
+        """``(v, w, reason)``: the policy's (v, w) through the stall recovery. After a pause
+        longer than ``scan_timeout`` (the node stopped the robot for stale or unusable input),
+        the stall clock starts again: the robot did not stall, it was stopped."""
         from drl_maca.rl.recovery import DRIVE, SPIN
 
+        if now - self._recovery_t > self._params["scan_timeout"]:
+            self.recovery.reset()
+        self._recovery_t = now
         before = self.recovery.started
         out, mode = self.recovery.step(np.array([[v, w]]), goal[None], self._stack[-1:], now)
         self.stats["recoveries"] += self.recovery.started - before
