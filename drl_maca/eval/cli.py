@@ -239,7 +239,8 @@ def run(args) -> dict:
         c.generator()
     scanner = scanner_from_args(args)
     errors = scan_errors_from_args(args)
-    shield, recovery = shield_from_args(args), recovery_from_args(args)
+    shield = shield_from_args(args)
+    recovery = recovery_from_args(args, shield)
     names = _method_names(args.policy, shielded=shield is not None, recovering=recovery is not None)
     specs = [ControllerSpec(p, deterministic=not args.stochastic, nh_params=nh_params, scanner=scanner,
                             shield=shield, recovery=recovery, **errors) for p in args.policy]

@@ -194,7 +194,8 @@ def run(args) -> dict:
 
     policy = str(args.policy).strip()
     make_controller(policy)  # fail early on a bad spec or a missing model (its own message)
-    shield, recovery = shield_from_args(args), recovery_from_args(args)
+    shield = shield_from_args(args)
+    recovery = recovery_from_args(args, shield)
     spec = ControllerSpec(policy, deterministic=not args.stochastic, shield=shield, recovery=recovery)
     if args.replay is not None:
         if args.scenario or args.out:

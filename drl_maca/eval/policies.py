@@ -228,14 +228,15 @@ def shield_from_args(args):
                                getattr(args, "shield_set", None))
 
 
-def recovery_from_args(args):
+def recovery_from_args(args, shield):
     """The :class:`~drl_maca.rl.recovery.RecoveryConfig` of :func:`add_shield_arguments`'
-    ``--recovery`` options, or None (no ``--recovery``); raises ValueError naming the bad option."""
+    ``--recovery`` options, or None (no ``--recovery``); ``shield``: :func:`shield_from_args`' answer
+    (the recovery needs one). Raises ValueError naming the bad option."""
     from drl_maca.rl.recovery import RecoveryConfig
 
     got = _settings_from_args(RecoveryConfig, "recovery", getattr(args, "recovery", False),
                               getattr(args, "recovery_set", None))
-    if got is not None and shield_from_args(args) is None:
+    if got is not None and shield is None:
         raise ValueError("--recovery needs --shield: the stall recovery drives out through the safety "
                          "shield (policy_node runs both by default)")
     return got
@@ -369,7 +370,7 @@ class LearnedController(Controller):
             cfg = sim.config
             self._recovery = StallRecovery(len(sim.state.pos), self._shield_laser[0], self.recovery,
                                            v_max=float(cfg.v_max), w_max=float(cfg.w_max))
-            self._clock, self._step_dt = 0.0, float(cfg.dt)
+            self._clock = 0.0  # simulated time [s]; a recovery needs the shield, so self._dt is set
 
     def _to_model(self, frames: np.ndarray) -> np.ndarray:
         """Scanner frames (..., K) -> what the policy sees (..., model beams): re-projected to
@@ -406,7 +407,7 @@ class LearnedController(Controller):
         act = np.asarray(self.policy.act(scans, obs.goal, obs.vel), dtype=np.float64)
         if self._recovery is not None:
             act, _ = self._recovery.step(act, obs.goal, scans[:, -1], self._clock)
-            self._clock += self._step_dt
+            self._clock += self._dt
         if self.shield is not None:
             from drl_maca.rl.shield import shield_actions
 
