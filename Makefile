@@ -39,7 +39,7 @@ $(info note: ROS_DISTRO=$(ROS_DISTRO) is sourced in this shell; make uses the ve
 unexport PYTHONPATH LD_LIBRARY_PATH CMAKE_PREFIX_PATH COLCON_PREFIX_PATH
 endif
 
-.PHONY: help venv test demo bench reproduce reproduce-stage1 reproduce-direct reproduce-crowd reproduce-corridor reproduce-distill clean distclean
+.PHONY: help venv test demo bench reproduce reproduce-stage1 reproduce-direct reproduce-crowd reproduce-corridor reproduce-distill reproduce-direct-distill clean distclean
 
 help:
 	@echo "make demo    run the demo (creates .venv on first use)"
@@ -51,6 +51,7 @@ help:
 	@echo "make reproduce-crowd  models/stage2_tenth: both recipes above, then the ninth taught by stage2_direct"
 	@echo "make reproduce-corridor  models/stage2_eleventh: the tenth taught the planner's corridor passes (CORRIDOR_FROM=models/stage2_tenth: from the shipped tenth, ~32 min)"
 	@echo "make reproduce-distill  the default models/stage2: the eleventh with the safety shield folded in, six rounds (DISTILL_FROM=models/stage2_eleventh: from the shipped eleventh, ~60-80 min)"
+	@echo "make reproduce-direct-distill  models/stage2_direct_distilled: the 2-hour model with the shield folded in, four rounds (DIRECT_DISTILL_FROM=models/stage2_direct: from the shipped 2-hour model, ~31 min)"
 	@echo "make clean   remove build outputs (build/ install/ log/ out/ caches); keeps .venv"
 	@echo "make distclean  clean and also remove .venv"
 
@@ -282,6 +283,25 @@ reproduce-distill: $(if $(filter runs/shipped/stage2_eleventh,$(DISTILL_FROM)),r
 	$(call distill_round,runs/shipped/stage2_sixteenth,6,41000,41500,runs/stage2_distill6,$(DISTILL_CRUISE))
 	"$(VENV)/bin/drl-maca" ship-model runs/stage2_distill6 runs/shipped/stage2 --keep-value
 	@echo "distilled; to ship: cp -r runs/shipped/stage2 models/"
+
+# The 2-hour model distilled (models/stage2_direct_distilled, session 43; not the default): the
+# 2-hour model (models/stage2_direct, `reproduce-direct` above) with the safety shield's
+# corrections of its own actions, the go and the cruise labels folded into its network in four
+# rounds of the recipe above (the same groups, new seeds, rounds 5-6's options from round 1).
+# DIRECT_DISTILL_FROM is the 2-hour model: by default the copy `reproduce-direct` trains (1 h 49
+# min); DIRECT_DISTILL_FROM=models/stage2_direct runs this recipe alone from the shipped copy (on
+# the 2-core AMD EPYC of session 43 with AVX-512, fp32: 31 min). Resumable as the recipe above.
+DIRECT_DISTILL_FROM ?= runs/shipped/stage2_direct
+reproduce-direct-distill: $(if $(filter runs/shipped/stage2_direct,$(DIRECT_DISTILL_FROM)),reproduce-direct,$(STAMP))
+	$(call distill_round,$(DIRECT_DISTILL_FROM),_direct1,43000,43500,runs/stage2_direct_distill1,$(DISTILL_CRUISE))
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2_direct_distill1 runs/shipped/stage2_direct_distilled1 --keep-value
+	$(call distill_round,runs/shipped/stage2_direct_distilled1,_direct2,44000,44500,runs/stage2_direct_distill2,$(DISTILL_CRUISE))
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2_direct_distill2 runs/shipped/stage2_direct_distilled2 --keep-value
+	$(call distill_round,runs/shipped/stage2_direct_distilled2,_direct3,45000,45500,runs/stage2_direct_distill3,$(DISTILL_CRUISE))
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2_direct_distill3 runs/shipped/stage2_direct_distilled3 --keep-value
+	$(call distill_round,runs/shipped/stage2_direct_distilled3,_direct4,46000,46500,runs/stage2_direct_distill4,$(DISTILL_CRUISE))
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2_direct_distill4 runs/shipped/stage2_direct_distilled --keep-value
+	@echo "distilled; to ship: cp -r runs/shipped/stage2_direct_distilled models/"
 
 clean:
 	rm -rf build install log out .pytest_cache *.egg-info

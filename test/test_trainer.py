@@ -348,20 +348,17 @@ def test_shipped_eleventh_model_is_what_make_reproduce_corridor_repeats():
         "train_blocked_corridor,train_lane_block,train_squeeze_corridor", 300.0)
 
 
-def test_shipped_default_model_is_what_make_reproduce_distill_repeats():
-    """models/stage2 (the seventeenth release, session 41) is what `make reproduce-distill` makes
-    from the shipped eleventh (DISTILL_FROM=models/stage2_eleventh) in six rounds: each round
-    records its model's own states on the recipe's groups (new seeds each round) and distils
-    that model on them with drl-maca distill's defaults (rounds 1-2), with go labels (rounds
-    3-4) or with go and cruise labels (rounds 5-6); round 1 (inverse-range channels added) is shipped as the twelfth, each later round
-    starts from the round before it, the last is shipped with its critic; the earlier rounds'
-    and the eleventh's lineage under it; the inverse channels in use, the eleventh's statistics
-    of the ranges, goal and velocity kept; the go and cruise labels fitted (their gaps fall)."""
+def _check_distill_recipe(cmds, tools, rounds, model, base, go, cruise, first_ship, last_ship):
+    """The checks of a recipe of distillation rounds (``make -n``'s commands and their drl-maca
+    tools) and of the model it shipped (``model``, from ``base``; paths in the repository): each
+    round records its model's own states on the recipe's groups (new seeds each round) and
+    distils that model on them with the ``go`` / ``cruise`` labels given per round; round 1
+    (inverse-range channels added) is shipped as ``first_ship``, each later round starts from
+    the round before it, the last is shipped as ``last_ship`` with its critic; the earlier
+    rounds' and ``base``'s lineage under it; the inverse channels in use, ``base``'s statistics
+    of the ranges, goal and velocity kept; the labels fitted (their gaps fall)."""
     from drl_maca.rl import distill as distill_mod
 
-    cmds, tools = _chained_recipe("reproduce-distill", "DISTILL_FROM", "reproduce-corridor",
-                                  "runs/stage2_corridor3", "runs/shipped/stage2_eleventh", "models/stage2_eleventh")
-    rounds = 6
     assert tools == ["demos", "demos", "distill", "ship-model"] * rounds
     demos = [c[2:] for c in cmds if c[1:2] == ["demos"]]
     dists = [distill_mod.build_parser().parse_args(c[2:]) for c in cmds if c[1:2] == ["distill"]]
@@ -371,9 +368,9 @@ def test_shipped_default_model_is_what_make_reproduce_distill_repeats():
         return words[words.index(name) + 1]
 
     # round k distils its model on that model's own states; round k + 1 starts from k's ship
-    assert [d.model for d in dists] == ["models/stage2_eleventh"] + [s[1] for s in ships[:-1]]
+    assert [d.model for d in dists] == [base] + [s[1] for s in ships[:-1]]
     assert ships == [[d.out, s[1], "--keep-value"] for d, s in zip(dists, ships)]
-    assert ships[0][1] == "runs/shipped/stage2_twelfth" and ships[-1][1] == "runs/shipped/stage2"
+    assert ships[0][1] == first_ship and ships[-1][1] == last_ship
     for k, dist in enumerate(dists):
         mine = demos[2 * k:2 * k + 2]
         assert all(opt(d, "--policy") == dist.model and "--all-steps" in d for d in mine)
@@ -383,11 +380,11 @@ def test_shipped_default_model_is_what_make_reproduce_distill_repeats():
     assert len({opt(d, "--seed") for d in demos}) == len(demos) == 2 * rounds  # new episodes every round
     assert len({opt(d, "--out") for d in demos}) == 2 * rounds and len({d.out for d in dists}) == rounds
 
-    m = load_model(ROOT / "models" / "stage2")
-    eleventh = load_model(ROOT / "models" / "stage2_eleventh")
+    m = load_model(ROOT / model)
+    first = load_model(ROOT / base)  # the model of round 1
     d = m.meta["distill"]
-    assert [x.go_speed for x in dists] == [None, None, 0.5, 0.5, 0.5, 0.5]  # go labels from round 3
-    assert [x.cruise_clear for x in dists] == [None] * 4 + [2.0, 2.0]  # cruise labels in rounds 5 and 6
+    assert [x.go_speed for x in dists] == go  # go labels
+    assert [x.cruise_clear for x in dists] == cruise  # cruise labels
     assert d["settings"] == dataclasses.asdict(distill_mod.config_from_args(dists[-1]))  # its command's
     assert d["states"] == dists[-1].states.split(",") and len(d["states_sha256"]) == 64
     sources = d["states_source"]  # one per state file, in order
@@ -396,7 +393,7 @@ def test_shipped_default_model_is_what_make_reproduce_distill_repeats():
     assert [[f"{c['spec']}:{c['robots']}" for c in s["scenarios"]] for s in sources] == [
         [w for i, w in enumerate(x) if i and x[i - 1] == "--scenario"] for x in demos[-2:]]
     assert m.meta["init_model"] == dists[-1].model and m.meta["robot_steps"] == d["samples"]
-    # the lineage: the last round, each round before it (shipped from its run), the eleventh's chain
+    # the lineage: the last round, each round before it (shipped from its run), the first model's chain
     lineage = m.meta["lineage"]
     assert lineage[0]["model"] == dists[-1].out
     for k in range(1, rounds):
@@ -404,18 +401,18 @@ def test_shipped_default_model_is_what_make_reproduce_distill_repeats():
         assert (link["model"], link["shipped_from"]) == (dists[rounds - k].model, dists[rounds - k - 1].out)
         assert link["iterations"] == 0 and link["robot_steps"] > 0
     assert lineage[rounds]["model"] == dists[0].model
-    assert lineage[rounds]["shipped_from"] == eleventh.meta["shipped_from"]
-    assert lineage[rounds + 1:] == eleventh.meta["lineage"][1:]
+    assert lineage[rounds]["shipped_from"] == first.meta["shipped_from"]
+    assert lineage[rounds + 1:] == first.meta["lineage"][1:]
     assert m.meta["lineage_total"]["robot_steps"] == sum(x["robot_steps"] for x in lineage)
-    curves = {p.name for p in (ROOT / "models" / "stage2").glob("progress*.csv")}
+    curves = {p.name for p in (ROOT / model).glob("progress*.csv")}
     assert {"progress.csv"} | {f"progress_{Path(d.out).name}.csv" for d in dists[:-1]} <= curves
-    assert {p.name for p in (ROOT / "models" / "stage2_eleventh").glob("progress_*.csv")} < curves
+    assert {p.name for p in (ROOT / base).glob("progress_*.csv")} < curves
     assert m.policy.inverse and m.value is not None and m.value.inverse
     assert m.normalizer.inverse_floor == distill_mod.DistillConfig().inverse_floor
     for g in ("scan", "goal", "vel"):
-        np.testing.assert_array_equal(m.normalizer.mean(g), eleventh.normalizer.mean(g))
+        np.testing.assert_array_equal(m.normalizer.mean(g), first.normalizer.mean(g))
     assert m.policy.conv1.weight[:, 3:].abs().sum() > 0  # the inverse channels are used
-    assert m.laser == eleventh.laser
+    assert m.laser == first.laser
     hist = d["history"]
     assert [h["epoch"] for h in hist] == list(range(d["settings"]["epochs"] + 1))
     # the fit: the gap to the shield's labels falls on the training states and the share of
@@ -423,8 +420,52 @@ def test_shipped_default_model_is_what_make_reproduce_distill_repeats():
     # 0.088 -> 0.094 on its 0.34 % of labelled held-out states, docs/experiments.md "Session 41")
     assert hist[-1]["gap_train"] < 0.75 * hist[0]["gap_train"]
     assert hist[-1]["labelled_hold_out"] < hist[0]["labelled_hold_out"]
-    assert 0 < hist[0]["go_labelled"] and hist[-1]["gap_go"] < 0.75 * hist[0]["gap_go"]  # the go labels fitted
-    assert 0 < hist[0]["cruise_labelled"] and hist[-1]["gap_cruise"] < hist[0]["gap_cruise"]  # and the cruise labels
+    if go[-1] is not None:  # the last round's go labels fitted
+        assert 0 < hist[0]["go_labelled"] and hist[-1]["gap_go"] < 0.75 * hist[0]["gap_go"]
+    if cruise[-1] is not None:  # and its cruise labels
+        assert 0 < hist[0]["cruise_labelled"] and hist[-1]["gap_cruise"] < hist[0]["gap_cruise"]
+
+
+def test_shipped_default_model_is_what_make_reproduce_distill_repeats():
+    """models/stage2 (the seventeenth release, session 41) is what `make reproduce-distill` makes
+    from the shipped eleventh (DISTILL_FROM=models/stage2_eleventh) in six rounds: each round
+    records its model's own states on the recipe's groups (new seeds each round) and distils
+    that model on them with drl-maca distill's defaults (rounds 1-2), with go labels (rounds
+    3-4) or with go and cruise labels (rounds 5-6); round 1 (inverse-range channels added) is shipped as the twelfth, each later round
+    starts from the round before it, the last is shipped with its critic; the earlier rounds'
+    and the eleventh's lineage under it; the inverse channels in use, the eleventh's statistics
+    of the ranges, goal and velocity kept; the go and cruise labels fitted (their gaps fall)."""
+    cmds, tools = _chained_recipe("reproduce-distill", "DISTILL_FROM", "reproduce-corridor",
+                                  "runs/stage2_corridor3", "runs/shipped/stage2_eleventh", "models/stage2_eleventh")
+    _check_distill_recipe(cmds, tools, 6, "models/stage2", "models/stage2_eleventh",
+                          go=[None, None, 0.5, 0.5, 0.5, 0.5],  # go labels from round 3
+                          cruise=[None] * 4 + [2.0, 2.0],  # cruise labels in rounds 5 and 6
+                          first_ship="runs/shipped/stage2_twelfth", last_ship="runs/shipped/stage2")
+
+
+def test_shipped_direct_distilled_model_is_what_make_reproduce_direct_distill_repeats():
+    """models/stage2_direct_distilled (session 43) is what `make reproduce-direct-distill` makes
+    from the shipped 2-hour model (DIRECT_DISTILL_FROM=models/stage2_direct) in four rounds of
+    the default model's distillation, go and cruise labels in every round; by default it starts
+    from the copy that `reproduce-direct` ships."""
+    cmds, tools = _chained_recipe("reproduce-direct-distill", "DIRECT_DISTILL_FROM", "reproduce-direct",
+                                  "runs/stage2_direct_s2", "runs/shipped/stage2_direct", "models/stage2_direct")
+    _check_distill_recipe(cmds, tools, 4, "models/stage2_direct_distilled", "models/stage2_direct",
+                          go=[0.5] * 4, cruise=[2.0] * 4, first_ship="runs/shipped/stage2_direct_distilled1",
+                          last_ship="runs/shipped/stage2_direct_distilled")
+    # the same groups and labels as the default model's recipe, other seeds
+    default, _ = _chained_recipe("reproduce-distill", "DISTILL_FROM", "reproduce-corridor",
+                                 "runs/stage2_corridor3", "runs/shipped/stage2_eleventh", "models/stage2_eleventh")
+
+    def groups(c):
+        return [w for i, w in enumerate(c) if i and c[i - 1] == "--scenario"]
+
+    demos = [c for c in cmds if c[1:2] == ["demos"]]
+    assert [groups(c) for c in demos] == [groups(c) for c in default if c[1:2] == ["demos"]][:len(demos)]
+    seeds = {c[c.index("--seed") + 1] for c in demos}
+    assert not seeds & {c[c.index("--seed") + 1] for c in default if c[1:2] == ["demos"]}
+    last, default_last = ([c for c in x if c[1:2] == ["distill"]][-1] for x in (cmds, default))
+    assert last[last.index("--out") + 2:] == default_last[default_last.index("--out") + 2:]  # its options
 
 
 def test_yield_config_is_the_corridor_config_with_the_crowded_groups_taught_by_the_conflict_planner():
