@@ -273,6 +273,16 @@ def _make_commands(target: str, *assignments: str) -> list:
     return cmds
 
 
+def _opt(words: list, name: str) -> str:
+    """The value after option ``name`` in a command's words."""
+    return words[words.index(name) + 1]
+
+
+def _scenario_words(words: list) -> list:
+    """The values of every ``--scenario`` option in a command's words, in order."""
+    return [w for i, w in enumerate(words) if i and words[i - 1] == "--scenario"]
+
+
 def _chained_recipe(target: str, var: str, needs: str, run: str, default: str, shipped: str):
     """``(commands, drl-maca tools)`` of ``make -n target var=shipped``, after checking that
     ``target`` starts from ``var`` (default: ``default``, the copy that ``needs``'s recipe ships
@@ -299,21 +309,18 @@ def test_shipped_eleventh_model_is_what_make_reproduce_corridor_repeats():
     demos = [c[2:] for c in cmds if c[1:2] == ["demos"]]
     configs = [train_cli.config_from_args(a) for a in trains]
 
-    def opt(words, name):
-        return words[words.index(name) + 1]
-
     # round k continues round k-1 and is held to it; its demonstrations: the planner around
     # the model before it (round 2's around round 1's snapshot of iteration 75)
     assert [a.init for a in trains] == ["models/stage2_tenth", "runs/stage2_corridor1/model",
                                         "runs/stage2_corridor2/model"]
     assert [a.out for a in trains] == ["runs/stage2_corridor1", "runs/stage2_corridor2", "runs/stage2_corridor3"]
     assert all(c.teacher_model == c.teacher_others == a.init for a, c in zip(trains, configs))
-    assert [opt(d, "--policy") for d in demos] == [
+    assert [_opt(d, "--policy") for d in demos] == [
         "planner:models/stage2_tenth", "planner:models/stage2_tenth",
         "planner:runs/stage2_corridor1/snapshots/it000075", "planner:runs/stage2_corridor2/model"]
     assert 75 % trains[0].snapshot_every == 0 and trains[0].iterations >= 75
     assert ["--all-steps" in d for d in demos] == [False, True, False, False]
-    r1, a1, r2, r3 = (opt(d, "--out") for d in demos)
+    r1, a1, r2, r3 = (_opt(d, "--out") for d in demos)
     assert [c.demo_path.split(",") for c in configs] == [
         [r1, a1], [r1, r2, r1, r2, a1], [r1, r2, r3, r1, r2, r3, a1]]
     ship = cmds[[c[1:2] for c in cmds].index(["ship-model"])]
@@ -352,7 +359,8 @@ def _check_distill_recipe(cmds, tools, rounds, model, base, go, cruise, first_sh
     """The checks of a recipe of distillation rounds (``make -n``'s commands and their drl-maca
     tools) and of the model it shipped (``model``, from ``base``; paths in the repository): each
     round records its model's own states on the recipe's groups (new seeds each round) and
-    distils that model on them with the ``go`` / ``cruise`` labels given per round; round 1
+    distils that model on them with the ``go`` / ``cruise`` labels given per round (the last
+    round with both); round 1
     (inverse-range channels added) is shipped as ``first_ship``, each later round starts from
     the round before it, the last is shipped as ``last_ship`` with its critic; the earlier
     rounds' and ``base``'s lineage under it; the inverse channels in use, ``base``'s statistics
@@ -364,21 +372,18 @@ def _check_distill_recipe(cmds, tools, rounds, model, base, go, cruise, first_sh
     dists = [distill_mod.build_parser().parse_args(c[2:]) for c in cmds if c[1:2] == ["distill"]]
     ships = [c[2:] for c in cmds if c[1:2] == ["ship-model"]]
 
-    def opt(words, name):
-        return words[words.index(name) + 1]
-
     # round k distils its model on that model's own states; round k + 1 starts from k's ship
     assert [d.model for d in dists] == [base] + [s[1] for s in ships[:-1]]
     assert ships == [[d.out, s[1], "--keep-value"] for d, s in zip(dists, ships)]
     assert ships[0][1] == first_ship and ships[-1][1] == last_ship
     for k, dist in enumerate(dists):
         mine = demos[2 * k:2 * k + 2]
-        assert all(opt(d, "--policy") == dist.model and "--all-steps" in d for d in mine)
-        assert dist.states.split(",") == [opt(d, "--out") for d in mine]
+        assert all(_opt(d, "--policy") == dist.model and "--all-steps" in d for d in mine)
+        assert dist.states.split(",") == [_opt(d, "--out") for d in mine]
         assert mine[0][mine[0].index("--scenario"):mine[0].index("--repeats")] == \
             demos[0][demos[0].index("--scenario"):demos[0].index("--repeats")]  # the same groups
-    assert len({opt(d, "--seed") for d in demos}) == len(demos) == 2 * rounds  # new episodes every round
-    assert len({opt(d, "--out") for d in demos}) == 2 * rounds and len({d.out for d in dists}) == rounds
+    assert len({_opt(d, "--seed") for d in demos}) == len(demos) == 2 * rounds  # new episodes every round
+    assert len({_opt(d, "--out") for d in demos}) == 2 * rounds and len({d.out for d in dists}) == rounds
 
     m = load_model(ROOT / model)
     first = load_model(ROOT / base)  # the model of round 1
@@ -389,9 +394,9 @@ def _check_distill_recipe(cmds, tools, rounds, model, base, go, cruise, first_sh
     assert d["states"] == dists[-1].states.split(",") and len(d["states_sha256"]) == 64
     sources = d["states_source"]  # one per state file, in order
     assert [(s["policy"], s["seed"], s["repeats"], s["all_steps"]) for s in sources] == [
-        (dists[-1].model, int(opt(x, "--seed")), int(opt(x, "--repeats")), True) for x in demos[-2:]]
+        (dists[-1].model, int(_opt(x, "--seed")), int(_opt(x, "--repeats")), True) for x in demos[-2:]]
     assert [[f"{c['spec']}:{c['robots']}" for c in s["scenarios"]] for s in sources] == [
-        [w for i, w in enumerate(x) if i and x[i - 1] == "--scenario"] for x in demos[-2:]]
+        _scenario_words(x) for x in demos[-2:]]
     assert m.meta["init_model"] == dists[-1].model and m.meta["robot_steps"] == d["samples"]
     # the lineage: the last round, each round before it (shipped from its run), the first model's chain
     lineage = m.meta["lineage"]
@@ -420,10 +425,8 @@ def _check_distill_recipe(cmds, tools, rounds, model, base, go, cruise, first_sh
     # 0.088 -> 0.094 on its 0.34 % of labelled held-out states, docs/experiments.md "Session 41")
     assert hist[-1]["gap_train"] < 0.75 * hist[0]["gap_train"]
     assert hist[-1]["labelled_hold_out"] < hist[0]["labelled_hold_out"]
-    if go[-1] is not None:  # the last round's go labels fitted
-        assert 0 < hist[0]["go_labelled"] and hist[-1]["gap_go"] < 0.75 * hist[0]["gap_go"]
-    if cruise[-1] is not None:  # and its cruise labels
-        assert 0 < hist[0]["cruise_labelled"] and hist[-1]["gap_cruise"] < hist[0]["gap_cruise"]
+    assert 0 < hist[0]["go_labelled"] and hist[-1]["gap_go"] < 0.75 * hist[0]["gap_go"]  # the go labels fitted
+    assert 0 < hist[0]["cruise_labelled"] and hist[-1]["gap_cruise"] < hist[0]["gap_cruise"]  # and the cruise labels
 
 
 def test_shipped_default_model_is_what_make_reproduce_distill_repeats():
@@ -456,14 +459,10 @@ def test_shipped_direct_distilled_model_is_what_make_reproduce_direct_distill_re
     # the same groups and labels as the default model's recipe, other seeds
     default, _ = _chained_recipe("reproduce-distill", "DISTILL_FROM", "reproduce-corridor",
                                  "runs/stage2_corridor3", "runs/shipped/stage2_eleventh", "models/stage2_eleventh")
-
-    def groups(c):
-        return [w for i, w in enumerate(c) if i and c[i - 1] == "--scenario"]
-
     demos = [c for c in cmds if c[1:2] == ["demos"]]
-    assert [groups(c) for c in demos] == [groups(c) for c in default if c[1:2] == ["demos"]][:len(demos)]
-    seeds = {c[c.index("--seed") + 1] for c in demos}
-    assert not seeds & {c[c.index("--seed") + 1] for c in default if c[1:2] == ["demos"]}
+    default_demos = [c for c in default if c[1:2] == ["demos"]]
+    assert [_scenario_words(c) for c in demos] == [_scenario_words(c) for c in default_demos][:len(demos)]
+    assert not {_opt(c, "--seed") for c in demos} & {_opt(c, "--seed") for c in default_demos}
     last, default_last = ([c for c in x if c[1:2] == ["distill"]][-1] for x in (cmds, default))
     assert last[last.index("--out") + 2:] == default_last[default_last.index("--out") + 2:]  # its options
 
