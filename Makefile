@@ -51,7 +51,7 @@ help:
 	@echo "make reproduce-crowd  models/stage2_tenth: both recipes above, then the ninth taught by stage2_direct"
 	@echo "make reproduce-corridor  models/stage2_eleventh: the tenth taught the planner's corridor passes (CORRIDOR_FROM=models/stage2_tenth: from the shipped tenth, ~32 min)"
 	@echo "make reproduce-distill  the default models/stage2: the eleventh with the safety shield folded in, six rounds (DISTILL_FROM=models/stage2_eleventh: from the shipped eleventh, ~60-80 min)"
-	@echo "make reproduce-direct-distill  models/stage2_direct_distilled: the 2-hour model with the shield folded in, four rounds (DIRECT_DISTILL_FROM=models/stage2_direct: from the shipped 2-hour model, ~31 min)"
+	@echo "make reproduce-direct-distill  models/stage2_direct_distilled: the 2-hour model with the shield folded in, three bf16 rounds (DIRECT_DISTILL_FROM=models/stage2_direct: from the shipped 2-hour model, ~11 min)"
 	@echo "make clean   remove build outputs (build/ install/ log/ out/ caches); keeps .venv"
 	@echo "make distclean  clean and also remove .venv"
 
@@ -247,8 +247,8 @@ reproduce-corridor: $(if $(filter runs/shipped/stage2_tenth,$(CORRIDOR_FROM)),re
 # the copy `reproduce-corridor` trains (which runs every recipe above first, hours);
 # DISTILL_FROM=models/stage2_eleventh runs this recipe alone from the shipped eleventh (the
 # shipped models/stage2 was made so on the 2-core AMD EPYC of sessions 38-41, fp32: round 1 alone
-# 8.5 min, rounds 3-6 ~9-10 min each). Resumable: a state file or a distilled model that exists
-# is kept.
+# 8.5 min, rounds 3-6 ~9-10 min each; since session 44 a fit measures the student ~3x faster,
+# the same weights). Resumable: a state file or a distilled model that exists is kept.
 DISTILL_FROM ?= runs/shipped/stage2_eleventh
 DISTILL_STATES := runs/distill_states
 DISTILL_CROWD := --scenario train_random_dense:15 --scenario train_group_swap:12 --scenario train_random:15 --scenario train_converge:12
@@ -284,23 +284,25 @@ reproduce-distill: $(if $(filter runs/shipped/stage2_eleventh,$(DISTILL_FROM)),r
 	"$(VENV)/bin/drl-maca" ship-model runs/stage2_distill6 runs/shipped/stage2 --keep-value
 	@echo "distilled; to ship: cp -r runs/shipped/stage2 models/"
 
-# The 2-hour model distilled (models/stage2_direct_distilled, session 43; not the default): the
+# The 2-hour model distilled (models/stage2_direct_distilled, session 44; not the default): the
 # 2-hour model (models/stage2_direct, `reproduce-direct` above) with the safety shield's
-# corrections of its own actions, the go and the cruise labels folded into its network in four
-# rounds of the recipe above (the same groups, new seeds, rounds 5-6's options from round 1).
-# DIRECT_DISTILL_FROM is the 2-hour model: by default the copy `reproduce-direct` trains (1 h 49
-# min); DIRECT_DISTILL_FROM=models/stage2_direct runs this recipe alone from the shipped copy (on
-# the 2-core AMD EPYC of session 43 with AVX-512, fp32: 31 min). Resumable as the recipe above.
+# corrections of its own actions, the go and the cruise labels folded into its network in three
+# rounds of the recipe above (the same groups, new seeds, rounds 5-6's options from round 1), each
+# fit under bfloat16 autocast and measured only before and after (DIRECT_DISTILL_FAST: ~2x faster
+# on a CPU with AVX-512 BF16 or AMX, slower without; session 43's four fp32 rounds took 2 h 14 min
+# from scratch, these 3 fit in 2 h). DIRECT_DISTILL_FROM is the 2-hour model: by default the copy
+# `reproduce-direct` trains (1 h 49 min); DIRECT_DISTILL_FROM=models/stage2_direct runs this recipe
+# alone from the shipped copy (on the 2-core AMD EPYC of sessions 43-44 with AVX-512 BF16: ~11
+# min). Resumable as the recipe above.
 DIRECT_DISTILL_FROM ?= runs/shipped/stage2_direct
+DIRECT_DISTILL_FAST := $(DISTILL_CRUISE) --bf16 --measure-every 0
 reproduce-direct-distill: $(if $(filter runs/shipped/stage2_direct,$(DIRECT_DISTILL_FROM)),reproduce-direct,$(STAMP))
-	$(call distill_round,$(DIRECT_DISTILL_FROM),_direct1,43000,43500,runs/stage2_direct_distill1,$(DISTILL_CRUISE))
-	"$(VENV)/bin/drl-maca" ship-model runs/stage2_direct_distill1 runs/shipped/stage2_direct_distilled1 --keep-value
-	$(call distill_round,runs/shipped/stage2_direct_distilled1,_direct2,44000,44500,runs/stage2_direct_distill2,$(DISTILL_CRUISE))
-	"$(VENV)/bin/drl-maca" ship-model runs/stage2_direct_distill2 runs/shipped/stage2_direct_distilled2 --keep-value
-	$(call distill_round,runs/shipped/stage2_direct_distilled2,_direct3,45000,45500,runs/stage2_direct_distill3,$(DISTILL_CRUISE))
-	"$(VENV)/bin/drl-maca" ship-model runs/stage2_direct_distill3 runs/shipped/stage2_direct_distilled3 --keep-value
-	$(call distill_round,runs/shipped/stage2_direct_distilled3,_direct4,46000,46500,runs/stage2_direct_distill4,$(DISTILL_CRUISE))
-	"$(VENV)/bin/drl-maca" ship-model runs/stage2_direct_distill4 runs/shipped/stage2_direct_distilled --keep-value
+	$(call distill_round,$(DIRECT_DISTILL_FROM),_direct1,43000,43500,runs/stage2_direct_distill_bf1,$(DIRECT_DISTILL_FAST))
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2_direct_distill_bf1 runs/shipped/stage2_direct_distilled_bf1 --keep-value
+	$(call distill_round,runs/shipped/stage2_direct_distilled_bf1,_direct_bf2,44000,44500,runs/stage2_direct_distill_bf2,$(DIRECT_DISTILL_FAST))
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2_direct_distill_bf2 runs/shipped/stage2_direct_distilled_bf2 --keep-value
+	$(call distill_round,runs/shipped/stage2_direct_distilled_bf2,_direct_bf3,45000,45500,runs/stage2_direct_distill_bf3,$(DIRECT_DISTILL_FAST))
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2_direct_distill_bf3 runs/shipped/stage2_direct_distilled --keep-value
 	@echo "distilled; to ship: cp -r runs/shipped/stage2_direct_distilled models/"
 
 clean:

@@ -158,6 +158,57 @@ def test_distill_folds_the_labels_in_and_keeps_the_rest(states):
         distill(load_model_with(pol, val, norm, model), demos, DistillConfig(epochs=1, inverse_floor=0.2))
 
 
+def test_measure_every_changes_only_the_log_and_a_bf16_fit_fits_too(states):
+    """The student measured after every epoch or only after the last: the same weights bit for
+    bit (the measurements use no random numbers and do not touch the network); the means of the
+    normalised states are those of the raw ones in any chunking; under bf16 autocast the fit
+    still moves towards the labels, with float32 weights of its own."""
+    from drl_maca.rl.distill import _means, _normalized_means
+
+    demos, _ = states
+    model = load_model(MODEL)
+    runs = [distill(model, demos, DistillConfig(epochs=2, hold_out=0.25, seed=3, measure_every=m)) for m in (1, 0)]
+    (pol1, _, norm1, hist1), (pol0, _, _, hist0) = runs
+    assert [h["epoch"] for h in hist1] == [0, 1, 2] and [h["epoch"] for h in hist0] == [0, 2]
+    w1, w0 = pol1.state_dict(), pol0.state_dict()
+    assert all(torch.equal(w1[k], w0[k]) for k in w1)
+    assert hist1[-1]["gap_train"] == hist0[-1]["gap_train"] and hist1[-1]["drift_v"] == hist0[-1]["drift_v"]
+    s, g, v = demos.scans[:700], demos.goal[:700], demos.vel[:700]
+    xs, xg, xv = (torch.from_numpy(a) for a in norm1.normalize(s, g, v))
+    raw = _means(pol1, norm1, s, g, v, chunk=4096)
+    for chunk in (512, 100):
+        np.testing.assert_allclose(_normalized_means(pol1, xs, xg, xv, chunk=chunk), raw, rtol=0, atol=1e-6)
+        np.testing.assert_allclose(_means(pol1, norm1, s, g, v, chunk=chunk), raw, rtol=0, atol=1e-6)
+    # the teacher without inverse channels reads the student's first channels: its own input
+    xs3 = torch.from_numpy(model.normalizer.with_inverse(0.1, s).normalize(s, g, v)[0])
+    assert xs3.shape[1] == 6
+    np.testing.assert_array_equal(_normalized_means(model.policy, xs3[:, :3], xg, xv),
+                                  _means(model.policy, model.normalizer, s, g, v))
+    pol_b, _, _, hist_b = distill(model, demos, DistillConfig(epochs=2, hold_out=0.25, seed=3, measure_every=0,
+                                                              bf16=True))
+    assert [h["epoch"] for h in hist_b] == [0, 2] and hist_b[0] == hist0[0]  # the same teacher, measured in fp32
+    assert hist_b[-1]["gap_train"] < 0.8 * hist_b[0]["gap_train"]
+    assert abs(hist_b[-1]["gap_train"] - hist0[-1]["gap_train"]) < 0.3 * hist0[0]["gap_train"]
+    wb = pol_b.state_dict()
+    assert all(wb[k].dtype == w0[k].dtype for k in wb) and any(not torch.equal(wb[k], w0[k]) for k in wb)
+
+
+def test_distill_config_measured_epochs_and_refusals():
+    assert DistillConfig(epochs=5).measured_epochs() == [0, 1, 2, 3, 4, 5]
+    assert DistillConfig(epochs=5, measure_every=2).measured_epochs() == [0, 2, 4, 5]
+    assert DistillConfig(epochs=5, measure_every=0).measured_epochs() == [0, 5]
+    assert DistillConfig(epochs=1, measure_every=3).measured_epochs() == [0, 1]
+    from drl_maca.rl.distill import build_parser, config_from_args
+
+    args = build_parser().parse_args(["--model", "m", "--states", "s.npz", "--out", "o", "--go-speed", "0.5",
+                                      "--bf16", "--measure-every", "0"])
+    assert config_from_args(args) == DistillConfig(go_speed=0.5, bf16=True, measure_every=0)
+    for bad, name in (({"measure_every": -1}, "measure_every"), ({"measure_every": 1.5}, "measure_every"),
+                      ({"measure_every": True}, "measure_every"), ({"bf16": 1}, "bf16")):
+        with pytest.raises(ValueError, match=f"DistillConfig.{name}"):
+            DistillConfig(**bad)
+
+
 def load_model_with(pol, val, norm, model):
     """``model`` with other networks and normaliser (a LoadedModel is a plain dataclass)."""
     import dataclasses
@@ -199,13 +250,16 @@ def test_distill_command_writes_a_model_and_refuses_bad_input(states, tmp_path, 
     out2 = tmp_path / "student_go"
     try:
         assert main(["--model", MODEL, "--states", str(path), "--out", str(out2), "--epochs", "1",
-                     "--threads", "1", "--go-speed", "0.5", "--go-side", "0.5", "--cruise-clear", "1.5"]) == 0
+                     "--threads", "1", "--go-speed", "0.5", "--go-side", "0.5", "--cruise-clear", "1.5",
+                     "--bf16", "--measure-every", "0"]) == 0
     finally:
         torch.set_num_threads(threads)
     capsys.readouterr()
     d2 = json.loads((out2 / "model.json").read_text())["training"]["distill"]
     assert (d2["settings"]["go_speed"], d2["settings"]["go_side"]) == (0.5, 0.5) and d2["history"][0]["go_labelled"] > 0
     assert d2["settings"]["cruise_clear"] == 1.5 and d2["settings"]["cruise_bearing"] == 0.5
+    assert (d2["settings"]["bf16"], d2["settings"]["measure_every"]) == (True, 0)
+    assert (d["settings"]["bf16"], d["settings"]["measure_every"]) == (False, 1)  # the defaults
     rows = (out2 / "progress.csv").read_text().splitlines()
     assert rows[0].split(",") == list(HISTORY_COLUMNS + GO_COLUMNS + CRUISE_COLUMNS) and len(rows) == 3
     assert float(rows[1].split(",")[-4]) == pytest.approx(d2["history"][0]["go_labelled"], rel=1e-5)
@@ -218,6 +272,8 @@ def test_distill_command_writes_a_model_and_refuses_bad_input(states, tmp_path, 
     share = (cruise_labels(mu, d.scans, d.goal, d.meta, m.policy, 0.12, cfg2)[1] & ~taken).mean()
     assert share > 0 and float(rows[1].split(",")[-2]) == pytest.approx(share, abs=3 / len(d))
     assert "cruise labels" in _distill_text(dict(info["training"], distill=d2))
+    assert "1 epochs under bfloat16 autocast" in _distill_text(dict(info["training"], distill=d2))
+    assert "bfloat16" not in text
     # refusals: exit status 2 and what is wrong
     assert main(["--model", MODEL, "--states", str(path), "--out", str(out)]) == 2
     assert "already holds a model" in capsys.readouterr().err
@@ -225,6 +281,8 @@ def test_distill_command_writes_a_model_and_refuses_bad_input(states, tmp_path, 
     assert "DistillConfig.epochs" in capsys.readouterr().err
     assert main(["--model", MODEL, "--states", str(path), "--out", str(tmp_path / "x"), "--go-speed", "-1"]) == 2
     assert "DistillConfig.go_speed" in capsys.readouterr().err
+    assert main(["--model", MODEL, "--states", str(path), "--out", str(tmp_path / "x"), "--measure-every", "-2"]) == 2
+    assert "DistillConfig.measure_every" in capsys.readouterr().err
     assert main(["--model", MODEL, "--states", str(tmp_path / "none.npz"), "--out", str(tmp_path / "x")]) == 2
     capsys.readouterr()
     d = states[0]

@@ -461,6 +461,13 @@ def test_ship_model_through_distilled_directories_keeps_every_ancestors_curve(tm
     assert [x["robot_steps"] for x in load_model(out).meta["lineage"]] == [30, 20, 100]
     assert {f.name: f.read_text().split()[1] for f in out.glob("progress*.csv")} == {
         "progress.csv": "d2", "progress_d1.csv": "d1", "progress_s1.csv": "s1", "progress_s0.csv": "s0"}
+    # shipped again into the same directory from another chain: none of the old chain's curves
+    # is left beside the new one's (session 44: a recipe re-shipped over an older model)
+    model(tmp_path / "e1", 40, init=tmp_path / "shipped", curve=tmp_path / "e1")
+    assert ship.main([str(tmp_path / "e1"), str(out)]) == 0
+    assert [x["robot_steps"] for x in load_model(out).meta["lineage"]] == [40, 100]
+    assert {f.name: f.read_text().split()[1] for f in out.glob("progress*.csv")} == {
+        "progress.csv": "e1", "progress_s1.csv": "s1", "progress_s0.csv": "s0"}
 
 
 def test_a_shipped_snapshot_names_its_curve_after_its_run(tmp_path):

@@ -390,7 +390,11 @@ def _check_distill_recipe(cmds, tools, rounds, model, base, go, cruise, first_sh
     d = m.meta["distill"]
     assert [x.go_speed for x in dists] == go  # go labels
     assert [x.cruise_clear for x in dists] == cruise  # cruise labels
-    assert d["settings"] == dataclasses.asdict(distill_mod.config_from_args(dists[-1]))  # its command's
+    # its command's settings; one added after the model was made (bf16, measure_every: session
+    # 44) was its default then
+    want = dataclasses.asdict(distill_mod.config_from_args(dists[-1]))
+    defaults = dataclasses.asdict(distill_mod.DistillConfig())
+    assert {**{k: defaults[k] for k in want if k not in d["settings"]}, **d["settings"]} == want
     assert d["states"] == dists[-1].states.split(",") and len(d["states_sha256"]) == 64
     sources = d["states_source"]  # one per state file, in order
     assert [(s["policy"], s["seed"], s["repeats"], s["all_steps"]) for s in sources] == [
@@ -419,7 +423,7 @@ def _check_distill_recipe(cmds, tools, rounds, model, base, go, cruise, first_sh
     assert m.policy.conv1.weight[:, 3:].abs().sum() > 0  # the inverse channels are used
     assert m.laser == first.laser
     hist = d["history"]
-    assert [h["epoch"] for h in hist] == list(range(d["settings"]["epochs"] + 1))
+    assert [h["epoch"] for h in hist] == distill_mod.config_from_args(dists[-1]).measured_epochs()
     # the fit: the gap to the shield's labels falls on the training states and the share of
     # held-out states the shield would still correct falls (round 6's held-out gap does not:
     # 0.088 -> 0.094 on its 0.34 % of labelled held-out states, docs/experiments.md "Session 41")
@@ -447,15 +451,22 @@ def test_shipped_default_model_is_what_make_reproduce_distill_repeats():
 
 
 def test_shipped_direct_distilled_model_is_what_make_reproduce_direct_distill_repeats():
-    """models/stage2_direct_distilled (session 43) is what `make reproduce-direct-distill` makes
-    from the shipped 2-hour model (DIRECT_DISTILL_FROM=models/stage2_direct) in four rounds of
-    the default model's distillation, go and cruise labels in every round; by default it starts
-    from the copy that `reproduce-direct` ships."""
+    """models/stage2_direct_distilled (session 44) is what `make reproduce-direct-distill` makes
+    from the shipped 2-hour model (DIRECT_DISTILL_FROM=models/stage2_direct) in three rounds of
+    the default model's distillation, go and cruise labels in every round, each fit under bf16
+    autocast and measured only before and after; by default it starts from the copy that
+    `reproduce-direct` ships. Its training from scratch fits in the issue's 2 hours."""
     cmds, tools = _chained_recipe("reproduce-direct-distill", "DIRECT_DISTILL_FROM", "reproduce-direct",
                                   "runs/stage2_direct_s2", "runs/shipped/stage2_direct", "models/stage2_direct")
-    _check_distill_recipe(cmds, tools, 4, "models/stage2_direct_distilled", "models/stage2_direct",
-                          go=[0.5] * 4, cruise=[2.0] * 4, first_ship="runs/shipped/stage2_direct_distilled1",
+    _check_distill_recipe(cmds, tools, 3, "models/stage2_direct_distilled", "models/stage2_direct",
+                          go=[0.5] * 3, cruise=[2.0] * 3, first_ship="runs/shipped/stage2_direct_distilled_bf1",
                           last_ship="runs/shipped/stage2_direct_distilled")
+    from drl_maca.rl import distill as distill_mod
+
+    dists = [distill_mod.build_parser().parse_args(c[2:]) for c in cmds if c[1:2] == ["distill"]]
+    assert all(d.bf16 and d.measure_every == 0 for d in dists)
+    m = load_model(ROOT / "models" / "stage2_direct_distilled")
+    assert m.meta["lineage_total"]["wall_time_s"] < 2 * 3600  # the issue's aim (1 h 55 min, session 44)
     # the same groups and labels as the default model's recipe, other seeds
     default, _ = _chained_recipe("reproduce-distill", "DISTILL_FROM", "reproduce-corridor",
                                  "runs/stage2_corridor3", "runs/shipped/stage2_eleventh", "models/stage2_eleventh")
@@ -464,7 +475,8 @@ def test_shipped_direct_distilled_model_is_what_make_reproduce_direct_distill_re
     assert [_scenario_words(c) for c in demos] == [_scenario_words(c) for c in default_demos][:len(demos)]
     assert not {_opt(c, "--seed") for c in demos} & {_opt(c, "--seed") for c in default_demos}
     last, default_last = ([c for c in x if c[1:2] == ["distill"]][-1] for x in (cmds, default))
-    assert last[last.index("--out") + 2:] == default_last[default_last.index("--out") + 2:]  # its options
+    assert last[last.index("--out") + 2:] == default_last[default_last.index("--out") + 2:] + \
+        ["--bf16", "--measure-every", "0"]  # its options, and the fast fit
 
 
 def test_yield_config_is_the_corridor_config_with_the_crowded_groups_taught_by_the_conflict_planner():

@@ -267,10 +267,11 @@ def _distill_text(meta: dict) -> str:
     if cruise is not None:
         labels_text += (f", and where nothing was within {cruise} m and the goal within {st.get('cruise_bearing')} rad "
                     "of straight ahead, driving at top speed (cruise labels)")
+    bf16 = " under bfloat16 autocast" if st.get("bf16") else ""
     return (f" Made by `drl-maca distill` from `{meta.get('init_model')}` (no PPO iteration): the safety "
             f"shield's corrections of its actions on {d.get('samples')} recorded robot-steps{labels_text} folded "
-            f"into its network by regression ({st.get('epochs')} epochs, weight {st.get('weight')}, inverse-range "
-            f"channels with floor {st.get('inverse_floor')} m; `training.distill`).")
+            f"into its network by regression ({st.get('epochs')} epochs{bf16}, weight {st.get('weight')}, "
+            f"inverse-range channels with floor {st.get('inverse_floor')} m; `training.distill`).")
 
 
 def _laser_text(laser: dict, meta: dict) -> str:

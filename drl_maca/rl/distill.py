@@ -39,6 +39,7 @@ model it was distilled from (the lineage).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import sys
 import time
@@ -99,6 +100,16 @@ class DistillConfig:
     """Largest goal bearing [rad] of a cruise label (at v_max the robot turns on a 1 m circle)."""
     cruise_goal: float = 0.5
     """Least goal distance [m] of a cruise label."""
+    bf16: bool = False
+    """Run the fit's forward/backward passes under CPU bfloat16 autocast (weights, Adam state,
+    targets and loss stay float32; the teacher's means and every measurement are float32).
+    ~2x faster where the CPU has bf16 instructions (AVX-512 BF16 / AMX), slower elsewhere; it
+    changes the fitted weights (session 44). Not in the paper."""
+    measure_every: int = 1
+    """Measure the student (its means on every state, the shield's labels of them: the
+    ``progress.csv`` row) after every ``measure_every``-th epoch and after the last; 0 = only
+    before the fit and after the last epoch. Changes only the log, not the weights (session
+    44: a measurement cost as much as an epoch's fit)."""
 
     def __post_init__(self):
         def need(ok, name, text):
@@ -130,10 +141,25 @@ class DistillConfig:
         need(number(self.cruise_bearing) and 0 < self.cruise_bearing <= math.pi, "cruise_bearing",
              "must be an angle [rad] in (0, pi]")
         need(number(self.cruise_goal) and self.cruise_goal >= 0, "cruise_goal", "must be a distance >= 0 [m]")
+        need(isinstance(self.bf16, bool), "bf16", "must be True or False")
+        need(isinstance(self.measure_every, int) and not isinstance(self.measure_every, bool)
+             and self.measure_every >= 0, "measure_every", "must be an integer >= 0 (0: only after the last epoch)")
+
+    def measured_epochs(self) -> list:
+        """The epochs after which the student is measured, 0 (before the fit) first: the rows
+        of the history and of ``progress.csv``."""
+        every = self.measure_every
+        return [0] + [e for e in range(1, self.epochs + 1) if e == self.epochs or (every and e % every == 0)]
 
 
-def _means(policy, normalizer, scans, goal, vel, chunk: int = 4096) -> np.ndarray:
-    """The policy's action means (N, 2) (float64; v may pass v_max where v_gain > 1)."""
+#: rows per forward pass of the means: 512 rows run ~3x faster than 4,096 on the 2-core EPYC
+#: (the activations stay in cache; session 44), with the same results bit for bit
+_CHUNK = 512
+
+
+def _means(policy, normalizer, scans, goal, vel, chunk: int = _CHUNK) -> np.ndarray:
+    """The policy's action means (N, 2) (float64; v may pass v_max where v_gain > 1) of raw
+    states: the reference :func:`_normalized_means` is tested against."""
     import torch
 
     out = []
@@ -141,6 +167,17 @@ def _means(policy, normalizer, scans, goal, vel, chunk: int = 4096) -> np.ndarra
         for k in range(0, len(scans), chunk):
             x = normalizer.normalize(scans[k:k + chunk], goal[k:k + chunk], vel[k:k + chunk])
             out.append(policy(*(torch.from_numpy(a) for a in x)).numpy())
+    return np.concatenate(out).astype(np.float64) if out else np.zeros((0, 2))
+
+
+def _normalized_means(policy, xs, xg, xv, chunk: int = _CHUNK) -> np.ndarray:
+    """:func:`_means` of inputs already normalised (torch tensors): the same numbers without
+    normalising every state again."""
+    import torch
+
+    with torch.inference_mode():  # (a chunk of a channel slice is copied to one block first)
+        out = [policy(xs[k:k + chunk].contiguous(), xg[k:k + chunk], xv[k:k + chunk]).numpy()
+               for k in range(0, len(xs), chunk)]
     return np.concatenate(out).astype(np.float64) if out else np.zeros((0, 2))
 
 
@@ -267,7 +304,7 @@ def distill(loaded, states, config: DistillConfig = DistillConfig(), log=None):
     n_hold = int(round(cfg.hold_out * n))
     hold, train = np.sort(order[:n_hold]), order[n_hold:]
     S, G, V = states.scans, states.goal, states.vel
-    mu0 = _means(pol, norm, S, G, V)  # the teacher's means (before any channel is added)
+    teacher = pol
     if norm.inverse_floor is None and cfg.inverse_floor is not None:
         pol = add_inverse_channels(pol)
         val = add_inverse_channels(val) if val is not None else None
@@ -276,6 +313,16 @@ def distill(loaded, states, config: DistillConfig = DistillConfig(), log=None):
     elif norm.inverse_floor is not None and cfg.inverse_floor not in (None, norm.inverse_floor):
         raise ValueError(f"the model has inverse-range channels with floor {norm.inverse_floor:g} m, "
                          f"not {cfg.inverse_floor:g} m: give its floor (or none)")
+    # every state normalised once, in blocks, for the student (the teacher's means, the fit and
+    # the measurements use them)
+    xs = np.empty((n, norm.scan_channels, S.shape[2]), np.float32)
+    xg, xv = np.empty((n, 2), np.float32), np.empty((n, 2), np.float32)
+    for k in range(0, n, _BLOCK):
+        sl = slice(k, k + _BLOCK)
+        xs[sl], xg[sl], xv[sl] = norm.normalize(S[sl], G[sl], V[sl])
+    xs, xg, xv = torch.from_numpy(xs), torch.from_numpy(xg), torch.from_numpy(xv)
+    # the teacher's means: its input is the student's first channels (the statistics are kept)
+    mu0 = _normalized_means(teacher, xs if teacher is pol else xs[:, :teacher.frames], xg, xv)
     meta = states.meta  # the laser the states were recorded with: the model's (checked above)
     tgt, msk = shield_labels(mu0, S, meta, pol, cfg.radius)
     # the other labels, each where the ones before it leave the state free: (name, mask, targets)
@@ -306,8 +353,9 @@ def distill(loaded, states, config: DistillConfig = DistillConfig(), log=None):
     def gap(mu, where, targets=tgt):
         return float(np.abs(targets - mu)[where].sum(1).mean()) if where.any() else float("nan")
 
-    def measure(epoch, mu, seconds):
-        _, m1 = shield_labels(mu, S, meta, pol, cfg.radius)
+    def measure(epoch, mu, seconds, m1=None):
+        if m1 is None:
+            _, m1 = shield_labels(mu, S, meta, pol, cfg.radius)
         row = {"epoch": epoch, "labelled_train": float(m1[train].mean()),
                "labelled_hold_out": float(m1[hold].mean()) if n_hold else float("nan"),
                "gap_train": gap(mu, train_labelled), "gap_hold_out": gap(mu, held_labelled),
@@ -324,31 +372,33 @@ def distill(loaded, states, config: DistillConfig = DistillConfig(), log=None):
             + "".join(f"; {name} gap {row[f'gap_{name}']:.3f}" for name, _, _ in extras) + f" ({seconds:.0f} s)")
         return row
 
-    history = [measure(0, mu0, 0.0)]
+    history = [measure(0, mu0, 0.0, msk)]
     history[0]["labelled"] = float(msk.mean())
-    xs = np.empty((n, norm.scan_channels, S.shape[2]), np.float32)  # normalised once, in blocks
-    xg, xv = np.empty((n, 2), np.float32), np.empty((n, 2), np.float32)
-    for k in range(0, n, _BLOCK):
-        sl = slice(k, k + _BLOCK)
-        xs[sl], xg[sl], xv[sl] = norm.normalize(S[sl], G[sl], V[sl])
-    xs, xg, xv = torch.from_numpy(xs), torch.from_numpy(xg), torch.from_numpy(xv)
     t_target, t_weight = torch.from_numpy(target), torch.from_numpy(weight)
     scale = torch.tensor([pol.v_max, pol.w_max], dtype=torch.float32)
     pol.train()
     opt = torch.optim.Adam(pol.parameters(), lr=cfg.lr)
+
+    def autocast():
+        return torch.autocast("cpu", dtype=torch.bfloat16) if cfg.bf16 else contextlib.nullcontext()
+
+    measured = set(cfg.measured_epochs())
     t0 = time.perf_counter()
     for epoch in range(1, cfg.epochs + 1):
         perm = rng.permutation(train)
         for k in range(0, len(perm), cfg.batch):
             b = torch.from_numpy(perm[k:k + cfg.batch])
-            err = (pol(xs[b], xg[b], xv[b]) - t_target[b]) / scale
+            with autocast():
+                mean = pol(xs[b], xg[b], xv[b])
+            err = (mean.float() - t_target[b]) / scale
             loss = (t_weight[b] * (err ** 2).sum(1)).mean()
             opt.zero_grad()
             loss.backward()
             opt.step()
-        pol.eval()
-        history.append(measure(epoch, _means(pol, norm, S, G, V), time.perf_counter() - t0))
-        pol.train()
+        if epoch in measured:
+            pol.eval()
+            history.append(measure(epoch, _normalized_means(pol, xs, xg, xv), time.perf_counter() - t0))
+            pol.train()
     return pol.eval(), (val.eval() if val is not None else None), norm, history
 
 
@@ -417,6 +467,11 @@ def build_parser() -> argparse.ArgumentParser:
     for field, text in _LABEL_OPTIONS:
         p.add_argument("--" + field.replace("_", "-"), type=float, default=getattr(d, field),
                        help=f"{text} (default {getattr(d, field):g})")
+    p.add_argument("--bf16", action="store_true",
+                   help="fit under CPU bfloat16 autocast (~2x faster with AVX-512 BF16 / AMX; other weights)")
+    p.add_argument("--measure-every", type=int, default=d.measure_every, metavar="EPOCHS",
+                   help=f"measure the student every EPOCHS epochs and after the last, 0 = after the last only "
+                        f"(the progress.csv rows; default {d.measure_every})")
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     return p
 
@@ -426,7 +481,8 @@ def config_from_args(args) -> DistillConfig:
     return DistillConfig(weight=args.weight, epochs=args.epochs, lr=args.lr, batch=args.batch,
                          hold_out=args.hold_out, inverse_floor=None if args.no_inverse else args.inverse_floor,
                          radius=args.radius, seed=args.seed, go_speed=args.go_speed,
-                         cruise_clear=args.cruise_clear, **{f: getattr(args, f) for f, _ in _LABEL_OPTIONS})
+                         cruise_clear=args.cruise_clear, bf16=bool(args.bf16), measure_every=args.measure_every,
+                         **{f: getattr(args, f) for f, _ in _LABEL_OPTIONS})
 
 
 def run(args) -> dict:
