@@ -119,9 +119,18 @@ def test_cruise_labels_by_hand():
     wide = DistillConfig(cruise_clear=1.5, cruise_bearing=1.0, cruise_goal=0.2)
     assert cruise_labels(means, scans, goal, laser, model.policy, 0.12, wide)[1].tolist() == \
         [True, True, True, True, False, True, True]
+    # cruise_cone 0.5 rad: only the beams ahead must be clear: the return at 1.9 m far to the
+    # right (beam 40, -1.33 rad) no longer stops a label, one at 1.9 m straight ahead does
+    cone = DistillConfig(cruise_clear=2.0, cruise_cone=0.5)
+    ahead = scans.copy()
+    ahead[0, 1, 256] = 1.9
+    t_c, m_c = cruise_labels(means, ahead, goal, laser, model.policy, 0.12, cone)
+    assert m_c.tolist() == [False, True, False, False, False, True, True]
+    np.testing.assert_allclose(t_c[1], [1.0, 0.1])
     none_t, none_m = cruise_labels(means, scans, goal, laser, model.policy, 0.12, DistillConfig())
     assert not none_m.any() and not none_t.any()
-    for bad in ({"cruise_clear": 0.0}, {"cruise_bearing": 0.0}, {"cruise_goal": -1.0}):
+    for bad in ({"cruise_clear": 0.0}, {"cruise_bearing": 0.0}, {"cruise_goal": -1.0}, {"cruise_cone": 0.0},
+                {"cruise_cone": 2.0}):
         with pytest.raises(ValueError, match=f"DistillConfig.{next(iter(bad))}"):
             DistillConfig(**bad)
 
@@ -274,6 +283,9 @@ def test_distill_command_writes_a_model_and_refuses_bad_input(states, tmp_path, 
     assert "cruise labels" in _distill_text(dict(info["training"], distill=d2))
     assert "1 epochs under bfloat16 autocast" in _distill_text(dict(info["training"], distill=d2))
     assert "bfloat16" not in text
+    coned = dict(d2, settings=dict(d2["settings"], cruise_cone=0.5))
+    assert "nothing was within 1.5 m within 0.5 rad of straight ahead" in _distill_text(dict(info["training"], distill=coned))
+    assert "nothing was within 1.5 m and the goal" in _distill_text(dict(info["training"], distill=d2))
     # refusals: exit status 2 and what is wrong
     assert main(["--model", MODEL, "--states", str(path), "--out", str(out)]) == 2
     assert "already holds a model" in capsys.readouterr().err

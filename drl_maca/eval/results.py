@@ -265,8 +265,10 @@ def _distill_text(meta: dict) -> str:
                "as far as the shield lets it (go labels)") if go is not None else ""
     cruise = st.get("cruise_clear")
     if cruise is not None:
-        labels_text += (f", and where nothing was within {cruise} m and the goal within {st.get('cruise_bearing')} rad "
-                    "of straight ahead, driving at top speed (cruise labels)")
+        cone = st.get("cruise_cone")
+        where = f" within {cone} rad of straight ahead" if cone is not None else ""
+        labels_text += (f", and where nothing was within {cruise} m{where} and the goal within "
+                        f"{st.get('cruise_bearing')} rad of straight ahead, driving at top speed (cruise labels)")
     bf16 = " under bfloat16 autocast" if st.get("bf16") else ""
     return (f" Made by `drl-maca distill` from `{meta.get('init_model')}` (no PPO iteration): the safety "
             f"shield's corrections of its actions on {d.get('samples')} recorded robot-steps{labels_text} folded "

@@ -100,6 +100,11 @@ class DistillConfig:
     """Largest goal bearing [rad] of a cruise label (at v_max the robot turns on a 1 m circle)."""
     cruise_goal: float = 0.5
     """Least goal distance [m] of a cruise label."""
+    cruise_cone: Optional[float] = None
+    """Where given: a cruise label needs only the beams within this half-angle [rad] of straight
+    ahead to read ``cruise_clear`` (in every stacked frame), not every beam: top speed with
+    robots or walls beside the robot and the way ahead clear (session 44; None: every beam, as in
+    session 41)."""
     bf16: bool = False
     """Run the fit's forward/backward passes under CPU bfloat16 autocast (weights, Adam state,
     targets and loss stay float32; the teacher's means and every measurement are float32).
@@ -141,6 +146,8 @@ class DistillConfig:
         need(number(self.cruise_bearing) and 0 < self.cruise_bearing <= math.pi, "cruise_bearing",
              "must be an angle [rad] in (0, pi]")
         need(number(self.cruise_goal) and self.cruise_goal >= 0, "cruise_goal", "must be a distance >= 0 [m]")
+        need(self.cruise_cone is None or (number(self.cruise_cone) and 0 < self.cruise_cone <= 0.5 * math.pi),
+             "cruise_cone", "must be None or an angle [rad] in (0, pi/2]")
         need(isinstance(self.bf16, bool), "bf16", "must be True or False")
         need(isinstance(self.measure_every, int) and not isinstance(self.measure_every, bool)
              and self.measure_every >= 0, "measure_every", "must be an integer >= 0 (0: only after the last epoch)")
@@ -271,9 +278,12 @@ def cruise_labels(means, scans, goal, laser: dict, policy, radius: float, config
     if cfg.cruise_clear is None:
         return np.zeros((len(means), 2)), mask
     v_exec = np.clip(means[:, 0], 0.0, policy.v_max)
+    beams = (slice(None) if cfg.cruise_cone is None
+             else np.abs(_beam_angles(laser, scans.shape[2])) <= cfg.cruise_cone)
     for k in range(0, len(means), chunk):
         sl = slice(k, k + chunk)
-        mask[sl] = ((scans[sl].min(axis=(1, 2)) >= cfg.cruise_clear) & (np.abs(goal[sl, 1]) <= cfg.cruise_bearing)
+        mask[sl] = ((scans[sl][:, :, beams].min(axis=(1, 2)) >= cfg.cruise_clear)
+                    & (np.abs(goal[sl, 1]) <= cfg.cruise_bearing)
                     & (goal[sl, 0] > cfg.cruise_goal) & (v_exec[sl] < policy.v_max))
     return _drive_at(policy.v_max, 0.0, means, mask, v_exec, scans, laser, policy, radius, chunk)
 
@@ -461,6 +471,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--go-speed", type=float, default=d.go_speed, metavar="M_PER_S",
                    help="speed [m/s] of the go labels where the model stalls beside a surface with the way "
                         "ahead clear (default: none)")
+    p.add_argument("--cruise-cone", type=float, default=d.cruise_cone, metavar="RAD",
+                   help="a cruise label needs only the beams within RAD of straight ahead clear (default: "
+                        "every beam)")
     p.add_argument("--cruise-clear", type=float, default=d.cruise_clear, metavar="M",
                    help="range [m] every beam must read for a cruise label: drive at v_max in the open "
                         "(default: none)")
@@ -481,7 +494,7 @@ def config_from_args(args) -> DistillConfig:
     return DistillConfig(weight=args.weight, epochs=args.epochs, lr=args.lr, batch=args.batch,
                          hold_out=args.hold_out, inverse_floor=None if args.no_inverse else args.inverse_floor,
                          radius=args.radius, seed=args.seed, go_speed=args.go_speed,
-                         cruise_clear=args.cruise_clear, bf16=bool(args.bf16), measure_every=args.measure_every,
+                         cruise_clear=args.cruise_clear, cruise_cone=args.cruise_cone, bf16=bool(args.bf16), measure_every=args.measure_every,
                          **{f: getattr(args, f) for f, _ in _LABEL_OPTIONS})
 
 
