@@ -39,7 +39,6 @@ model it was distilled from (the lineage).
 from __future__ import annotations
 
 import argparse
-import contextlib
 import math
 import sys
 import time
@@ -298,6 +297,7 @@ def distill(loaded, states, config: DistillConfig = DistillConfig(), log=None):
     import torch
 
     from drl_maca.rl.network import add_inverse_channels
+    from drl_maca.rl.ppo import _autocast
 
     cfg = config
     log = log or (lambda text: None)
@@ -389,16 +389,13 @@ def distill(loaded, states, config: DistillConfig = DistillConfig(), log=None):
     pol.train()
     opt = torch.optim.Adam(pol.parameters(), lr=cfg.lr)
 
-    def autocast():
-        return torch.autocast("cpu", dtype=torch.bfloat16) if cfg.bf16 else contextlib.nullcontext()
-
     measured = set(cfg.measured_epochs())
     t0 = time.perf_counter()
     for epoch in range(1, cfg.epochs + 1):
         perm = rng.permutation(train)
         for k in range(0, len(perm), cfg.batch):
             b = torch.from_numpy(perm[k:k + cfg.batch])
-            with autocast():
+            with _autocast(cfg.bf16):
                 mean = pol(xs[b], xg[b], xv[b])
             err = (mean.float() - t_target[b]) / scale
             loss = (t_weight[b] * (err ** 2).sum(1)).mean()
@@ -471,12 +468,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--go-speed", type=float, default=d.go_speed, metavar="M_PER_S",
                    help="speed [m/s] of the go labels where the model stalls beside a surface with the way "
                         "ahead clear (default: none)")
-    p.add_argument("--cruise-cone", type=float, default=d.cruise_cone, metavar="RAD",
-                   help="a cruise label needs only the beams within RAD of straight ahead clear (default: "
-                        "every beam)")
     p.add_argument("--cruise-clear", type=float, default=d.cruise_clear, metavar="M",
                    help="range [m] every beam must read for a cruise label: drive at v_max in the open "
                         "(default: none)")
+    p.add_argument("--cruise-cone", type=float, default=d.cruise_cone, metavar="RAD",
+                   help="a cruise label needs only the beams within RAD of straight ahead clear (default: "
+                        "every beam)")
     for field, text in _LABEL_OPTIONS:
         p.add_argument("--" + field.replace("_", "-"), type=float, default=getattr(d, field),
                        help=f"{text} (default {getattr(d, field):g})")
@@ -494,7 +491,8 @@ def config_from_args(args) -> DistillConfig:
     return DistillConfig(weight=args.weight, epochs=args.epochs, lr=args.lr, batch=args.batch,
                          hold_out=args.hold_out, inverse_floor=None if args.no_inverse else args.inverse_floor,
                          radius=args.radius, seed=args.seed, go_speed=args.go_speed,
-                         cruise_clear=args.cruise_clear, cruise_cone=args.cruise_cone, bf16=bool(args.bf16), measure_every=args.measure_every,
+                         cruise_clear=args.cruise_clear, cruise_cone=args.cruise_cone, bf16=args.bf16,
+                         measure_every=args.measure_every,
                          **{f: getattr(args, f) for f, _ in _LABEL_OPTIONS})
 
 

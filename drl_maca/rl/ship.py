@@ -170,11 +170,12 @@ def ship(run_dir, dest, average: Sequence = (), keep_value: bool = False,
     if not reship:
         meta["lineage"], meta["lineage_total"] = lineage(meta)
     save_model(dest, m.policy, m.value if keep_value else None, m.normalizer, meta, laser=laser)
-    if dest.resolve() != run_dir.resolve():  # a model shipped there before: its curves are not this one's
+    elsewhere = dest.resolve() != run_dir.resolve()
+    if elsewhere:  # a model shipped there before: its curves are not this one's
         for stale in dest.glob("progress*.csv"):
             stale.unlink()
     if reship:
-        if dest.resolve() != run_dir.resolve():
+        if elsewhere:
             for curve in sorted(run_dir.glob("progress*.csv")):
                 shutil.copy2(curve, dest / curve.name)
         return dest
