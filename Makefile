@@ -39,7 +39,7 @@ $(info note: ROS_DISTRO=$(ROS_DISTRO) is sourced in this shell; make uses the ve
 unexport PYTHONPATH LD_LIBRARY_PATH CMAKE_PREFIX_PATH COLCON_PREFIX_PATH
 endif
 
-.PHONY: help venv test demo bench reproduce reproduce-stage1 reproduce-direct reproduce-crowd reproduce-corridor reproduce-distill reproduce-direct-distill clean distclean
+.PHONY: help venv test demo bench reproduce reproduce-stage1 reproduce-direct reproduce-crowd reproduce-corridor reproduce-distill reproduce-direct-distill reproduce-pace clean distclean
 
 help:
 	@echo "make demo    run the demo (creates .venv on first use)"
@@ -50,8 +50,9 @@ help:
 	@echo "make reproduce-direct  the 2-hour recipe of models/stage2_direct (stage 1, one run, two steps)"
 	@echo "make reproduce-crowd  models/stage2_tenth: both recipes above, then the ninth taught by stage2_direct"
 	@echo "make reproduce-corridor  models/stage2_eleventh: the tenth taught the planner's corridor passes (CORRIDOR_FROM=models/stage2_tenth: from the shipped tenth, ~32 min)"
-	@echo "make reproduce-distill  the default models/stage2: the eleventh with the safety shield folded in, six rounds (DISTILL_FROM=models/stage2_eleventh: from the shipped eleventh, ~60-80 min)"
+	@echo "make reproduce-distill  models/stage2_seventeenth: the eleventh with the safety shield folded in, six rounds (DISTILL_FROM=models/stage2_eleventh: from the shipped eleventh, ~60-80 min)"
 	@echo "make reproduce-direct-distill  models/stage2_direct_distilled: the 2-hour model with the shield folded in, three bf16 rounds (DIRECT_DISTILL_FROM=models/stage2_direct: from the shipped 2-hour model, ~11 min)"
+	@echo "make reproduce-pace  the default models/stage2: the seventeenth distilled in two more rounds with NH-ORCA's speed where robots meet (PACE_FROM=models/stage2_seventeenth: from the shipped seventeenth, ~16 min)"
 	@echo "make clean   remove build outputs (build/ install/ log/ out/ caches); keeps .venv"
 	@echo "make distclean  clean and also remove .venv"
 
@@ -232,7 +233,8 @@ reproduce-corridor: $(if $(filter runs/shipped/stage2_tenth,$(CORRIDOR_FROM)),re
 	cp config/ppo_fast_stage2_corridor.yaml runs/shipped/stage2_eleventh/config.yaml
 	@echo "trained; to ship: cp -r runs/shipped/stage2_eleventh models/"
 
-# The default model (models/stage2, the seventeenth release, session 41): the eleventh release
+# The seventeenth release (models/stage2_seventeenth, the default from session 41 to 45; the pace
+# rounds below start from it): the eleventh release
 # with the safety shield's corrections of its own actions folded into its network, in six rounds
 # (`drl-maca distill`, drl_maca/rl/distill.py). Round 1 (the twelfth release, session 38):
 # inverse-range input channels added with zero weights, then regression on every step of the
@@ -246,7 +248,7 @@ reproduce-corridor: $(if $(filter runs/shipped/stage2_tenth,$(CORRIDOR_FROM)),re
 # (docs/experiments.md, "Session 38" to "Session 41"). DISTILL_FROM is the eleventh: by default
 # the copy `reproduce-corridor` trains (which runs every recipe above first, hours);
 # DISTILL_FROM=models/stage2_eleventh runs this recipe alone from the shipped eleventh (the
-# shipped models/stage2 was made so on the 2-core AMD EPYC of sessions 38-41, fp32: round 1 alone
+# shipped seventeenth was made so on the 2-core AMD EPYC of sessions 38-41, fp32: round 1 alone
 # 8.5 min, rounds 3-6 ~9-10 min each; since session 44 a fit measures the student ~3x faster,
 # the same weights). Resumable: a state file or a distilled model that exists is kept.
 DISTILL_FROM ?= runs/shipped/stage2_eleventh
@@ -281,8 +283,8 @@ reproduce-distill: $(if $(filter runs/shipped/stage2_eleventh,$(DISTILL_FROM)),r
 	$(call distill_round,runs/shipped/stage2_fifteenth,5,40000,40500,runs/stage2_distill5,$(DISTILL_CRUISE))
 	"$(VENV)/bin/drl-maca" ship-model runs/stage2_distill5 runs/shipped/stage2_sixteenth --keep-value
 	$(call distill_round,runs/shipped/stage2_sixteenth,6,41000,41500,runs/stage2_distill6,$(DISTILL_CRUISE))
-	"$(VENV)/bin/drl-maca" ship-model runs/stage2_distill6 runs/shipped/stage2 --keep-value
-	@echo "distilled; to ship: cp -r runs/shipped/stage2 models/"
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2_distill6 runs/shipped/stage2_seventeenth --keep-value
+	@echo "distilled; to ship: cp -r runs/shipped/stage2_seventeenth models/"
 
 # The 2-hour model distilled (models/stage2_direct_distilled, session 44; not the default): the
 # 2-hour model (models/stage2_direct, `reproduce-direct` above) with the safety shield's
@@ -304,6 +306,48 @@ reproduce-direct-distill: $(if $(filter runs/shipped/stage2_direct,$(DIRECT_DIST
 	$(call distill_round,runs/shipped/stage2_direct_distilled_bf2,_direct_bf3,45000,45500,runs/stage2_direct_distill_bf3,$(DIRECT_DISTILL_FAST))
 	"$(VENV)/bin/drl-maca" ship-model runs/stage2_direct_distill_bf3 runs/shipped/stage2_direct_distilled --keep-value
 	@echo "distilled; to ship: cp -r runs/shipped/stage2_direct_distilled models/"
+
+# Pace labels (the default models/stage2 since session 45: the eighteenth release): the seventeenth
+# (reproduce-distill's last round, models/stage2_seventeenth) distilled in two more rounds with
+# NH-ORCA's speed where robots meet. Each round records the model's own states with NH-ORCA's
+# action on the ground truth beside each (`drl-maca demos --teacher nh-orca`: privileged labels,
+# never an input) on the crowded groups, two circles and the corridor family, one file per group
+# (group i of a round seeded SEED + 100 i), and distils the model on them with round 6's labels
+# plus pace labels (NH-ORCA's v where a return is within 3 m, no static obstacle within 2 m and
+# the goal farther than 1 m, where it is faster; the model's own turn) and the arrival anchored
+# (the model's means weighted where the goal is within 1 m); round 2 also with arrive labels
+# (stand and turn to a goal within 0.3 m and more than 1 rad off the heading). Fit under bf16
+# (docs/experiments.md, "Session 45"). PACE_FROM is the seventeenth: by default the copy
+# `reproduce-distill` ships (which runs every recipe above first, hours);
+# PACE_FROM=models/stage2_seventeenth runs this recipe alone from the shipped copy (the shipped
+# models/stage2 was made so on the 2-core AMD EPYC with AVX-512 BF16 of session 45, ~8 min a
+# round). Resumable as the recipes above.
+PACE_FROM ?= runs/shipped/stage2_seventeenth
+PACE_STATES := runs/pace_states
+PACE_CROWD := train_random_dense:15 train_group_swap:12 train_random:15 train_converge:12 train_circle:12 train_circle_even:20
+PACE_CORRIDOR := train_squeeze_corridor:6 train_blocked_corridor:6 train_lane_block:4
+PACE_OPTS := $(DISTILL_CRUISE) --pace-near 3.0 --anchor-goal 1.0 --bf16 --measure-every 0
+# $(call pace_files,ROUND,GROUPS,SEED): the state files of GROUPS in a round, comma-separated
+pace_files = $(subst $(eval) ,$(comma),$(foreach g,$(2),$(PACE_STATES)/$(1)_$(subst :,_,$(g)).npz))
+comma := ,
+# $(call pace_record,MODEL,ROUND,GROUPS,SEED): MODEL's states on each of GROUPS with NH-ORCA's labels
+define pace_record
+$(foreach i,$(shell seq 0 $(words $(3)) | head -n $(words $(3))),test -f $(PACE_STATES)/$(2)_$(subst :,_,$(word $(shell echo $$(($(i)+1))),$(3))).npz || "$(VENV)/bin/drl-maca" demos --policy $(1) --all-steps --teacher nh-orca --scenario $(word $(shell echo $$(($(i)+1))),$(3)) --repeats 25 --seed $(shell echo $$(($(4)+100*$(i)))) --out $(PACE_STATES)/$(2)_$(subst :,_,$(word $(shell echo $$(($(i)+1))),$(3))).npz
+)
+endef
+# $(call pace_round,MODEL,ROUND,CROWD SEED,CORRIDOR SEED,OUT[,MORE OPTIONS])
+define pace_round
+$(call pace_record,$(1),$(2),$(PACE_CROWD),$(3))
+$(call pace_record,$(1),$(2),$(PACE_CORRIDOR),$(4))
+test -f $(5)/model.json || "$(VENV)/bin/drl-maca" distill --model $(1) \
+  --states $(call pace_files,$(2),$(PACE_CROWD)),$(call pace_files,$(2),$(PACE_CORRIDOR)) --out $(5) $(PACE_OPTS)$(if $(6), $(6))
+endef
+reproduce-pace: $(if $(filter runs/shipped/stage2_seventeenth,$(PACE_FROM)),reproduce-distill,$(STAMP))
+	$(call pace_round,$(PACE_FROM),r1,46000,46500,runs/stage2_pace1)
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2_pace1 runs/shipped/stage2_pace1 --keep-value
+	$(call pace_round,runs/shipped/stage2_pace1,r2,47000,47500,runs/stage2_pace2,--arrive-goal 0.3)
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2_pace2 runs/shipped/stage2 --keep-value
+	@echo "distilled; to ship: cp -r runs/shipped/stage2 models/"
 
 clean:
 	rm -rf build install log out .pytest_cache *.egg-info

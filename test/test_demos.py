@@ -220,3 +220,70 @@ def test_demo_imitation_pulls_the_policy_to_the_demonstrations_logs_and_resumes_
 
     with pytest.raises(ValueError, match="demo_imitation"):
         check_topic_config(PPOConfig(mode="fast", demo_imitation=1.0, demo_path="x.npz"))
+
+
+def test_teacher_labels_round_trip_join_and_refusals(tmp_path):
+    """A set with a teacher's actions and clearances keeps both through save / load and
+    concatenation; one of the two alone, a wrong shape, NaN, a negative clearance and sets of
+    different teachers joined are refused with what is wrong; a file without them loads as
+    before (None)."""
+    from drl_maca.rl.demos import FAR
+
+    d = _set(4, teacher="nh-orca")
+    t = np.column_stack([np.linspace(0, 1, 4), np.zeros(4)])
+    c = np.array([0.5, 2.0, FAR, 3.0])
+    lab = DemoSet(d.scans, d.goal, d.vel, d.action, d.meta, teacher=t, clearance=c)
+    e = DemoSet.load(lab.save(tmp_path / "t.npz"))
+    np.testing.assert_array_equal(e.teacher, t.astype(np.float32))
+    np.testing.assert_array_equal(e.clearance, c.astype(np.float32))
+    both = DemoSet.concat([e, e])
+    assert len(both) == 8 and both.meta["teacher"] == "nh-orca"
+    np.testing.assert_array_equal(both.clearance[4:], e.clearance)
+    assert DemoSet.load(d.save(tmp_path / "plain.npz")).teacher is None
+    with pytest.raises(ValueError, match="come together"):
+        DemoSet(d.scans, d.goal, d.vel, d.action, d.meta, teacher=t)
+    with pytest.raises(ValueError, match="clearance must be"):
+        DemoSet(d.scans, d.goal, d.vel, d.action, d.meta, teacher=t, clearance=c[:3])
+    with pytest.raises(ValueError, match="teacher must be"):
+        DemoSet(d.scans, d.goal, d.vel, d.action, d.meta, teacher=t[:, :1], clearance=c)
+    with pytest.raises(ValueError, match="teacher holds NaN"):
+        DemoSet(d.scans, d.goal, d.vel, d.action, d.meta, teacher=np.full((4, 2), np.nan), clearance=c)
+    with pytest.raises(ValueError, match="negative"):
+        DemoSet(d.scans, d.goal, d.vel, d.action, d.meta, teacher=t, clearance=-c)
+    with pytest.raises(ValueError, match="different teachers"):
+        DemoSet.concat([e, _set(3)])
+
+
+def test_obstacle_clearance_by_hand():
+    """A wall from (0, 0) to (2, 0) and a disc of radius 1 at (5, 5): (1, 1) is 1 m from the
+    wall, (3, 0) 1 m from its end, (5, 7) 1 m from the disc's surface, (-3, -4) 5 m from the
+    wall's end (0, 0); no obstacle: inf."""
+    from drl_maca.eval.demos import obstacle_clearance
+    from drl_maca.sim.scenario import RobotSpec, Scenario
+
+    robots = [RobotSpec(start=(8.0, 8.0, 0.0), goal=(9.0, 8.0))]
+    sc = Scenario("probe", robots, segments=np.array([[0.0, 0.0, 2.0, 0.0]]), circles=np.array([[5.0, 5.0, 1.0]]))
+    pos = np.array([[1.0, 1.0], [3.0, 0.0], [5.0, 7.0], [-3.0, -4.0]])
+    np.testing.assert_allclose(obstacle_clearance(sc, pos), [1.0, 1.0, 1.0, 5.0])
+    assert np.isinf(obstacle_clearance(Scenario("open", robots), pos)).all()
+
+
+def test_nh_orca_as_its_own_teacher_labels_its_own_actions():
+    """Recorded with ``teacher="nh-orca"``, NH-ORCA driving: the teacher's labels are the
+    executed actions bit for bit (the same controller on the same ground truth and seed), and
+    the clearances of an open circle are FAR; on a group with walls every clearance is finite and
+    at least the robot's radius."""
+    from drl_maca.rl.demos import FAR
+
+    spec = ControllerSpec("nh-orca")
+    d, _ = collect_demos(spec, [ScenarioSpec("train_circle", 6)], 2, seed=45100, workers=1, all_steps=True,
+                         teacher="nh-orca")
+    assert len(d) > 100 and d.meta["teacher"] == "nh-orca" and d.meta["source"]["teacher"] == "nh-orca"
+    np.testing.assert_array_equal(d.teacher, d.action)
+    assert (d.clearance == FAR).all()
+    w, _ = collect_demos(ControllerSpec(MODEL), [ScenarioSpec("train_squeeze_corridor", 6)], 1, seed=45200,
+                         workers=1, all_steps=True, teacher="nh-orca")
+    assert (w.clearance < FAR).all() and w.clearance.min() >= 0.1
+    assert not np.array_equal(w.teacher, w.action)  # NH-ORCA would drive otherwise than the model
+    with pytest.raises(ValueError, match="teacher 'orca'"):
+        collect_demos(spec, [ScenarioSpec("train_circle", 6)], 1, teacher="orca")

@@ -3,6 +3,7 @@ model's recorded states (the labelled gap falls, the rest stays), the command's 
 its refusals."""
 import json
 import math
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -302,3 +303,99 @@ def test_distill_command_writes_a_model_and_refuses_bad_input(states, tmp_path, 
     assert main(["--model", MODEL, "--states", str(bad), "--out", str(tmp_path / "x")]) == 2
     assert "another laser" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_pace_labels_by_hand():
+    """Another robot 1 m away at the robot's right (beams 40-42 of the newest frame), nothing
+    else within 6 m, the goal 3 m ahead, the robot 5 m from every static obstacle: where the
+    teacher drives faster than the executed mean by more than 0.05 m/s, the pace label takes the
+    teacher's v and keeps the mean's w (the shield lets it: nothing ahead). No label where the
+    teacher is not faster by the margin, where nothing is nearer than pace_near, where a static
+    obstacle is within pace_clearance, where the goal is near, or with pace_near None; where
+    the shield cuts the teacher's speed the label is the cut one."""
+    from drl_maca.rl.distill import pace_labels
+
+    model = load_model(MODEL)
+    laser = {"fov": math.pi, "range_max": 6.0, "laser_offset": 0.04, "dt": 0.1}
+    cfg = DistillConfig(pace_near=3.0)
+    scans = np.full((7, 3, 512), 6.0, np.float32)
+    scans[:, -1, 40:43] = 1.0
+    scans[4, -1] = 6.0                   # nothing near
+    scans[6, -1, 255:257] = 0.3          # a return 0.3 m straight ahead: the shield cuts the speed
+    means = np.array([[0.5, 0.2], [0.9, 0.1], [1.2, -0.3], [0.5, 0.0], [0.5, 0.0], [0.5, 0.0], [0.2, 0.0]])
+    teacher = np.array([[0.9, -0.6], [0.93, 0.0], [1.0, 0.0], [0.9, 0.0], [0.9, 0.0], [0.9, 0.0], [1.0, 0.0]],
+                       np.float32)
+    clearance = np.array([5.0, 5.0, 5.0, 1.5, 5.0, 5.0, 5.0], np.float32)
+    goal = np.array([[3.0, 0.0]] * 5 + [[0.8, 0.0], [3.0, 0.0]])
+    tgt, msk = pace_labels(means, scans, goal, teacher, clearance, laser, model.policy, 0.12, cfg)
+    # 0 labelled; 1 teacher 0.03 faster only; 2 mean beyond v_max (executed at 1.0); 3 an obstacle
+    # 1.5 m away; 4 nothing near; 5 the goal 0.8 m away; 6 labelled, the shield's cut speed
+    assert msk.tolist() == [True, False, False, False, False, False, True]
+    np.testing.assert_allclose(tgt[0], [0.9, 0.2], rtol=1e-6)
+    cut, _ = shield_labels(np.array([[1.0, 0.0]]), scans[6:7], laser, model.policy, 0.12)
+    assert cut[0, 0] < 1.0
+    np.testing.assert_allclose(tgt[6], cut[0])
+    assert not tgt[~msk].any()
+    loose = DistillConfig(pace_near=3.0, pace_margin=0.0, pace_clearance=1.0, pace_goal=0.5)
+    assert pace_labels(means, scans, goal, teacher, clearance, laser, model.policy, 0.12, loose)[1].tolist() == \
+        [True, True, False, True, False, True, True]
+    off_t, off_m = pace_labels(means, scans, goal, teacher, clearance, laser, model.policy, 0.12, DistillConfig())
+    assert not off_m.any() and not off_t.any()
+    for bad in ({"pace_near": 0.0}, {"pace_clearance": -1.0}, {"pace_goal": float("nan")}, {"pace_margin": -0.1},
+                {"anchor_goal": 0.0}):
+        with pytest.raises(ValueError, match=f"DistillConfig.{next(iter(bad))}"):
+            DistillConfig(**bad)
+
+
+def test_pace_labels_need_a_teacher_and_the_anchor_holds_the_arrival(states):
+    """States without a teacher's actions are refused for pace labels (with how to record them);
+    with NH-ORCA's labels recorded (real episodes) the pace and anchor labels are logged, the
+    anchor covers exactly the free states with the goal nearer than anchor_goal, and the pace
+    labels' gap falls in the fit."""
+    demos, _ = states
+    model = load_model(MODEL)
+    with pytest.raises(ValueError, match="drl-maca demos --teacher nh-orca"):
+        distill(model, demos, DistillConfig(epochs=1, pace_near=3.0))
+    taught, _ = collect_demos(ControllerSpec(MODEL), [ScenarioSpec("train_circle", 8)], 2, seed=45000, workers=1,
+                              all_steps=True, teacher="nh-orca")
+    assert taught.teacher is not None and taught.meta["teacher"] == "nh-orca"
+    cfg = DistillConfig(epochs=2, lr=5e-4, seed=1, pace_near=3.0, anchor_goal=1.0)
+    _, _, _, hist = distill(model, taught, cfg)
+    first, last = hist[0], hist[-1]
+    assert first["pace_labelled"] > 0.01 and first["anchor_labelled"] > 0.01
+    assert last["gap_pace"] < first["gap_pace"]
+    assert first["gap_anchor"] == 0.0  # the anchor's targets are the model's own means
+    means = reference_actions(model.policy, model.normalizer, taught.scans, taught.goal, taught.vel).astype(np.float64)
+    laser = dict(taught.meta)
+    _, shield_m = shield_labels(means, taught.scans, laser, model.policy, 0.12)
+    from drl_maca.rl.distill import pace_labels
+    _, pace_m = pace_labels(means, taught.scans, taught.goal, taught.teacher, taught.clearance, laser, model.policy,
+                            0.12, cfg)
+    anchor = (taught.goal[:, 0] < 1.0) & ~shield_m & ~pace_m
+    assert first["anchor_labelled"] == pytest.approx(anchor.mean(), abs=2.0 / len(taught))
+
+
+def test_arrive_labels_by_hand_and_the_page_names_the_new_labels():
+    """Goal 0.2 m away 1.5 rad to the left: stand and turn left at the bearing (1.5 rad/s, within
+    w_max); 2.5 rad to the right: at -w_max; no label for a goal ahead (0.5 rad), for one 0.4 m
+    away, or with arrive_goal None. The results page's text names the pace and arrive labels
+    and the anchor."""
+    from drl_maca.eval.results import _distill_text
+    from drl_maca.rl.distill import arrive_labels
+
+    model = load_model(MODEL)
+    w_max = model.policy.w_max
+    goal = np.array([[0.2, 1.5], [0.2, -2.5], [0.2, 0.5], [0.4, 1.5]], np.float32)
+    tgt, msk = arrive_labels(goal, model.policy, DistillConfig(arrive_goal=0.3))
+    assert msk.tolist() == [True, True, False, False]
+    np.testing.assert_allclose(tgt[:2], [[0.0, min(1.5, w_max)], [0.0, -w_max]], rtol=1e-6)
+    assert not tgt[2:].any()
+    assert not arrive_labels(goal, model.policy, DistillConfig())[1].any()
+    for bad in ({"arrive_goal": -0.3}, {"arrive_bearing": 4.0}):
+        with pytest.raises(ValueError, match=f"DistillConfig.{next(iter(bad))}"):
+            DistillConfig(**bad)
+    settings = asdict(DistillConfig(pace_near=3.0, arrive_goal=0.3, anchor_goal=1.0))
+    text = _distill_text({"init_model": "m", "distill": {"settings": settings, "samples": 10}})
+    assert "driving as fast as NH-ORCA would there on the ground truth" in text and "(pace labels)" in text
+    assert "within 0.3 m and more than 1.0 rad off the heading (arrive labels)" in text
+    assert "its own actions held within 1.0 m of the goal" in text

@@ -433,8 +433,9 @@ def _check_distill_recipe(cmds, tools, rounds, model, base, go, cruise, first_sh
     assert 0 < hist[0]["cruise_labelled"] and hist[-1]["gap_cruise"] < hist[0]["gap_cruise"]  # and the cruise labels
 
 
-def test_shipped_default_model_is_what_make_reproduce_distill_repeats():
-    """models/stage2 (the seventeenth release, session 41) is what `make reproduce-distill` makes
+def test_shipped_seventeenth_model_is_what_make_reproduce_distill_repeats():
+    """models/stage2_seventeenth (the seventeenth release, session 41; the default until session
+    45) is what `make reproduce-distill` makes
     from the shipped eleventh (DISTILL_FROM=models/stage2_eleventh) in six rounds: each round
     records its model's own states on the recipe's groups (new seeds each round) and distils
     that model on them with drl-maca distill's defaults (rounds 1-2), with go labels (rounds
@@ -444,10 +445,10 @@ def test_shipped_default_model_is_what_make_reproduce_distill_repeats():
     of the ranges, goal and velocity kept; the go and cruise labels fitted (their gaps fall)."""
     cmds, tools = _chained_recipe("reproduce-distill", "DISTILL_FROM", "reproduce-corridor",
                                   "runs/stage2_corridor3", "runs/shipped/stage2_eleventh", "models/stage2_eleventh")
-    _check_distill_recipe(cmds, tools, 6, "models/stage2", "models/stage2_eleventh",
+    _check_distill_recipe(cmds, tools, 6, "models/stage2_seventeenth", "models/stage2_eleventh",
                           go=[None, None, 0.5, 0.5, 0.5, 0.5],  # go labels from round 3
                           cruise=[None] * 4 + [2.0, 2.0],  # cruise labels in rounds 5 and 6
-                          first_ship="runs/shipped/stage2_twelfth", last_ship="runs/shipped/stage2")
+                          first_ship="runs/shipped/stage2_twelfth", last_ship="runs/shipped/stage2_seventeenth")
 
 
 def test_shipped_direct_distilled_model_is_what_make_reproduce_direct_distill_repeats():
@@ -1291,3 +1292,58 @@ def test_teacher_clear_view_overrides_the_teacher_where_nothing_is_in_view(tmp_p
             PPOConfig(mode="fast", **bad)
     with pytest.raises(ConfigError, match="teacher_model"):  # groups choose a teacher's samples
         PPOConfig(mode="fast", teacher_imitation=1.0, teacher_clear_view=4.0, teacher_groups="alone")
+
+
+def test_shipped_default_model_is_what_make_reproduce_pace_repeats():
+    """models/stage2 (the eighteenth release, session 45) is what `make reproduce-pace` makes
+    from the shipped seventeenth (PACE_FROM=models/stage2_seventeenth; by default the copy
+    `reproduce-distill` ships) in two rounds: each round records its model's own states, one
+    file per group (the crowded groups, two circles, the corridor family; new seeds each round)
+    with NH-ORCA's labels beside them (`--teacher nh-orca`), and distils the model on them with
+    round 6's go and cruise labels plus pace labels and the arrival anchored (round 2: arrive
+    labels too), bf16; round 1 is shipped as stage2_pace1, round 2 starts from it and is shipped
+    with its critic; the lineage runs through the seventeenth's."""
+    from drl_maca.rl import distill as distill_mod
+
+    cmds, tools = _chained_recipe("reproduce-pace", "PACE_FROM", "reproduce-distill", "runs/stage2_distill6",
+                                  "runs/shipped/stage2_seventeenth", "models/stage2_seventeenth")
+    assert tools == (["demos"] * 9 + ["distill", "ship-model"]) * 2
+    demos = [c[2:] for c in cmds if c[1:2] == ["demos"]]
+    dists = [distill_mod.build_parser().parse_args(c[2:]) for c in cmds if c[1:2] == ["distill"]]
+    ships = [c[2:] for c in cmds if c[1:2] == ["ship-model"]]
+    assert [d.model for d in dists] == ["models/stage2_seventeenth", "runs/shipped/stage2_pace1"]
+    assert ships == [["runs/stage2_pace1", "runs/shipped/stage2_pace1", "--keep-value"],
+                     ["runs/stage2_pace2", "runs/shipped/stage2", "--keep-value"]]
+    for k, dist in enumerate(dists):
+        mine = demos[9 * k:9 * k + 9]
+        assert all(_opt(d, "--policy") == dist.model and "--all-steps" in d and _opt(d, "--teacher") == "nh-orca"
+                   for d in mine)
+        assert dist.states.split(",") == [_opt(d, "--out") for d in mine]
+        assert [_opt(d, "--scenario") for d in mine] == [_opt(d, "--scenario") for d in demos[:9]]
+        cfg = distill_mod.config_from_args(dist)
+        assert (cfg.go_speed, cfg.cruise_clear, cfg.pace_near, cfg.anchor_goal, cfg.bf16) == (0.5, 2.0, 3.0, 1.0, True)
+        assert cfg.arrive_goal == (None, 0.3)[k]
+    pairs = {(_opt(d, "--scenario"), _opt(d, "--seed")) for d in demos}
+    assert len(pairs) == len({_opt(d, "--out") for d in demos}) == 18  # new episodes every round
+
+    m = load_model(ROOT / "models" / "stage2")
+    base = load_model(ROOT / "models" / "stage2_seventeenth")
+    d = m.meta["distill"]
+    assert d["settings"] == dataclasses.asdict(distill_mod.config_from_args(dists[-1]))
+    assert d["states"] == dists[-1].states.split(",") and d["samples"] == m.meta["robot_steps"]
+    assert all(s["teacher"] == "nh-orca" and s["policy"] == dists[-1].model for s in d["states_source"])
+    assert m.meta["init_model"] == dists[-1].model
+    lineage = m.meta["lineage"]
+    assert lineage[0]["model"] == "runs/stage2_pace2"
+    assert (lineage[1]["model"], lineage[1]["shipped_from"]) == ("runs/shipped/stage2_pace1", "runs/stage2_pace1")
+    assert lineage[2]["model"] == "models/stage2_seventeenth" and lineage[3:] == base.meta["lineage"][1:]
+    assert lineage[2]["shipped_from"] == base.meta["shipped_from"]
+    assert m.value is not None and m.value.inverse and m.laser == base.laser
+    assert m.meta["lineage_total"]["robot_steps"] == sum(x["robot_steps"] for x in lineage)
+    for g in ("scan", "goal", "vel"):
+        np.testing.assert_array_equal(m.normalizer.mean(g), base.normalizer.mean(g))
+    hist = d["history"]
+    assert [h["epoch"] for h in hist] == [0, 5]
+    for name in ("pace", "arrive"):  # the labels fitted
+        assert hist[0][f"{name}_labelled"] > 0 and hist[-1][f"gap_{name}"] < hist[0][f"gap_{name}"]
+    assert hist[0]["gap_anchor"] == 0.0

@@ -25,17 +25,66 @@ from typing import List, Optional, Sequence
 import numpy as np
 
 
-def collect_episode(controller, generator, seed: int, all_steps: bool = False) -> tuple:
+#: the privileged teachers ``drl-maca demos --teacher`` can label the states with
+TEACHERS = ("nh-orca",)
+
+
+def obstacle_clearance(scenario, pos) -> np.ndarray:
+    """(N,) distance [m] from each of ``pos`` (N, 2) to the nearest static obstacle of
+    ``scenario`` (its wall segments, polygon edges and discs' surfaces; float64), ``inf`` where
+    it has none."""
+    pos = np.asarray(pos, dtype=np.float64).reshape(-1, 2)
+    d = np.full(len(pos), np.inf)
+    segs = scenario.all_segments().reshape(-1, 4)
+    if len(segs) and len(pos):
+        a, b, p = segs[:, None, :2], segs[:, None, 2:], pos[None]
+        ab = b - a
+        t = np.clip(((p - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0.0, 1.0)
+        d = np.minimum(d, np.linalg.norm(p - (a + t[..., None] * ab), axis=-1).min(0))
+    discs = np.asarray(scenario.circles).reshape(-1, 3)
+    if len(discs) and len(pos):
+        d = np.minimum(d, (np.linalg.norm(pos[None] - discs[:, None, :2], axis=-1) - discs[:, None, 2]).min(0))
+    return d
+
+
+class _Labelled:
+    """A controller that drives as ``inner`` and keeps, at every step, the action ``teacher``
+    (a :class:`~drl_maca.eval.policies.Controller` on the same ground truth) would take."""
+
+    def __init__(self, inner, teacher):
+        self.inner, self.teacher, self.label = inner, teacher, None
+
+    def __getattr__(self, name):  # frames, sim_laser, demonstrated, settings: the driver's
+        return getattr(self.inner, name)
+
+    def reset(self, sim, seed: int = 0) -> None:
+        self.inner.reset(sim, seed)
+        self.teacher.reset(sim, seed)
+
+    def act(self, obs, state):
+        self.label = np.asarray(self.teacher.act(obs, state))
+        return self.inner.act(obs, state)
+
+
+def collect_episode(controller, generator, seed: int, all_steps: bool = False, teacher=None) -> tuple:
     """One episode; returns ``(arrays, info)``: the demonstrated steps' ``scans`` / ``goal`` /
     ``vel`` / ``action`` arrays (``all_steps``: every step of every robot the controller drives,
     whatever :meth:`~drl_maca.eval.policies.Controller.demonstrated` says), and ``info`` (``laser``: :func:`~drl_maca.rl.demos.laser_meta` of
-    the episode's simulator, ``outcomes``, ``steps``, ``demonstrated`` robot-steps)."""
-    from drl_maca.rl.demos import laser_meta
+    the episode's simulator, ``outcomes``, ``steps``, ``demonstrated`` robot-steps).
+
+    ``teacher`` (a controller, e.g. NH-ORCA's): also ``teacher``, its action in each recorded
+    state on the ground truth (it never drives), and ``clearance``, the robot's distance to the
+    nearest static obstacle (:func:`obstacle_clearance`, :data:`~drl_maca.rl.demos.FAR` for
+    none)."""
+    from drl_maca.rl.demos import FAR, laser_meta
 
     from .runner import episode_config, run_episode
 
     config = episode_config(controller)
     parts = {"scans": [], "goal": [], "vel": [], "action": []}
+    if teacher is not None:
+        controller = _Labelled(controller, teacher)
+        parts.update(teacher=[], clearance=[])
 
     def hook(obs, actions, state):
         rows = np.flatnonzero(state.active & state.controlled if all_steps else controller.demonstrated(state))
@@ -44,9 +93,14 @@ def collect_episode(controller, generator, seed: int, all_steps: bool = False) -
             parts["goal"].append(obs.goal[rows].copy())
             parts["vel"].append(obs.vel[rows].copy())
             parts["action"].append(np.asarray(actions, dtype=np.float32)[rows])
+            if teacher is not None:
+                parts["teacher"].append(controller.label[rows].astype(np.float32))
+                clear = obstacle_clearance(state.scenarios[0], state.pos[rows])  # run_episode: one group
+                parts["clearance"].append(np.minimum(clear, FAR).astype(np.float32))
 
     res = run_episode(controller, generator, seed, config=config, record=False, step_hook=hook)
-    shapes = {"scans": (0, config.frames, config.num_beams), "goal": (0, 2), "vel": (0, 2), "action": (0, 2)}
+    shapes = {"scans": (0, config.frames, config.num_beams), "goal": (0, 2), "vel": (0, 2), "action": (0, 2),
+              "teacher": (0, 2), "clearance": (0,)}
     arrays = {k: (np.concatenate(v) if v else np.zeros(shapes[k], np.float32)) for k, v in parts.items()}
     info = {"laser": laser_meta(config), "outcomes": res.metrics["outcomes"], "steps": res.steps,
             "demonstrated": int(arrays["action"].shape[0]), "scenario": res.scenario_name, "seed": int(seed)}
@@ -56,15 +110,19 @@ def collect_episode(controller, generator, seed: int, all_steps: bool = False) -
 def _task(task):
     from .runner import _controller_for
 
-    factory, scenario, seed, all_steps = task
-    return collect_episode(_controller_for(factory), scenario.generator(), seed, all_steps)
+    from .policies import make_controller
+
+    factory, scenario, seed, all_steps, teacher = task
+    return collect_episode(_controller_for(factory), scenario.generator(), seed, all_steps,
+                           None if teacher is None else make_controller(teacher))
 
 
 def collect_demos(controller_factory, scenarios, repeats: int, seed: int = 0, workers: int = 1,
-                  progress=None, all_steps: bool = False):
+                  progress=None, all_steps: bool = False, teacher: Optional[str] = None):
     """Record ``repeats`` episodes of every :class:`~drl_maca.eval.runner.ScenarioSpec` in
     ``scenarios`` (repeat ``k``: seed ``repeat_seed(seed, k)``) with ``controller_factory``'s
-    controller (``all_steps``: see :func:`collect_episode`); returns ``(DemoSet, episodes)``, ``episodes`` the per-episode ``info`` of
+    controller (``all_steps``: see :func:`collect_episode`; ``teacher``: one of
+    :data:`TEACHERS`, whose actions label every recorded state); returns ``(DemoSet, episodes)``, ``episodes`` the per-episode ``info`` of
     :func:`collect_episode` (in task order, independent of ``workers``)."""
     from drl_maca.rl.demos import stack
 
@@ -72,7 +130,9 @@ def collect_demos(controller_factory, scenarios, repeats: int, seed: int = 0, wo
 
     check_count("repeats", repeats)
     check_count("workers", workers)
-    tasks = [(controller_factory, sc, repeat_seed(seed, k), bool(all_steps))
+    if teacher is not None and teacher not in TEACHERS:
+        raise ValueError(f"teacher {teacher!r}: choose one of {TEACHERS}")
+    tasks = [(controller_factory, sc, repeat_seed(seed, k), bool(all_steps), teacher)
              for sc in scenarios for k in range(int(repeats))]
     results = map_tasks(_task, tasks, int(workers), progress)
     episodes = [info for _, info in results]
@@ -84,6 +144,9 @@ def collect_demos(controller_factory, scenarios, repeats: int, seed: int = 0, wo
                       "scenarios": [{"spec": str(sc.spec), "robots": sc.num_robots, "options": dict(sc.options)}
                                     for sc in scenarios],
                       "repeats": int(repeats), "seed": int(seed), "all_steps": bool(all_steps)}
+    if teacher is not None:
+        meta["teacher"] = str(teacher)
+        meta["source"]["teacher"] = str(teacher)
     return stack([a for a, _ in results], meta), episodes
 
 
@@ -109,6 +172,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--all-steps", action="store_true",
                    help="record every step of every robot the controller drives (for the planner: its plans' "
                         "steps and the model's own around them, the whole behaviour of its episodes)")
+    p.add_argument("--teacher", choices=TEACHERS, default=None,
+                   help="also label every recorded state with this privileged controller's action on the ground "
+                        "truth (it never drives) and the robot's distance to the nearest static obstacle: the "
+                        "pace labels of drl-maca distill --pace-near (default: none)")
     p.add_argument("--out", required=True, metavar="FILE.npz", help="the demonstration file to write")
     return p
 
@@ -136,7 +203,7 @@ def run(args) -> dict:
         print(f"\r  {done}/{total} episodes", end="", file=sys.stderr, flush=True)
 
     demos, episodes = collect_demos(spec, cases, int(args.repeats), int(args.seed), int(args.workers), progress,
-                                    all_steps=args.all_steps)
+                                    all_steps=args.all_steps, teacher=args.teacher)
     print(file=sys.stderr)
     path = demos.save(args.out)
     return {"path": str(path), "samples": len(demos), "episodes": len(episodes),

@@ -269,6 +269,17 @@ def _distill_text(meta: dict) -> str:
         where = f" within {cone} rad of straight ahead" if cone is not None else ""
         labels_text += (f", and where nothing was within {cruise} m{where} and the goal within "
                         f"{st.get('cruise_bearing')} rad of straight ahead, driving at top speed (cruise labels)")
+    pace = st.get("pace_near")
+    if pace is not None:
+        labels_text += (f", and where a return was within {pace} m, no static obstacle within "
+                        f"{st.get('pace_clearance')} m and the goal farther than {st.get('pace_goal')} m, "
+                        "driving as fast as NH-ORCA would there on the ground truth, where it is faster, with "
+                        "its own turn (pace labels)")
+    if st.get("arrive_goal") is not None:
+        labels_text += (f", and standing to turn to a goal within {st['arrive_goal']} m and more than "
+                        f"{st.get('arrive_bearing')} rad off the heading (arrive labels)")
+    if st.get("anchor_goal") is not None:
+        labels_text += f", its own actions held within {st['anchor_goal']} m of the goal"
     bf16 = " under bfloat16 autocast" if st.get("bf16") else ""
     return (f" Made by `drl-maca distill` from `{meta.get('init_model')}` (no PPO iteration): the safety "
             f"shield's corrections of its actions on {d.get('samples')} recorded robot-steps{labels_text} folded "

@@ -13,6 +13,12 @@ string: ``format`` (:data:`FORMAT`), the laser and the action bounds the observa
 made with (``frames``, ``beams``, ``range_max``, ``fov``, ``laser_offset``, ``v_max``,
 ``w_max``, ``dt``), and where they came from (``source``: the demonstrator, scenarios, seeds).
 It is read with ``allow_pickle=False``: loading one runs no code.
+
+Recorded with ``drl-maca demos --teacher nh-orca`` (session 45) the file also holds
+``teacher`` (N, 2), the action NH-ORCA would take in each state on the ground truth of every
+robot (privileged: a label for ``drl-maca distill``'s pace labels, never an input), and
+``clearance`` (N,), the robot's distance [m] to the nearest static obstacle (:data:`FAR`
+where the scenario has none); ``meta["teacher"]`` names the teacher.
 """
 from __future__ import annotations
 
@@ -20,7 +26,7 @@ import hashlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, List, Sequence
+from typing import Iterable, List, Optional, Sequence
 
 import numpy as np
 
@@ -29,6 +35,10 @@ FORMAT = "drl_maca.demos/1"
 
 #: meta keys that describe the observations; two sets can be joined only where they agree.
 LASER_KEYS = ("frames", "beams", "range_max", "fov", "laser_offset", "v_max", "w_max", "dt")
+
+#: ``clearance`` [m] of a state whose scenario has no static obstacle (a finite stand-in for
+#: "none": the arrays must be finite)
+FAR = 1.0e3
 
 
 @dataclass
@@ -45,6 +55,12 @@ class DemoSet:
     """(N, 2) float32 the demonstrator's action (v [m/s], w [rad/s])."""
     meta: dict = field(default_factory=dict)
     """The laser and bounds of the observations (:data:`LASER_KEYS`) and their ``source``."""
+    teacher: Optional[np.ndarray] = None
+    """(N, 2) float32 a privileged teacher's action in each state (``drl-maca demos --teacher``;
+    ``meta["teacher"]`` names it), or None."""
+    clearance: Optional[np.ndarray] = None
+    """(N,) float32 distance [m] from the robot to the nearest static obstacle (:data:`FAR`
+    where there is none), recorded with ``teacher``; both or neither."""
 
     def __post_init__(self):
         self.scans = np.ascontiguousarray(self.scans, dtype=np.float32)
@@ -54,13 +70,26 @@ class DemoSet:
         n = self.scans.shape[0] if self.scans.ndim == 3 else -1
         if n < 0:
             raise ValueError(f"DemoSet.scans must be (N, frames, beams), got shape {self.scans.shape}")
-        for key in ("goal", "vel", "action"):
+        if (self.teacher is None) != (self.clearance is None):
+            raise ValueError("DemoSet.teacher and DemoSet.clearance come together (drl-maca demos --teacher "
+                             "records both): give both or neither")
+        keys = ["goal", "vel", "action"]
+        if self.teacher is not None:
+            self.teacher = np.ascontiguousarray(self.teacher, dtype=np.float32)
+            self.clearance = np.ascontiguousarray(self.clearance, dtype=np.float32)
+            keys.append("teacher")
+            if self.clearance.shape != (n,):
+                raise ValueError(f"DemoSet.clearance must be ({n},) for {n} samples, got shape "
+                                 f"{self.clearance.shape}")
+        for key in keys:
             a = getattr(self, key)
             if a.shape != (n, 2):
                 raise ValueError(f"DemoSet.{key} must be ({n}, 2) for {n} samples, got shape {a.shape}")
-        for key in ("scans", "goal", "vel", "action"):
+        for key in ["scans"] + keys + (["clearance"] if self.clearance is not None else []):
             if not np.isfinite(getattr(self, key)).all():
                 raise ValueError(f"DemoSet.{key} holds NaN or infinite values")
+        if self.clearance is not None and len(self.clearance) and self.clearance.min() < 0:
+            raise ValueError("DemoSet.clearance holds negative distances")
         if not isinstance(self.meta, dict):
             raise ValueError(f"DemoSet.meta must be a dict, got {type(self.meta).__name__}")
         self.meta = {**self.meta, "format": FORMAT}
@@ -83,8 +112,9 @@ class DemoSet:
             raise ValueError(f"a demonstration file must end in .npz, got {str(path)!r}")
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(path.name + ".tmp.npz")
+        extra = {} if self.teacher is None else {"teacher": self.teacher, "clearance": self.clearance}
         np.savez_compressed(tmp, scans=self.scans, goal=self.goal, vel=self.vel, action=self.action,
-                            meta=np.array(json.dumps(self.meta, sort_keys=True)))
+                            meta=np.array(json.dumps(self.meta, sort_keys=True)), **extra)
         tmp.replace(path)  # a crash never leaves a half-written file under the name
         return path
 
@@ -102,14 +132,18 @@ class DemoSet:
                 if not need <= names:
                     raise KeyError(f"lacks {sorted(need - names)}")
                 meta = json.loads(str(z["meta"]))
-                arrays = {k: z[k] for k in ("scans", "goal", "vel", "action")}
+                arrays = {k: z[k] for k in ("scans", "goal", "vel", "action", "teacher", "clearance")
+                          if k in names}
         except (OSError, EOFError, ValueError, KeyError) as exc:  # not an npz, damaged, pickled
             raise ValueError(f"{path}: not a readable demonstration file ({exc})") from None
         if not isinstance(meta, dict):
             raise ValueError(f"{path}: not a readable demonstration file (meta is not a JSON object)")
         if meta.get("format") != FORMAT:
             raise ValueError(f"{path}: format {meta.get('format')!r}, this version reads {FORMAT!r}")
-        return cls(**arrays, meta=meta)
+        try:
+            return cls(**arrays, meta=meta)
+        except ValueError as exc:
+            raise ValueError(f"{path}: {exc}") from None
 
     @classmethod
     def load_many(cls, paths: str | Sequence[str]) -> "DemoSet":
@@ -128,12 +162,23 @@ class DemoSet:
             if diff:
                 raise ValueError(f"demonstration sets differ in {diff} ({[s.meta[k] for k in diff]} against "
                                  f"{[ref[k] for k in diff]}): record them with the same laser and bounds")
+        teachers = {(s.teacher is not None, str(s.meta.get("teacher"))) for s in sets}
+        if len(teachers) != 1:
+            names = sorted(name if on else "none" for on, name in teachers)
+            raise ValueError(f"demonstration sets with different teachers' labels ({names}): "
+                             "record every set with the same drl-maca demos --teacher (or none)")
         if len(sets) == 1:
             return sets[0]
         meta = {k: ref[k] for k in LASER_KEYS}
         meta["source"] = [s.meta.get("source") for s in sets]
+        labels = {}
+        if sets[0].teacher is not None:
+            meta["teacher"] = ref.get("teacher")
+            labels = {"teacher": np.concatenate([s.teacher for s in sets]),
+                      "clearance": np.concatenate([s.clearance for s in sets])}
         return cls(np.concatenate([s.scans for s in sets]), np.concatenate([s.goal for s in sets]),
-                   np.concatenate([s.vel for s in sets]), np.concatenate([s.action for s in sets]), meta)
+                   np.concatenate([s.vel for s in sets]), np.concatenate([s.action for s in sets]), meta,
+                   **labels)
 
     # ------------------------------------------------------------------ checks
     def check_compatible(self, **laser) -> None:
@@ -192,11 +237,14 @@ def laser_meta(config) -> dict:
 
 
 def stack(parts: List[dict], meta: dict) -> DemoSet:
-    """A set from per-episode dicts of arrays (``scans``, ``goal``, ``vel``, ``action``)."""
+    """A set from per-episode dicts of arrays (``scans``, ``goal``, ``vel``, ``action``, and
+    ``teacher`` with ``clearance`` where every part has them)."""
     if not parts:
         raise ValueError("no demonstrations to stack")
+    labels = {k: np.concatenate([p[k] for p in parts]) for k in ("teacher", "clearance")
+              if all(k in p for p in parts)}
     return DemoSet(*(np.concatenate([p[k] for p in parts]) for k in ("scans", "goal", "vel", "action")),
-                   meta=meta)
+                   meta=meta, **labels)
 
 
 def load_for_run(cfg, sim_config) -> tuple:

@@ -17,7 +17,12 @@ fits it directly, the way a student copies a fixed teacher:
    that speed, as far as the shield lets it (the distilled models' timeouts). With
    ``cruise_clear`` (session 41, :func:`cruise_labels`) also *cruise* labels where nothing is
    within that range and the goal is ahead: drive at ``v_max`` (the distilled models cruised at
-   ~0.95 m/s in the open).
+   ~0.95 m/s in the open). With ``pace_near`` (session 45, :func:`pace_labels`) also *pace*
+   labels where robots meet: NH-ORCA's speed there, where it is faster (a privileged teacher's
+   actions recorded beside the states, ``drl-maca demos --teacher nh-orca``; the model's own
+   turn); with ``arrive_goal`` (:func:`arrive_labels`) *arrive* labels: stand and turn to a goal
+   that is near and off the heading; with ``anchor_goal`` the model's own means weighted as
+   labels near the goal (the arrival held while the rest speeds up).
 3. **Inverse-range channels** (``inverse_floor``, default 0.1 m): the network gets the scans'
    inverse ranges ``1 / max(r, floor)`` beside the ranges (:func:`~drl_maca.rl.network.add_inverse_channels`,
    zero weights at first, so the student starts as the model; their statistics come from the
@@ -48,7 +53,8 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-__all__ = ["DistillConfig", "shield_labels", "go_labels", "cruise_labels", "distill", "main"]
+__all__ = ["DistillConfig", "shield_labels", "go_labels", "cruise_labels", "pace_labels", "arrive_labels",
+           "distill", "main"]
 
 
 @dataclass(frozen=True)
@@ -104,6 +110,33 @@ class DistillConfig:
     ahead to read ``cruise_clear`` (in every stacked frame), not every beam: top speed with
     robots or walls beside the robot and the way ahead clear (session 44; None: every beam, as in
     session 41)."""
+    pace_near: Optional[float] = None
+    """Range [m] of the *pace* labels (session 45; None: none, as in sessions 38-44): in a state
+    whose newest frame has a return nearer than this, whose robot was farther than
+    ``pace_clearance`` from every static obstacle and whose goal is farther than ``pace_goal``,
+    where the privileged teacher recorded with the states (``drl-maca demos --teacher nh-orca``:
+    NH-ORCA on the ground truth of every robot) drives faster than the executed mean by
+    ``pace_margin``, the target is ``(the teacher's v, the mean's w)`` as the shield would let it
+    be executed (:func:`pace_labels`: the distilled models brake where robots meet; NH-ORCA
+    keeps its speed there)."""
+    pace_clearance: float = 2.0
+    """Least distance [m] of a pace label's robot from every static obstacle (the recorded
+    ``clearance``): among robots only."""
+    pace_goal: float = 1.0
+    """Least goal distance [m] of a pace label."""
+    pace_margin: float = 0.05
+    """The teacher's v must pass the executed mean's by more than this [m/s]."""
+    arrive_goal: Optional[float] = None
+    """Range [m] of the *arrive* labels (session 45; None: none): where the goal is nearer than
+    this and more than ``arrive_bearing`` off the heading, the target stands and turns to it,
+    ``(0, the bearing clipped to w_max)`` (a pace round's robots circled their goals 0.10-0.15 m
+    away in the group crossing, turning round it at ~0.1 m/s)."""
+    arrive_bearing: float = 1.0
+    """Least goal bearing [rad] of an arrive label."""
+    anchor_goal: Optional[float] = None
+    """Where given (session 45): every state with the goal nearer than this [m] that no other
+    label takes keeps the model's own mean as its target with the labels' ``weight`` (the
+    arrival held: without it the first pace round's robots circled their goals 0.1-0.2 m away)."""
     bf16: bool = False
     """Run the fit's forward/backward passes under CPU bfloat16 autocast (weights, Adam state,
     targets and loss stay float32; the teacher's means and every measurement are float32).
@@ -147,6 +180,16 @@ class DistillConfig:
         need(number(self.cruise_goal) and self.cruise_goal >= 0, "cruise_goal", "must be a distance >= 0 [m]")
         need(self.cruise_cone is None or (number(self.cruise_cone) and 0 < self.cruise_cone <= 0.5 * math.pi),
              "cruise_cone", "must be None or an angle [rad] in (0, pi/2]")
+        need(self.pace_near is None or (number(self.pace_near) and self.pace_near > 0), "pace_near",
+             "must be None or a range > 0 [m]")
+        for name in ("pace_clearance", "pace_goal", "pace_margin"):
+            need(number(getattr(self, name)) and getattr(self, name) >= 0, name, "must be a number >= 0")
+        need(self.arrive_goal is None or (number(self.arrive_goal) and self.arrive_goal > 0), "arrive_goal",
+             "must be None or a distance > 0 [m]")
+        need(number(self.arrive_bearing) and 0 <= self.arrive_bearing < math.pi, "arrive_bearing",
+             "must be an angle [rad] in [0, pi)")
+        need(self.anchor_goal is None or (number(self.anchor_goal) and self.anchor_goal > 0), "anchor_goal",
+             "must be None or a distance > 0 [m]")
         need(isinstance(self.bf16, bool), "bf16", "must be True or False")
         need(isinstance(self.measure_every, int) and not isinstance(self.measure_every, bool)
              and self.measure_every >= 0, "measure_every", "must be an integer >= 0 (0: only after the last epoch)")
@@ -287,6 +330,51 @@ def cruise_labels(means, scans, goal, laser: dict, policy, radius: float, config
     return _drive_at(policy.v_max, 0.0, means, mask, v_exec, scans, laser, policy, radius, chunk)
 
 
+def pace_labels(means, scans, goal, teacher, clearance, laser: dict, policy, radius: float,
+                config: DistillConfig, chunk: int = _BLOCK):
+    """``(targets (N, 2), mask (N,))``: *pace* labels (``config.pace_near``; session 45).
+
+    Where robots meet, the distilled models brake (the seventeenth to ~0.5 m/s in the middle of
+    the 8-robot circle) where NH-ORCA keeps ~0.9 m/s. A state is labelled where the newest frame
+    has a return nearer than ``pace_near``, the robot was farther than ``pace_clearance`` from
+    every static obstacle (``clearance``, recorded), the goal is farther than ``pace_goal`` and the
+    teacher's v (``teacher`` (N, 2), its recorded action) passes the executed mean's by more than
+    ``pace_margin``; its target is ``(the teacher's v, the mean's w)`` as the shield would let it
+    be executed (:func:`shield_labels` on it: only the teacher's speed is taken, never its turn,
+    which steers by ground truth). ``scans`` (N, frames, beams) [m], ``goal`` (N, 2) (distance
+    [m], angle [rad]), ``laser`` as for :func:`shield_labels`."""
+    cfg = config
+    mask = np.zeros(len(means), dtype=bool)
+    targets = np.zeros((len(means), 2))
+    if cfg.pace_near is None:
+        return targets, mask
+    v_exec = np.clip(means[:, 0], 0.0, policy.v_max)
+    v_teach = np.asarray(teacher, dtype=np.float64)[:, 0]
+    for k in range(0, len(means), chunk):
+        sl = slice(k, k + chunk)
+        mask[sl] = ((scans[sl, -1].min(axis=1) < cfg.pace_near) & (clearance[sl] > cfg.pace_clearance)
+                    & (goal[sl, 0] > cfg.pace_goal) & (v_teach[sl] > v_exec[sl] + cfg.pace_margin))
+    rows = np.flatnonzero(mask)
+    if rows.size:
+        act = np.stack([v_teach[rows], means[rows, 1]], axis=1)
+        targets[rows], _ = shield_labels(act, scans[rows], laser, policy, radius, chunk)
+    return targets, mask
+
+
+def arrive_labels(goal, policy, config: DistillConfig):
+    """``(targets (N, 2), mask (N,))``: *arrive* labels (``config.arrive_goal``; session 45):
+    where the goal (N, 2) (distance [m], angle [rad]) is nearer than ``arrive_goal`` and more
+    than ``arrive_bearing`` off the heading, stand and turn to it: ``(0, the bearing clipped to
+    [-w_max, w_max])``."""
+    cfg = config
+    targets = np.zeros((len(goal), 2))
+    if cfg.arrive_goal is None:
+        return targets, np.zeros(len(goal), dtype=bool)
+    mask = (goal[:, 0] < cfg.arrive_goal) & (np.abs(goal[:, 1]) > cfg.arrive_bearing)
+    targets[mask, 1] = np.clip(goal[mask, 1], -policy.w_max, policy.w_max)
+    return targets, mask
+
+
 def distill(loaded, states, config: DistillConfig = DistillConfig(), log=None):
     """Fit ``loaded`` (a :class:`~drl_maca.rl.model_io.LoadedModel`) to the shield's corrections
     of its own means on ``states`` (a :class:`~drl_maca.rl.demos.DemoSet` recorded with the
@@ -307,6 +395,9 @@ def distill(loaded, states, config: DistillConfig = DistillConfig(), log=None):
                             fov=float(laser["fov_rad"]), laser_offset=float(laser["offset"]),
                             v_max=pol.v_max, w_max=pol.w_max)
     n = len(states)
+    if cfg.pace_near is not None and states.teacher is None:
+        raise ValueError("pace labels (pace_near) need a teacher's actions in the states: record them with "
+                         "drl-maca demos --teacher nh-orca")
     if n < 2:
         raise ValueError(f"the states hold {n} samples; record episodes with drl-maca demos --all-steps")
     rng = np.random.default_rng(cfg.seed)
@@ -338,11 +429,16 @@ def distill(loaded, states, config: DistillConfig = DistillConfig(), log=None):
     # the other labels, each where the ones before it leave the state free: (name, mask, targets)
     extras = []
     labelled = msk.copy()
-    for name, on, make in (("go", cfg.go_speed is not None, go_labels),
-                           ("cruise", cfg.cruise_clear is not None, cruise_labels)):
+    for name, on, make in (
+            ("go", cfg.go_speed is not None, lambda: go_labels(mu0, S, G, meta, pol, cfg.radius, cfg)),
+            ("cruise", cfg.cruise_clear is not None, lambda: cruise_labels(mu0, S, G, meta, pol, cfg.radius, cfg)),
+            ("pace", cfg.pace_near is not None,
+             lambda: pace_labels(mu0, S, G, states.teacher, states.clearance, meta, pol, cfg.radius, cfg)),
+            ("arrive", cfg.arrive_goal is not None, lambda: arrive_labels(G, pol, cfg)),
+            ("anchor", cfg.anchor_goal is not None, lambda: (mu0, G[:, 0] < cfg.anchor_goal))):
         if not on:
             continue
-        t, m = make(mu0, S, G, meta, pol, cfg.radius, cfg)
+        t, m = make()
         m &= ~labelled
         if m.any():
             log(f"{name} labels on {m.mean():.2%} of the states ({int(m.sum())})")
@@ -416,6 +512,10 @@ HISTORY_COLUMNS = ("epoch", "labelled_train", "labelled_hold_out", "gap_train", 
 GO_COLUMNS = ("go_labelled", "gap_go")
 #: the columns added where the distillation has cruise labels (``DistillConfig.cruise_clear``)
 CRUISE_COLUMNS = ("cruise_labelled", "gap_cruise")
+#: ... pace labels (``DistillConfig.pace_near``) and the arrival anchor (``anchor_goal``)
+PACE_COLUMNS = ("pace_labelled", "gap_pace")
+ARRIVE_COLUMNS = ("arrive_labelled", "gap_arrive")
+ANCHOR_COLUMNS = ("anchor_labelled", "gap_anchor")
 
 
 def write_history(path, history) -> None:
@@ -424,7 +524,7 @@ def write_history(path, history) -> None:
 
     with open(path, "w", newline="", encoding="utf-8") as f:
         w = csv.writer(f)
-        cols = HISTORY_COLUMNS + tuple(c for extra in (GO_COLUMNS, CRUISE_COLUMNS)
+        cols = HISTORY_COLUMNS + tuple(c for extra in (GO_COLUMNS, CRUISE_COLUMNS, PACE_COLUMNS, ARRIVE_COLUMNS, ANCHOR_COLUMNS)
                                        if history and extra[0] in history[0] for c in extra)
         w.writerow(cols)
         for row in history:
@@ -440,6 +540,9 @@ _LABEL_OPTIONS = (
     ("go_goal", "least goal distance [m] of a go label"),
     ("cruise_bearing", "largest goal bearing [rad] of a cruise label"),
     ("cruise_goal", "least goal distance [m] of a cruise label"),
+    ("pace_clearance", "least distance [m] of a pace label's robot from every static obstacle"),
+    ("pace_goal", "least goal distance [m] of a pace label"),
+    ("pace_margin", "speed [m/s] by which the teacher's v must pass the mean's for a pace label"),
 )
 
 
@@ -474,6 +577,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cruise-cone", type=float, default=d.cruise_cone, metavar="RAD",
                    help="a cruise label needs only the beams within RAD of straight ahead clear (default: "
                         "every beam)")
+    p.add_argument("--pace-near", type=float, default=d.pace_near, metavar="M",
+                   help="range [m] of the pace labels: where a return is nearer (robots only, goal ahead) and "
+                        "the states' teacher (drl-maca demos --teacher nh-orca) drives faster, its speed "
+                        "(default: none)")
+    p.add_argument("--arrive-goal", type=float, default=d.arrive_goal, metavar="M",
+                   help="range [m] of the arrive labels: where the goal is nearer and more than arrive-bearing "
+                        "off the heading, stand and turn to it (default: none)")
+    p.add_argument("--arrive-bearing", type=float, default=d.arrive_bearing, metavar="RAD",
+                   help=f"least goal bearing [rad] of an arrive label (default {d.arrive_bearing:g})")
+    p.add_argument("--anchor-goal", type=float, default=d.anchor_goal, metavar="M",
+                   help="keep the model's own means, weighted as labels, where the goal is nearer than M "
+                        "[m] and no other label applies (default: none)")
     for field, text in _LABEL_OPTIONS:
         p.add_argument("--" + field.replace("_", "-"), type=float, default=getattr(d, field),
                        help=f"{text} (default {getattr(d, field):g})")
@@ -491,7 +606,9 @@ def config_from_args(args) -> DistillConfig:
     return DistillConfig(weight=args.weight, epochs=args.epochs, lr=args.lr, batch=args.batch,
                          hold_out=args.hold_out, inverse_floor=None if args.no_inverse else args.inverse_floor,
                          radius=args.radius, seed=args.seed, go_speed=args.go_speed,
-                         cruise_clear=args.cruise_clear, cruise_cone=args.cruise_cone, bf16=args.bf16,
+                         cruise_clear=args.cruise_clear, cruise_cone=args.cruise_cone,
+                         pace_near=args.pace_near, arrive_goal=args.arrive_goal,
+                         arrive_bearing=args.arrive_bearing, anchor_goal=args.anchor_goal, bf16=args.bf16,
                          measure_every=args.measure_every,
                          **{f: getattr(args, f) for f, _ in _LABEL_OPTIONS})
 
