@@ -3,6 +3,7 @@ loop reference, the settings' validation, and the evaluation's controller and co
 it (the results page's random layout 3 stand-off)."""
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -175,24 +176,26 @@ def test_bad_construction_is_refused():
 
 
 # ----------------------------------------------------------------------------- evaluation
-def _layout3_episode(recovery):
-    """The results page's random layout 3, repeat 2 (seed 0) with the shield: the default model's
-    robots 2 and 7 stand side by side against a block, each with its goal beyond the other."""
+def _layout3_episode(model, repeat, recovery):
+    """The results page's random layout 3, repeat ``repeat`` (seed 0) with the shield: robots 2
+    and 7 of ``model`` stand off (the seventeenth's side by side against a block, each with its
+    goal beyond the other, session 42; the eighteenth's face to face in a gap, session 45)."""
     from drl_maca.eval.policies import LearnedController
     from drl_maca.eval.runner import repeat_seed, run_episode
-    from drl_maca.paths import default_model_dir
     from drl_maca.rl.shield import ShieldConfig
     from drl_maca.sim.scenarios import get_generator
 
-    c = LearnedController(default_model_dir(), threads=1, shield=ShieldConfig(), recovery=recovery)
-    return c, run_episode(c, get_generator("random_eval", index=3), repeat_seed(0, 2), record=False)
+    c = LearnedController(Path(__file__).resolve().parents[1] / "models" / model, threads=1, shield=ShieldConfig(),
+                          recovery=recovery)
+    return c, run_episode(c, get_generator("random_eval", index=3), repeat_seed(0, repeat), record=False)
 
 
-def test_the_recovery_breaks_the_stand_off_of_random_layout_3():
-    _, plain = _layout3_episode(None)
+@pytest.mark.parametrize("model, repeat", [("stage2_seventeenth", 2), ("stage2", 3)])
+def test_the_recovery_breaks_the_stand_off_of_random_layout_3(model, repeat):
+    _, plain = _layout3_episode(model, repeat, None)
     assert list(np.flatnonzero(plain.outcome != 1)) == [2, 7], \
-        "the default model no longer stands off here: find the recovery another stand-off"
-    c, rec = _layout3_episode(RecoveryConfig())
+        f"{model} no longer stands off here: find the recovery another stand-off"
+    c, rec = _layout3_episode(model, repeat, RecoveryConfig())
     assert np.all(rec.outcome == 1)
     assert c._recovery.started >= 2
     assert c.settings()["recovery"]["stall_time"] == RecoveryConfig().stall_time

@@ -108,9 +108,8 @@ def collect_episode(controller, generator, seed: int, all_steps: bool = False, t
 
 
 def _task(task):
-    from .runner import _controller_for
-
     from .policies import make_controller
+    from .runner import _controller_for
 
     factory, scenario, seed, all_steps, teacher = task
     return collect_episode(_controller_for(factory), scenario.generator(), seed, all_steps,
