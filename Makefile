@@ -52,7 +52,7 @@ help:
 	@echo "make reproduce-corridor  models/stage2_eleventh: the tenth taught the planner's corridor passes (CORRIDOR_FROM=models/stage2_tenth: from the shipped tenth, ~32 min)"
 	@echo "make reproduce-distill  models/stage2_seventeenth: the eleventh with the safety shield folded in, six rounds (DISTILL_FROM=models/stage2_eleventh: from the shipped eleventh, ~60-80 min)"
 	@echo "make reproduce-direct-distill  models/stage2_direct_distilled: the 2-hour model with the shield folded in, three bf16 rounds (DIRECT_DISTILL_FROM=models/stage2_direct: from the shipped 2-hour model, ~11 min)"
-	@echo "make reproduce-pace  the default models/stage2: the seventeenth distilled in two more rounds with NH-ORCA's speed where robots meet (PACE_FROM=models/stage2_seventeenth: from the shipped seventeenth, ~16 min)"
+	@echo "make reproduce-pace  the default models/stage2: the seventeenth distilled in two more rounds with NH-ORCA's speed where robots meet (PACE_FROM=models/stage2_seventeenth: from the shipped seventeenth, ~12 min)"
 	@echo "make clean   remove build outputs (build/ install/ log/ out/ caches); keeps .venv"
 	@echo "make distclean  clean and also remove .venv"
 
