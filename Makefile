@@ -327,12 +327,15 @@ PACE_STATES := runs/pace_states
 PACE_CROWD := train_random_dense:15 train_group_swap:12 train_random:15 train_converge:12 train_circle:12 train_circle_even:20
 PACE_CORRIDOR := train_squeeze_corridor:6 train_blocked_corridor:6 train_lane_block:4
 PACE_OPTS := $(DISTILL_CRUISE) --pace-near 3.0 --anchor-goal 1.0 --bf16 --measure-every 0
-# $(call pace_files,ROUND,GROUPS,SEED): the state files of GROUPS in a round, comma-separated
-pace_files = $(subst $(eval) ,$(comma),$(foreach g,$(2),$(PACE_STATES)/$(1)_$(subst :,_,$(g)).npz))
+# $(call pace_file,ROUND,GROUP): a round's state file of one group; pace_files: of GROUPS, comma-separated
+pace_file = $(PACE_STATES)/$(1)_$(subst :,_,$(2)).npz
+pace_files = $(subst $(eval) ,$(comma),$(foreach g,$(2),$(call pace_file,$(1),$(g))))
 comma := ,
-# $(call pace_record,MODEL,ROUND,GROUPS,SEED): MODEL's states on each of GROUPS with NH-ORCA's labels
+# $(call pace_demos,MODEL,ROUND,GROUP,SEED): MODEL's states on GROUP with NH-ORCA's labels
+pace_demos = test -f $(call pace_file,$(2),$(3)) || "$(VENV)/bin/drl-maca" demos --policy $(1) --all-steps --teacher nh-orca --scenario $(3) --repeats 25 --seed $(4) --out $(call pace_file,$(2),$(3))
+# $(call pace_record,MODEL,ROUND,GROUPS,SEED): pace_demos of each of GROUPS, group i seeded SEED + 100 i
 define pace_record
-$(foreach i,$(shell seq 0 $(words $(3)) | head -n $(words $(3))),test -f $(PACE_STATES)/$(2)_$(subst :,_,$(word $(shell echo $$(($(i)+1))),$(3))).npz || "$(VENV)/bin/drl-maca" demos --policy $(1) --all-steps --teacher nh-orca --scenario $(word $(shell echo $$(($(i)+1))),$(3)) --repeats 25 --seed $(shell echo $$(($(4)+100*$(i)))) --out $(PACE_STATES)/$(2)_$(subst :,_,$(word $(shell echo $$(($(i)+1))),$(3))).npz
+$(foreach i,$(shell seq 0 $$(($(words $(3)) - 1))),$(call pace_demos,$(1),$(2),$(word $(shell echo $$(($(i) + 1))),$(3)),$(shell echo $$(($(4) + 100 * $(i)))))
 )
 endef
 # $(call pace_round,MODEL,ROUND,CROWD SEED,CORRIDOR SEED,OUT[,MORE OPTIONS])

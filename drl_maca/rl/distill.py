@@ -508,14 +508,18 @@ def distill(loaded, states, config: DistillConfig = DistillConfig(), log=None):
 #: columns of the distillation's ``progress.csv`` (one row per epoch, 0 = before the fit)
 HISTORY_COLUMNS = ("epoch", "labelled_train", "labelled_hold_out", "gap_train", "gap_hold_out",
                    "drift_v", "drift_w", "seconds")
-#: the columns added where the distillation has go labels (``DistillConfig.go_speed``)
-GO_COLUMNS = ("go_labelled", "gap_go")
-#: the columns added where the distillation has cruise labels (``DistillConfig.cruise_clear``)
-CRUISE_COLUMNS = ("cruise_labelled", "gap_cruise")
-#: ... pace labels (``DistillConfig.pace_near``) and the arrival anchor (``anchor_goal``)
-PACE_COLUMNS = ("pace_labelled", "gap_pace")
-ARRIVE_COLUMNS = ("arrive_labelled", "gap_arrive")
-ANCHOR_COLUMNS = ("anchor_labelled", "gap_anchor")
+#: the extra labels in the order they are made (each where the ones before leave the state
+#: free; ``distill``), and the two columns each adds where the distillation has it
+LABEL_KINDS = ("go", "cruise", "pace", "arrive", "anchor")
+
+
+def label_columns(name: str) -> tuple:
+    """The ``progress.csv`` columns of one of :data:`LABEL_KINDS`: its share and its gap."""
+    return (f"{name}_labelled", f"gap_{name}")
+
+
+#: the columns of the go labels (``DistillConfig.go_speed``) and of the cruise labels (``cruise_clear``)
+GO_COLUMNS, CRUISE_COLUMNS = label_columns("go"), label_columns("cruise")
 
 
 def write_history(path, history) -> None:
@@ -524,8 +528,8 @@ def write_history(path, history) -> None:
 
     with open(path, "w", newline="", encoding="utf-8") as f:
         w = csv.writer(f)
-        cols = HISTORY_COLUMNS + tuple(c for extra in (GO_COLUMNS, CRUISE_COLUMNS, PACE_COLUMNS, ARRIVE_COLUMNS, ANCHOR_COLUMNS)
-                                       if history and extra[0] in history[0] for c in extra)
+        cols = HISTORY_COLUMNS + tuple(c for name in LABEL_KINDS if history and f"{name}_labelled" in history[0]
+                                       for c in label_columns(name))
         w.writerow(cols)
         for row in history:
             w.writerow([row["epoch"]] + [f"{row[k]:.6g}" for k in cols[1:]])
@@ -543,6 +547,7 @@ _LABEL_OPTIONS = (
     ("pace_clearance", "least distance [m] of a pace label's robot from every static obstacle"),
     ("pace_goal", "least goal distance [m] of a pace label"),
     ("pace_margin", "speed [m/s] by which the teacher's v must pass the mean's for a pace label"),
+    ("arrive_bearing", "least goal bearing [rad] of an arrive label"),
 )
 
 
@@ -584,8 +589,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--arrive-goal", type=float, default=d.arrive_goal, metavar="M",
                    help="range [m] of the arrive labels: where the goal is nearer and more than arrive-bearing "
                         "off the heading, stand and turn to it (default: none)")
-    p.add_argument("--arrive-bearing", type=float, default=d.arrive_bearing, metavar="RAD",
-                   help=f"least goal bearing [rad] of an arrive label (default {d.arrive_bearing:g})")
     p.add_argument("--anchor-goal", type=float, default=d.anchor_goal, metavar="M",
                    help="keep the model's own means, weighted as labels, where the goal is nearer than M "
                         "[m] and no other label applies (default: none)")
@@ -607,8 +610,8 @@ def config_from_args(args) -> DistillConfig:
                          hold_out=args.hold_out, inverse_floor=None if args.no_inverse else args.inverse_floor,
                          radius=args.radius, seed=args.seed, go_speed=args.go_speed,
                          cruise_clear=args.cruise_clear, cruise_cone=args.cruise_cone,
-                         pace_near=args.pace_near, arrive_goal=args.arrive_goal,
-                         arrive_bearing=args.arrive_bearing, anchor_goal=args.anchor_goal, bf16=args.bf16,
+                         pace_near=args.pace_near, arrive_goal=args.arrive_goal, anchor_goal=args.anchor_goal,
+                         bf16=args.bf16,
                          measure_every=args.measure_every,
                          **{f: getattr(args, f) for f, _ in _LABEL_OPTIONS})
 
