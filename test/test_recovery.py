@@ -190,7 +190,7 @@ def _layout3_episode(model, repeat, recovery):
     return c, run_episode(c, get_generator("random_eval", index=3), repeat_seed(0, repeat), record=False)
 
 
-@pytest.mark.parametrize("model, repeat", [("stage2_seventeenth", 2), ("stage2", 3)])
+@pytest.mark.parametrize("model, repeat", [("stage2_seventeenth", 2), ("stage2_eighteenth", 3)])
 def test_the_recovery_breaks_the_stand_off_of_random_layout_3(model, repeat):
     _, plain = _layout3_episode(model, repeat, None)
     assert list(np.flatnonzero(plain.outcome != 1)) == [2, 7], \

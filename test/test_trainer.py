@@ -1294,56 +1294,91 @@ def test_teacher_clear_view_overrides_the_teacher_where_nothing_is_in_view(tmp_p
         PPOConfig(mode="fast", teacher_imitation=1.0, teacher_clear_view=4.0, teacher_groups="alone")
 
 
-def test_shipped_default_model_is_what_make_reproduce_pace_repeats():
-    """models/stage2 (the eighteenth release, session 45) is what `make reproduce-pace` makes
-    from the shipped seventeenth (PACE_FROM=models/stage2_seventeenth; by default the copy
-    `reproduce-distill` ships) in two rounds: each round records its model's own states, one
-    file per group (the crowded groups, two circles, the corridor family; new seeds each round)
-    with NH-ORCA's labels beside them (`--teacher nh-orca`), and distils the model on them with
-    round 6's go and cruise labels plus pace labels and the arrival anchored (round 2: arrive
-    labels too), bf16; round 1 is shipped as stage2_pace1, round 2 starts from it and is shipped
-    with its critic; the lineage runs through the seventeenth's."""
+def _pace_recipe():
+    """``(demos, dists, ships)`` of ``make -n reproduce-pace PACE_FROM=models/stage2_seventeenth``
+    (the ``demos`` and ``ship-model`` commands' words after the tool, the ``distill`` commands
+    parsed), after checking that by default it starts from the copy ``reproduce-distill`` ships
+    and that its tools are three pace rounds (nine recordings, one per group) then one settling
+    round (two recordings)."""
     from drl_maca.rl import distill as distill_mod
 
     cmds, tools = _chained_recipe("reproduce-pace", "PACE_FROM", "reproduce-distill", "runs/stage2_distill6",
                                   "runs/shipped/stage2_seventeenth", "models/stage2_seventeenth")
-    assert tools == (["demos"] * 9 + ["distill", "ship-model"]) * 2
+    assert tools == (["demos"] * 9 + ["distill", "ship-model"]) * 3 + ["demos", "demos", "distill", "ship-model"]
     demos = [c[2:] for c in cmds if c[1:2] == ["demos"]]
     dists = [distill_mod.build_parser().parse_args(c[2:]) for c in cmds if c[1:2] == ["distill"]]
     ships = [c[2:] for c in cmds if c[1:2] == ["ship-model"]]
-    assert [d.model for d in dists] == ["models/stage2_seventeenth", "runs/shipped/stage2_pace1"]
-    assert ships == [["runs/stage2_pace1", "runs/shipped/stage2_pace1", "--keep-value"],
-                     ["runs/stage2_pace2", "runs/shipped/stage2", "--keep-value"]]
-    for k, dist in enumerate(dists):
-        mine = demos[9 * k:9 * k + 9]
-        assert all(_opt(d, "--policy") == dist.model and "--all-steps" in d and _opt(d, "--teacher") == "nh-orca"
-                   for d in mine)
-        assert dist.states.split(",") == [_opt(d, "--out") for d in mine]
-        assert [_opt(d, "--scenario") for d in mine] == [_opt(d, "--scenario") for d in demos[:9]]
-        cfg = distill_mod.config_from_args(dist)
-        assert (cfg.go_speed, cfg.cruise_clear, cfg.pace_near, cfg.anchor_goal, cfg.bf16) == (0.5, 2.0, 3.0, 1.0, True)
-        assert cfg.arrive_goal == (None, 0.3)[k]
-    pairs = {(_opt(d, "--scenario"), _opt(d, "--seed")) for d in demos}
-    assert len(pairs) == len({_opt(d, "--out") for d in demos}) == 18  # new episodes every round
+    return demos, dists, ships
 
-    m = load_model(ROOT / "models" / "stage2")
-    base = load_model(ROOT / "models" / "stage2_seventeenth")
+
+def test_make_reproduce_pace_is_three_pace_rounds_and_a_settling_round():
+    """`make reproduce-pace`: each round records its model's own states (rounds 1-3: one file per
+    group, the crowded groups, two circles and the corridor family, with NH-ORCA's labels beside
+    them, `--teacher nh-orca`; round 4: the distillation's own two files of the crowded and the
+    corridor-family groups, no teacher) on new episodes and distils that model on them: round 6's
+    go and cruise labels, the arrival anchored, bf16; pace labels in rounds 1-3, arrive labels
+    from round 2. Round 2 is shipped as the eighteenth, round 4 as the default; each round starts
+    from the ship of the round before."""
+    from drl_maca.rl import distill as distill_mod
+
+    demos, dists, ships = _pace_recipe()
+    assert [d.model for d in dists] == ["models/stage2_seventeenth"] + [s[1] for s in ships[:-1]]
+    assert ships == [[d.out, s[1], "--keep-value"] for d, s in zip(dists, ships)]
+    assert [s[1] for s in ships] == ["runs/shipped/stage2_pace1", "runs/shipped/stage2_eighteenth",
+                                     "runs/shipped/stage2_pace3", "runs/shipped/stage2"]
+    rounds = [demos[0:9], demos[9:18], demos[18:27], demos[27:]]
+    for k, (dist, mine) in enumerate(zip(dists, rounds)):
+        assert all(_opt(d, "--policy") == dist.model and "--all-steps" in d for d in mine)
+        assert all(("--teacher" in d and _opt(d, "--teacher") == "nh-orca") == (k < 3) for d in mine)
+        assert dist.states.split(",") == [_opt(d, "--out") for d in mine]
+        cfg = distill_mod.config_from_args(dist)
+        assert (cfg.go_speed, cfg.cruise_clear, cfg.anchor_goal, cfg.bf16, cfg.measure_every) == (0.5, 2.0, 1.0, True, 0)
+        assert cfg.pace_near == (3.0 if k < 3 else None) and cfg.arrive_goal == (None if k == 0 else 0.3)
+    for mine in rounds[1:3]:  # the pace rounds: the same groups
+        assert [_opt(d, "--scenario") for d in mine] == [_opt(d, "--scenario") for d in rounds[0]]
+    # the settling round: the distillation recipe's own groups
+    default, _ = _chained_recipe("reproduce-distill", "DISTILL_FROM", "reproduce-corridor",
+                                 "runs/stage2_corridor3", "runs/shipped/stage2_eleventh", "models/stage2_eleventh")
+    default_demos = [c[2:] for c in default if c[1:2] == ["demos"]]
+    assert [_scenario_words(c) for c in rounds[3]] == [_scenario_words(c) for c in default_demos[:2]]
+    # new episodes every round: no (group, seed) twice, no file twice
+    pairs = [(tuple(_scenario_words(d)), _opt(d, "--seed")) for d in demos]
+    assert len(set(pairs)) == len(pairs) == len({_opt(d, "--out") for d in demos}) == 29
+
+
+@pytest.mark.parametrize("name, k, base, lineage_up", [
+    ("stage2_eighteenth", 1, "stage2_seventeenth", ["runs/stage2_pace2", "runs/shipped/stage2_pace1"]),
+    ("stage2", 3, "stage2_eighteenth", ["runs/stage2_pace4", "runs/shipped/stage2_pace3"])])
+def test_shipped_pace_models_are_what_make_reproduce_pace_repeats(name, k, base, lineage_up):
+    """models/stage2_eighteenth (session 45, the default until session 46) is round 2 of `make
+    reproduce-pace` from the shipped seventeenth, models/stage2 (the nineteenth release, session
+    46) its round 4 from the eighteenth: each recorded its settings, states and sources, its
+    lineage runs through the model it starts from (kept in models/), the critic is kept, the
+    statistics of the ranges, goal and velocity are the seventeenth's, the labels were fitted."""
+    from drl_maca.rl import distill as distill_mod
+
+    demos, dists, ships = _pace_recipe()
+    dist = dists[k]
+    mine = [demos[0:9], demos[9:18], demos[18:27], demos[27:]][k]
+    m = load_model(ROOT / "models" / name)
+    start = load_model(ROOT / "models" / base)
     d = m.meta["distill"]
-    assert d["settings"] == dataclasses.asdict(distill_mod.config_from_args(dists[-1]))
-    assert d["states"] == dists[-1].states.split(",") and d["samples"] == m.meta["robot_steps"]
-    assert all(s["teacher"] == "nh-orca" and s["policy"] == dists[-1].model for s in d["states_source"])
-    assert m.meta["init_model"] == dists[-1].model
+    assert d["settings"] == dataclasses.asdict(distill_mod.config_from_args(dist))
+    assert d["states"] == dist.states.split(",") and d["samples"] == m.meta["robot_steps"]
+    assert [(s["policy"], s["seed"], s.get("teacher")) for s in d["states_source"]] == [
+        (dist.model, int(_opt(x, "--seed")), _opt(x, "--teacher") if "--teacher" in x else None) for x in mine]
+    assert m.meta["init_model"] == dist.model
+    # the model's lineage: its own round, the round before (shipped), then the model it starts from
     lineage = m.meta["lineage"]
-    assert lineage[0]["model"] == "runs/stage2_pace2"
-    assert (lineage[1]["model"], lineage[1]["shipped_from"]) == ("runs/shipped/stage2_pace1", "runs/stage2_pace1")
-    assert lineage[2]["model"] == "models/stage2_seventeenth" and lineage[3:] == base.meta["lineage"][1:]
-    assert lineage[2]["shipped_from"] == base.meta["shipped_from"]
-    assert m.value is not None and m.value.inverse and m.laser == base.laser
+    assert [x["model"] for x in lineage[:2]] == lineage_up and lineage[1]["shipped_from"] == ships[k - 1][0]
+    assert lineage[2]["shipped_from"] == start.meta["shipped_from"] and lineage[3:] == start.meta["lineage"][1:]
     assert m.meta["lineage_total"]["robot_steps"] == sum(x["robot_steps"] for x in lineage)
+    assert m.value is not None and m.value.inverse and m.laser == start.laser
+    seventeenth = load_model(ROOT / "models" / "stage2_seventeenth")
     for g in ("scan", "goal", "vel"):
-        np.testing.assert_array_equal(m.normalizer.mean(g), base.normalizer.mean(g))
+        np.testing.assert_array_equal(m.normalizer.mean(g), seventeenth.normalizer.mean(g))
     hist = d["history"]
     assert [h["epoch"] for h in hist] == [0, 5]
-    for name in ("pace", "arrive"):  # the labels fitted
-        assert hist[0][f"{name}_labelled"] > 0 and hist[-1][f"gap_{name}"] < hist[0][f"gap_{name}"]
     assert hist[0]["gap_anchor"] == 0.0
+    for label in ("arrive",) + (("pace",) if dist.pace_near is not None else ()):  # the labels fitted
+        assert hist[0][f"{label}_labelled"] > 0 and hist[-1][f"gap_{label}"] < hist[0][f"gap_{label}"]
