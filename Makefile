@@ -310,10 +310,11 @@ reproduce-direct-distill: $(if $(filter runs/shipped/stage2_direct,$(DIRECT_DIST
 # Pace labels (the eighteenth release, models/stage2_eighteenth, session 45: rounds 1-2; the
 # default models/stage2 since session 46, the nineteenth release: rounds 3-4): the seventeenth
 # (reproduce-distill's last round, models/stage2_seventeenth) distilled in three more rounds with
-# NH-ORCA's speed where robots meet, then a settling round. Each round records the model's own states with NH-ORCA's
-# action on the ground truth beside each (`drl-maca demos --teacher nh-orca`: privileged labels,
-# never an input) on the crowded groups, two circles and the corridor family, one file per group
-# (group i of a round seeded SEED + 100 i), and distils the model on them with round 6's labels
+# NH-ORCA's speed where robots meet, then a settling round. Rounds 1-3 each record the model's own
+# states with NH-ORCA's action on the ground truth beside each (`drl-maca demos --teacher
+# nh-orca`: privileged labels, never an input) on the crowded groups, two circles and the
+# corridor family, one file per group (group i of a round seeded SEED + 100 i), and distil the
+# model on them with round 6's labels
 # plus pace labels (NH-ORCA's v where a return is within 3 m, no static obstacle within 2 m and
 # the goal farther than 1 m, where it is faster; the model's own turn) and the arrival anchored
 # (the model's means weighted where the goal is within 1 m); round 2 also with arrive labels
@@ -360,7 +361,6 @@ reproduce-pace: $(if $(filter runs/shipped/stage2_seventeenth,$(PACE_FROM)),repr
 	$(call distill_round,runs/shipped/stage2_pace3,_p4,51000,51500,runs/stage2_pace4,$(PACE_SETTLE))
 	"$(VENV)/bin/drl-maca" ship-model runs/stage2_pace4 runs/shipped/stage2 --keep-value
 	@echo "distilled; to ship: cp -r runs/shipped/stage2 models/"
-
 
 clean:
 	rm -rf build install log out .pytest_cache *.egg-info

@@ -1295,9 +1295,9 @@ def test_teacher_clear_view_overrides_the_teacher_where_nothing_is_in_view(tmp_p
 
 
 def _pace_recipe():
-    """``(demos, dists, ships)`` of ``make -n reproduce-pace PACE_FROM=models/stage2_seventeenth``
-    (the ``demos`` and ``ship-model`` commands' words after the tool, the ``distill`` commands
-    parsed), after checking that by default it starts from the copy ``reproduce-distill`` ships
+    """``(rounds, dists, ships)`` of ``make -n reproduce-pace PACE_FROM=models/stage2_seventeenth``
+    (each round's ``demos`` commands and the ``ship-model`` commands as their words after the
+    tool, the ``distill`` commands parsed), after checking that by default it starts from the copy ``reproduce-distill`` ships
     and that its tools are three pace rounds (nine recordings, one per group) then one settling
     round (two recordings)."""
     from drl_maca.rl import distill as distill_mod
@@ -1308,7 +1308,7 @@ def _pace_recipe():
     demos = [c[2:] for c in cmds if c[1:2] == ["demos"]]
     dists = [distill_mod.build_parser().parse_args(c[2:]) for c in cmds if c[1:2] == ["distill"]]
     ships = [c[2:] for c in cmds if c[1:2] == ["ship-model"]]
-    return demos, dists, ships
+    return [demos[0:9], demos[9:18], demos[18:27], demos[27:]], dists, ships
 
 
 def test_make_reproduce_pace_is_three_pace_rounds_and_a_settling_round():
@@ -1321,12 +1321,12 @@ def test_make_reproduce_pace_is_three_pace_rounds_and_a_settling_round():
     from the ship of the round before."""
     from drl_maca.rl import distill as distill_mod
 
-    demos, dists, ships = _pace_recipe()
+    rounds, dists, ships = _pace_recipe()
+    demos = [d for r in rounds for d in r]
     assert [d.model for d in dists] == ["models/stage2_seventeenth"] + [s[1] for s in ships[:-1]]
     assert ships == [[d.out, s[1], "--keep-value"] for d, s in zip(dists, ships)]
     assert [s[1] for s in ships] == ["runs/shipped/stage2_pace1", "runs/shipped/stage2_eighteenth",
                                      "runs/shipped/stage2_pace3", "runs/shipped/stage2"]
-    rounds = [demos[0:9], demos[9:18], demos[18:27], demos[27:]]
     for k, (dist, mine) in enumerate(zip(dists, rounds)):
         assert all(_opt(d, "--policy") == dist.model and "--all-steps" in d for d in mine)
         assert all(("--teacher" in d and _opt(d, "--teacher") == "nh-orca") == (k < 3) for d in mine)
@@ -1357,9 +1357,8 @@ def test_shipped_pace_models_are_what_make_reproduce_pace_repeats(name, k, base,
     statistics of the ranges, goal and velocity are the seventeenth's, the labels were fitted."""
     from drl_maca.rl import distill as distill_mod
 
-    demos, dists, ships = _pace_recipe()
-    dist = dists[k]
-    mine = [demos[0:9], demos[9:18], demos[18:27], demos[27:]][k]
+    rounds, dists, ships = _pace_recipe()
+    dist, mine = dists[k], rounds[k]
     m = load_model(ROOT / "models" / name)
     start = load_model(ROOT / "models" / base)
     d = m.meta["distill"]
