@@ -551,6 +551,25 @@ _LABEL_OPTIONS = (
 )
 
 
+#: the options that switch a label kind on (or change which beams one needs), each off by
+#: default: (DistillConfig field, metavar, help)
+_OPTIONAL_LABELS = (
+    ("go_speed", "M_PER_S", "speed [m/s] of the go labels where the model stalls beside a surface with the way "
+                            "ahead clear (default: none)"),
+    ("cruise_clear", "M", "range [m] every beam must read for a cruise label: drive at v_max in the open "
+                          "(default: none)"),
+    ("cruise_cone", "RAD", "a cruise label needs only the beams within RAD of straight ahead clear (default: "
+                           "every beam)"),
+    ("pace_near", "M", "range [m] of the pace labels: where a return is nearer (robots only, goal ahead) and "
+                       "the states' teacher (drl-maca demos --teacher nh-orca) drives faster, its speed "
+                       "(default: none)"),
+    ("arrive_goal", "M", "range [m] of the arrive labels: where the goal is nearer and more than arrive-bearing "
+                         "off the heading, stand and turn to it (default: none)"),
+    ("anchor_goal", "M", "keep the model's own means, weighted as labels, where the goal is nearer than M "
+                         "[m] and no other label applies (default: none)"),
+)
+
+
 def build_parser() -> argparse.ArgumentParser:
     d = DistillConfig()
     p = argparse.ArgumentParser(
@@ -573,25 +592,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-inverse", action="store_true", help="keep the model's input (no inverse-range channels)")
     p.add_argument("--radius", type=float, default=d.radius, help=f"robot disc radius [m] (default {d.radius:g})")
     p.add_argument("--seed", type=int, default=d.seed, help=f"split and minibatch seed (default {d.seed})")
-    p.add_argument("--go-speed", type=float, default=d.go_speed, metavar="M_PER_S",
-                   help="speed [m/s] of the go labels where the model stalls beside a surface with the way "
-                        "ahead clear (default: none)")
-    p.add_argument("--cruise-clear", type=float, default=d.cruise_clear, metavar="M",
-                   help="range [m] every beam must read for a cruise label: drive at v_max in the open "
-                        "(default: none)")
-    p.add_argument("--cruise-cone", type=float, default=d.cruise_cone, metavar="RAD",
-                   help="a cruise label needs only the beams within RAD of straight ahead clear (default: "
-                        "every beam)")
-    p.add_argument("--pace-near", type=float, default=d.pace_near, metavar="M",
-                   help="range [m] of the pace labels: where a return is nearer (robots only, goal ahead) and "
-                        "the states' teacher (drl-maca demos --teacher nh-orca) drives faster, its speed "
-                        "(default: none)")
-    p.add_argument("--arrive-goal", type=float, default=d.arrive_goal, metavar="M",
-                   help="range [m] of the arrive labels: where the goal is nearer and more than arrive-bearing "
-                        "off the heading, stand and turn to it (default: none)")
-    p.add_argument("--anchor-goal", type=float, default=d.anchor_goal, metavar="M",
-                   help="keep the model's own means, weighted as labels, where the goal is nearer than M "
-                        "[m] and no other label applies (default: none)")
+    for field, metavar, text in _OPTIONAL_LABELS:
+        p.add_argument("--" + field.replace("_", "-"), type=float, default=getattr(d, field), metavar=metavar,
+                       help=text)
     for field, text in _LABEL_OPTIONS:
         p.add_argument("--" + field.replace("_", "-"), type=float, default=getattr(d, field),
                        help=f"{text} (default {getattr(d, field):g})")
@@ -608,11 +611,8 @@ def config_from_args(args) -> DistillConfig:
     """The :class:`DistillConfig` of parsed ``drl-maca distill`` arguments (validated)."""
     return DistillConfig(weight=args.weight, epochs=args.epochs, lr=args.lr, batch=args.batch,
                          hold_out=args.hold_out, inverse_floor=None if args.no_inverse else args.inverse_floor,
-                         radius=args.radius, seed=args.seed, go_speed=args.go_speed,
-                         cruise_clear=args.cruise_clear, cruise_cone=args.cruise_cone,
-                         pace_near=args.pace_near, arrive_goal=args.arrive_goal, anchor_goal=args.anchor_goal,
-                         bf16=args.bf16,
-                         measure_every=args.measure_every,
+                         radius=args.radius, seed=args.seed, bf16=args.bf16, measure_every=args.measure_every,
+                         **{f: getattr(args, f) for f, _, _ in _OPTIONAL_LABELS},
                          **{f: getattr(args, f) for f, _ in _LABEL_OPTIONS})
 
 
