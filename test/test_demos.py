@@ -224,9 +224,10 @@ def test_demo_imitation_pulls_the_policy_to_the_demonstrations_logs_and_resumes_
 
 def test_teacher_labels_round_trip_join_and_refusals(tmp_path):
     """A set with a teacher's actions and clearances keeps both through save / load and
-    concatenation; one of the two alone, a wrong shape, NaN, a negative clearance and sets of
-    different teachers joined are refused with what is wrong; a file without them loads as
-    before (None)."""
+    concatenation; one of the two alone, a wrong shape, infinite values, a NaN clearance, a
+    negative clearance and sets of different teachers joined are refused with what is wrong
+    (NaN NaN teacher rows, no label there, are kept); a file without them loads as before
+    (None)."""
     from drl_maca.rl.demos import FAR
 
     d = _set(4, teacher="nh-orca")
@@ -246,8 +247,12 @@ def test_teacher_labels_round_trip_join_and_refusals(tmp_path):
         DemoSet(d.scans, d.goal, d.vel, d.action, d.meta, teacher=t, clearance=c[:3])
     with pytest.raises(ValueError, match="teacher must be"):
         DemoSet(d.scans, d.goal, d.vel, d.action, d.meta, teacher=t[:, :1], clearance=c)
-    with pytest.raises(ValueError, match="teacher holds NaN"):
-        DemoSet(d.scans, d.goal, d.vel, d.action, d.meta, teacher=np.full((4, 2), np.nan), clearance=c)
+    with pytest.raises(ValueError, match="teacher holds infinite values or half-NaN rows"):
+        DemoSet(d.scans, d.goal, d.vel, d.action, d.meta, teacher=np.full((4, 2), np.inf), clearance=c)
+    with pytest.raises(ValueError, match="clearance holds NaN"):
+        DemoSet(d.scans, d.goal, d.vel, d.action, d.meta, teacher=t, clearance=np.full(4, np.nan))
+    nan_rows = DemoSet(d.scans, d.goal, d.vel, d.action, d.meta, teacher=np.full((4, 2), np.nan), clearance=c)
+    assert np.isnan(nan_rows.teacher).all()  # NaN NaN: no label there (the swirl off a circle)
     with pytest.raises(ValueError, match="negative"):
         DemoSet(d.scans, d.goal, d.vel, d.action, d.meta, teacher=t, clearance=-c)
     with pytest.raises(ValueError, match="different teachers"):

@@ -1362,7 +1362,11 @@ def test_shipped_pace_models_are_what_make_reproduce_pace_repeats(name, k, base,
     m = load_model(ROOT / "models" / name)
     start = load_model(ROOT / "models" / base)
     d = m.meta["distill"]
-    assert d["settings"] == dataclasses.asdict(distill_mod.config_from_args(dist))
+    # its command's settings; one added after the model was made (the teach labels: session 47)
+    # was its default then
+    want = dataclasses.asdict(distill_mod.config_from_args(dist))
+    defaults = dataclasses.asdict(distill_mod.DistillConfig())
+    assert {**{k: defaults[k] for k in want if k not in d["settings"]}, **d["settings"]} == want
     assert d["states"] == dist.states.split(",") and d["samples"] == m.meta["robot_steps"]
     assert [(s["policy"], s["seed"], s.get("teacher")) for s in d["states_source"]] == [
         (dist.model, int(_opt(x, "--seed")), _opt(x, "--teacher") if "--teacher" in x else None) for x in mine]

@@ -43,7 +43,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="Evaluate policies on the paper's scenarios with the paper's metrics (Sec. V-B).",
     )
     p.add_argument("--policy", action="append", required=True, metavar="P",
-                   help="a model directory, nh-orca, orca or straight; repeat to compare several; "
+                   help="a model directory, nh-orca, orca, straight or swirl (every robot on an arc to its "
+                   "goal, all turning the same way: privileged, avoids nobody; a reference for the circles); "
+                   "repeat to compare several; "
                    "planner:DIR drives the model through a privileged lookahead planner for the corridor "
                    "family, yield:DIR through one for conflicts of any kind (drl_maca.eval.planner: true "
                    "states and copies of the simulator, not deployable)")
@@ -165,7 +167,7 @@ def _method_names(policies: Sequence[str], shielded: bool = False, recovering: b
     +yield for ``planner:DIR`` / ``yield:DIR``), the full path where two names collide."""
     from .planner import planner_kind, planner_model
 
-    fixed = {"nh-orca": "NH-ORCA", "orca": "ORCA", "straight": "Straight"}
+    fixed = {"nh-orca": "NH-ORCA", "orca": "ORCA", "straight": "Straight", "swirl": "Swirl"}
     names = []
     for p in policies:
         tail = "" if p.lower() in fixed else ("+shield" if shielded else "") + ("+recovery" if recovering else "")
@@ -222,8 +224,8 @@ def run(args) -> dict:
 
     from .metrics import IMPACT_KEYS
     from .planner import PlannerParams, YieldParams, planner_kind, planner_model
-    from .policies import (make_controller, recovery_from_args, scan_errors_from_args, scanner_from_args,
-                           shield_from_args)
+    from .policies import (BASELINES, make_controller, recovery_from_args, scan_errors_from_args,
+                           scanner_from_args, shield_from_args)
     from .runner import ControllerSpec, evaluate, make_pool
 
     robots = _parse_robots(args.robots)
@@ -246,7 +248,7 @@ def run(args) -> dict:
                             shield=shield, recovery=recovery, **errors) for p in args.policy]
     settings_by_method = {}
     for name, p in zip(names, args.policy):  # fail early on a missing model
-        if p.lower() in ("nh-orca", "orca", "straight"):
+        if p.lower() in BASELINES:
             settings_by_method[name] = make_controller(p, nh_params=nh_params).settings()
         else:
             from drl_maca.rl.model_io import model_exists
@@ -254,7 +256,7 @@ def run(args) -> dict:
             inner = planner_model(p)
             if not model_exists(p if inner is None else inner):
                 raise FileNotFoundError(
-                    f"--policy {p!r}: not nh-orca, orca or straight, and not a model directory "
+                    f"--policy {p!r}: not {', '.join(BASELINES)}, and not a model directory "
                     "(it must hold the model.json and weights written by the trainer, e.g. models/stage2; "
                     "planner:DIR / yield:DIR for a privileged planner around it)")
             settings_by_method[name] = {"name": name, "model_dir": p if inner is None else inner,

@@ -26,7 +26,7 @@ import numpy as np
 
 
 #: the privileged teachers ``drl-maca demos --teacher`` can label the states with
-TEACHERS = ("nh-orca",)
+TEACHERS = ("nh-orca", "swirl")
 
 
 def obstacle_clearance(scenario, pos) -> np.ndarray:
@@ -49,7 +49,8 @@ def obstacle_clearance(scenario, pos) -> np.ndarray:
 
 class _Labelled:
     """A controller that drives as ``inner`` and keeps, at every step, the action ``teacher``
-    (a :class:`~drl_maca.eval.policies.Controller` on the same ground truth) would take."""
+    (a :class:`~drl_maca.eval.policies.Controller` on the same ground truth) would take (NaN
+    where the teacher says it does not apply: ``teacher.applies`` False after its reset)."""
 
     def __init__(self, inner, teacher):
         self.inner, self.teacher, self.label = inner, teacher, None
@@ -62,7 +63,9 @@ class _Labelled:
         self.teacher.reset(sim, seed)
 
     def act(self, obs, state):
-        self.label = np.asarray(self.teacher.act(obs, state))
+        self.label = np.asarray(self.teacher.act(obs, state), dtype=np.float64)
+        if not getattr(self.teacher, "applies", True):  # a teacher with no advice here (the swirl
+            self.label = np.full_like(self.label, np.nan)  # outside an antipodal circle): no label
         return self.inner.act(obs, state)
 
 
@@ -156,7 +159,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "the planned steps of planner:DIR / yield:DIR, every step of any other controller.")
     p.add_argument("--policy", required=True, metavar="P",
                    help="planner:DIR or yield:DIR (the privileged corridor / conflict planner around a model: "
-                        "its plans' steps), a model directory, nh-orca, orca or straight (every step)")
+                        "its plans' steps), a model directory, nh-orca, orca, straight or swirl (every step)")
     p.add_argument("--scenario", action="append", default=[], metavar="NAME[:N]",
                    help="a registered scenario generator, N robots (default: its own count); repeatable")
     p.add_argument("--scenario-file", action="append", default=[], metavar="F.yaml",
@@ -174,7 +177,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--teacher", choices=TEACHERS, default=None,
                    help="also label every recorded state with this privileged controller's action on the ground "
                         "truth (it never drives) and the robot's distance to the nearest static obstacle: the "
-                        "pace labels of drl-maca distill --pace-near (default: none)")
+                        "pace labels of drl-maca distill --pace-near (nh-orca), the teach labels of --teach-goal "
+                        "(swirl: on antipodal circles only, NaN elsewhere) (default: none)")
     p.add_argument("--out", required=True, metavar="FILE.npz", help="the demonstration file to write")
     return p
 

@@ -11,6 +11,8 @@ ended) are ignored by the simulator; controllers return zeros there.
 * :class:`NHORCAController` -- NH-ORCA (Alonso-Mora et al. 2013) on pyrvo, ground truth.
 * :class:`ORCAController` -- holonomic ORCA (pyrvo's own velocity) + a heading controller.
 * :class:`StraightController` -- turn to the goal and drive at full speed (the sanity floor).
+* :class:`SwirlController` -- every robot on a fixed arc to its goal, all turning the same way
+  (privileged, avoids nobody: a reference for the antipodal circles and a distillation teacher).
 
 :func:`make_controller` builds one from a ``--policy`` string.
 """
@@ -26,7 +28,7 @@ import numpy as np
 from .nh_orca import (NHORCAParams, NHORCAState, ORCAGroup, circle_polygon, nh_orca_step,
                       polygon_segments, scenario_obstacles, unicycle_world_velocity)
 
-BASELINES = ("nh-orca", "orca", "straight")
+BASELINES = ("nh-orca", "orca", "straight", "swirl")
 
 
 @dataclass
@@ -115,6 +117,87 @@ class StraightController(Controller):
 
     def settings(self) -> dict:
         return {"name": self.name, "turn_time": self.turn_time}
+
+
+class SwirlController(Controller):
+    """Every robot drives at full speed along the circular arc from its start to its goal that
+    bulges ``h`` to its left of the straight line, following it by pure pursuit of the point
+    ``lookahead`` further along (privileged: ground-truth positions; not in the paper; session
+    47). It avoids nobody. Where every robot of an antipodal circle does this at once, the
+    rotational symmetry keeps them apart: at any time all are at the same distance ``rho`` from
+    the centre, ``2 pi / N`` apart, so neighbours are ``2 rho sin(pi / N) >= 2 h sin(pi / N)``
+    apart, and ``h = max(min_offset, (2 r + margin) / (2 sin(pi / N)))`` (``r`` the group's
+    largest footprint radius) keeps that gap. It is the reference of what a coordinated team
+    can do on the evaluation circles (the paper's extra times), and a privileged teacher for
+    ``drl-maca distill --teach-goal`` (``drl-maca demos --teacher swirl``).
+
+    :attr:`applies` says, after :meth:`reset`, whether the scenario is such a circle: every
+    controlled robot of each group has its trip's midpoint within ``centre_tolerance`` of the
+    group's mean midpoint, its trip's length within ``centre_tolerance`` of their mean and longer
+    than ``2 h`` (elsewhere, as a teacher, it gives no labels: ``drl-maca demos`` records NaN)."""
+
+    name = "swirl"
+
+    def __init__(self, margin: float = 0.1, min_offset: float = 0.5, lookahead: float = 0.6,
+                 centre_tolerance: float = 0.5):
+        for key, val in (("margin", margin), ("min_offset", min_offset), ("lookahead", lookahead),
+                         ("centre_tolerance", centre_tolerance)):
+            if not (isinstance(val, (int, float)) and math.isfinite(val) and val > 0):
+                raise ValueError(f"SwirlController {key} must be a distance > 0 [m], got {val!r}")
+        self.margin, self.min_offset = float(margin), float(min_offset)
+        self.lookahead, self.centre_tolerance = float(lookahead), float(centre_tolerance)
+        self.applies = False
+
+    def offset(self, n: int, radius: float) -> float:
+        """The arcs' bulge ``h`` [m] for ``n`` robots of footprint ``radius`` [m]."""
+        gap = 2.0 * float(radius) + self.margin
+        return max(self.min_offset, gap / (2.0 * math.sin(math.pi / n))) if n > 1 else self.min_offset
+
+    def reset(self, sim, seed: int = 0) -> None:
+        st = sim.state
+        start, goal = st.pos.astype(np.float64), st.goal.astype(np.float64)
+        n = len(start)
+        self.goal, self.centre = goal.copy(), np.zeros((n, 2))
+        self.arc_radius, self.direction, self.h = np.ones(n), np.zeros(n), np.zeros(n)
+        applies = True
+        for g in np.unique(sim.group):
+            rows = np.flatnonzero((sim.group == g) & sim.controlled)
+            if rows.size == 0:
+                continue
+            h = self.offset(rows.size, float(st.radius[rows].max()))
+            chord = np.linalg.norm(goal[rows] - start[rows], axis=1)
+            mid = 0.5 * (start[rows] + goal[rows])
+            applies &= bool((np.linalg.norm(mid - mid.mean(0), axis=1) <= self.centre_tolerance).all()
+                            and (np.abs(chord - chord.mean()) <= self.centre_tolerance).all()
+                            and (chord > 2.0 * h).all())
+            c = np.maximum(chord, 1e-9)
+            u = (goal[rows] - start[rows]) / c[:, None]
+            left = np.stack([-u[:, 1], u[:, 0]], axis=1)
+            ra = (0.25 * c * c + h * h) / (2.0 * h)
+            self.centre[rows] = mid - left * (ra - h)[:, None]  # the arc's centre, opposite the bulge
+            self.arc_radius[rows], self.h[rows] = ra, h
+            r0 = start[rows] - self.centre[rows]
+            self.direction[rows] = np.sign(r0[:, 0] * u[:, 1] - r0[:, 1] * u[:, 0])  # about the centre
+        self.applies = applies
+
+    def act(self, obs, state: GroundTruth) -> np.ndarray:
+        p = np.asarray(state.pos, dtype=np.float64)
+        r = p - self.centre
+        ang = np.arctan2(r[:, 1], r[:, 0]) + self.direction * self.lookahead / self.arc_radius
+        aim = self.centre + self.arc_radius[:, None] * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+        near = np.linalg.norm(self.goal - p, axis=1) < self.lookahead
+        aim[near] = self.goal[near]
+        d = aim - p
+        bearing = (np.arctan2(d[:, 1], d[:, 0]) - state.theta + math.pi) % (2.0 * math.pi) - math.pi
+        dist = np.maximum(np.linalg.norm(d, axis=1), 1e-6)
+        act = np.stack([state.v_max * np.maximum(np.cos(bearing), 0.0),
+                        np.clip(2.0 * state.v_max * np.sin(bearing) / dist, -state.w_max, state.w_max)], axis=1)
+        act[~(state.active & state.controlled)] = 0.0
+        return act
+
+    def settings(self) -> dict:
+        return {"name": self.name, "margin": self.margin, "min_offset": self.min_offset,
+                "lookahead": self.lookahead, "centre_tolerance": self.centre_tolerance}
 
 
 @dataclass(frozen=True)
@@ -540,6 +623,8 @@ def make_controller(spec: str, seed: int = 0, deterministic: bool = True, thread
         return ORCAController(nh_params)
     if key.lower() == "straight":
         return StraightController()
+    if key.lower() == "swirl":
+        return SwirlController()
     from drl_maca.rl.model_io import model_exists
 
     if not model_exists(key):

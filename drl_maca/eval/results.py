@@ -261,8 +261,15 @@ def _distill_text(meta: dict) -> str:
         return ""
     st = d.get("settings") or {}
     go = st.get("go_speed")
-    labels_text = (f", and where it stalled beside a surface with the way ahead clear, driving on at {go} m/s "
-               "as far as the shield lets it (go labels)") if go is not None else ""
+    labels_text = ""
+    if st.get("teach_goal") is not None:
+        near = st.get("teach_near")
+        view = f", a return within {near} m" if near is not None else ""
+        clear = f", nothing within {st.get('teach_clear')} m" if st.get("teach_clear") else ""
+        labels_text += (f", and where the privileged teacher recorded with the states gave an action, the goal was "
+                        f"farther than {st['teach_goal']} m{view}{clear}, driving as it would (teach labels)")
+    labels_text += (f", and where it stalled beside a surface with the way ahead clear, driving on at {go} m/s "
+                    "as far as the shield lets it (go labels)") if go is not None else ""
     cruise = st.get("cruise_clear")
     if cruise is not None:
         cone = st.get("cruise_cone")

@@ -18,7 +18,10 @@ Recorded with ``drl-maca demos --teacher nh-orca`` (session 45) the file also ho
 ``teacher`` (N, 2), the action NH-ORCA would take in each state on the ground truth of every
 robot (privileged: a label for ``drl-maca distill``'s pace labels, never an input), and
 ``clearance`` (N,), the robot's distance [m] to the nearest static obstacle (:data:`FAR`
-where the scenario has none); ``meta["teacher"]`` names the teacher.
+where the scenario has none); ``meta["teacher"]`` names the teacher. With ``--teacher swirl``
+(session 47) ``teacher`` is the privileged swirl's action (every robot of an antipodal circle on
+an arc bulging to its left: :class:`~drl_maca.eval.policies.SwirlController`), a label for the
+teach labels, and NaN NaN in every state of a scenario that is not such a circle.
 """
 from __future__ import annotations
 
@@ -57,7 +60,8 @@ class DemoSet:
     """The laser and bounds of the observations (:data:`LASER_KEYS`) and their ``source``."""
     teacher: Optional[np.ndarray] = None
     """(N, 2) float32 a privileged teacher's action in each state (``drl-maca demos --teacher``;
-    ``meta["teacher"]`` names it), or None."""
+    ``meta["teacher"]`` names it; a NaN row where the teacher gives none: the swirl outside an
+    antipodal circle), or None."""
     clearance: Optional[np.ndarray] = None
     """(N,) float32 distance [m] from the robot to the nearest static obstacle (:data:`FAR`
     where there is none), recorded with ``teacher``; both or neither."""
@@ -85,9 +89,14 @@ class DemoSet:
             a = getattr(self, key)
             if a.shape != (n, 2):
                 raise ValueError(f"DemoSet.{key} must be ({n}, 2) for {n} samples, got shape {a.shape}")
-        for key in ["scans"] + keys + (["clearance"] if self.clearance is not None else []):
+        for key in ["scans"] + [k for k in keys if k != "teacher"] + (["clearance"] if self.clearance is not None else []):
             if not np.isfinite(getattr(self, key)).all():
                 raise ValueError(f"DemoSet.{key} holds NaN or infinite values")
+        if self.teacher is not None:
+            nan = np.isnan(self.teacher)
+            if (nan[:, 0] != nan[:, 1]).any() or np.isinf(self.teacher).any():
+                raise ValueError("DemoSet.teacher holds infinite values or half-NaN rows: a row is an action or "
+                                 "NaN NaN (no label there)")
         if self.clearance is not None and len(self.clearance) and self.clearance.min() < 0:
             raise ValueError("DemoSet.clearance holds negative distances")
         if not isinstance(self.meta, dict):

@@ -22,7 +22,10 @@ fits it directly, the way a student copies a fixed teacher:
    actions recorded beside the states, ``drl-maca demos --teacher nh-orca``; the model's own
    turn); with ``arrive_goal`` (:func:`arrive_labels`) *arrive* labels: stand and turn to a goal
    that is near and off the heading; with ``anchor_goal`` the model's own means weighted as
-   labels near the goal (the arrival held while the rest speeds up).
+   labels near the goal (the arrival held while the rest speeds up). With ``teach_goal``
+   (session 47, :func:`teach_labels`) also *teach* labels, made first: a privileged teacher's
+   whole action where it gives one (``drl-maca demos --teacher swirl``: the swirl's on an
+   antipodal circle, NaN elsewhere), optionally only where others are in view but not near.
 3. **Inverse-range channels** (``inverse_floor``, default 0.1 m): the network gets the scans'
    inverse ranges ``1 / max(r, floor)`` beside the ranges (:func:`~drl_maca.rl.network.add_inverse_channels`,
    zero weights at first, so the student starts as the model; their statistics come from the
@@ -53,8 +56,8 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-__all__ = ["DistillConfig", "shield_labels", "go_labels", "cruise_labels", "pace_labels", "arrive_labels",
-           "distill", "main"]
+__all__ = ["DistillConfig", "shield_labels", "go_labels", "cruise_labels", "pace_labels", "teach_labels",
+           "arrive_labels", "distill", "main"]
 
 
 @dataclass(frozen=True)
@@ -126,6 +129,19 @@ class DistillConfig:
     """Least goal distance [m] of a pace label."""
     pace_margin: float = 0.05
     """The teacher's v must pass the executed mean's by more than this [m/s]."""
+    teach_goal: Optional[float] = None
+    """Least goal distance [m] of the *teach* labels (session 47; None: none): wherever the
+    privileged teacher recorded with the states gives an action (``drl-maca demos --teacher
+    swirl``: a NaN row where it gives none) and the goal is farther than this, the target is the
+    teacher's whole action as the shield would let it be executed (:func:`teach_labels`). Made
+    before the other extra labels, which take only the states it leaves free."""
+    teach_near: Optional[float] = None
+    """Where given, a teach label needs a return nearer than this range [m] in the newest frame
+    (None: any state): with nothing in view a robot cannot tell a circle from an empty room."""
+    teach_clear: float = 0.0
+    """... and every beam of the newest frame to read at least this range [m] (0: any): the
+    teacher's course where others are in view but not near, the model's own reactions near them
+    (the teacher avoids nobody)."""
     arrive_goal: Optional[float] = None
     """Range [m] of the *arrive* labels (session 45; None: none): where the goal is nearer than
     this and more than ``arrive_bearing`` off the heading, the target stands and turns to it,
@@ -184,6 +200,11 @@ class DistillConfig:
              "must be None or a range > 0 [m]")
         for name in ("pace_clearance", "pace_goal", "pace_margin"):
             need(number(getattr(self, name)) and getattr(self, name) >= 0, name, "must be a number >= 0")
+        need(self.teach_goal is None or (number(self.teach_goal) and self.teach_goal >= 0), "teach_goal",
+             "must be None or a distance >= 0 [m]")
+        need(self.teach_near is None or (number(self.teach_near) and self.teach_near > 0), "teach_near",
+             "must be None or a range > 0 [m]")
+        need(number(self.teach_clear) and self.teach_clear >= 0, "teach_clear", "must be a range >= 0 [m]")
         need(self.arrive_goal is None or (number(self.arrive_goal) and self.arrive_goal > 0), "arrive_goal",
              "must be None or a distance > 0 [m]")
         need(number(self.arrive_bearing) and 0 <= self.arrive_bearing < math.pi, "arrive_bearing",
@@ -361,6 +382,34 @@ def pace_labels(means, scans, goal, teacher, clearance, laser: dict, policy, rad
     return targets, mask
 
 
+def teach_labels(goal, teacher, scans, laser: dict, policy, radius: float, config: DistillConfig,
+                 chunk: int = _BLOCK):
+    """``(targets (N, 2), mask (N,))``: *teach* labels (``config.teach_goal``; session 47): where
+    the recorded teacher's action (``teacher`` (N, 2), NaN rows where it gave none) is given and
+    the goal (N, 2) (distance [m], angle [rad]) is farther than ``teach_goal`` (and, with
+    ``teach_near``, the newest frame has a return nearer than that), the teacher's
+    action as the shield would let it be executed on ``scans`` (:func:`shield_labels`; ``laser``
+    as there). The teacher steers by ground truth; the student learns what it can of that from
+    its own scans."""
+    cfg = config
+    targets = np.zeros((len(goal), 2))
+    if cfg.teach_goal is None:
+        return targets, np.zeros(len(goal), dtype=bool)
+    act = np.asarray(teacher, dtype=np.float64)
+    mask = np.isfinite(act).all(axis=1) & (goal[:, 0] > cfg.teach_goal)
+    near = math.inf if cfg.teach_near is None else cfg.teach_near
+    for k in range(0, len(goal), chunk):
+        sl = slice(k, k + chunk)
+        nearest = scans[sl, -1].min(axis=1)
+        mask[sl] &= (nearest < near) & (nearest >= cfg.teach_clear)
+    rows = np.flatnonzero(mask)
+    if rows.size:
+        a = np.stack([np.clip(act[rows, 0], 0.0, policy.v_max), np.clip(act[rows, 1], -policy.w_max, policy.w_max)],
+                     axis=1)
+        targets[rows], _ = shield_labels(a, scans[rows], laser, policy, radius, chunk)
+    return targets, mask
+
+
 def arrive_labels(goal, policy, config: DistillConfig):
     """``(targets (N, 2), mask (N,))``: *arrive* labels (``config.arrive_goal``; session 45):
     where the goal (N, 2) (distance [m], angle [rad]) is nearer than ``arrive_goal`` and more
@@ -398,6 +447,9 @@ def distill(loaded, states, config: DistillConfig = DistillConfig(), log=None):
     if cfg.pace_near is not None and states.teacher is None:
         raise ValueError("pace labels (pace_near) need a teacher's actions in the states: record them with "
                          "drl-maca demos --teacher nh-orca")
+    if cfg.teach_goal is not None and states.teacher is None:
+        raise ValueError("teach labels (teach_goal) need a teacher's actions in the states: record them with "
+                         "drl-maca demos --teacher swirl")
     if n < 2:
         raise ValueError(f"the states hold {n} samples; record episodes with drl-maca demos --all-steps")
     rng = np.random.default_rng(cfg.seed)
@@ -430,6 +482,8 @@ def distill(loaded, states, config: DistillConfig = DistillConfig(), log=None):
     extras = []
     labelled = msk.copy()
     for name, on, make in (
+            ("teach", cfg.teach_goal is not None,
+             lambda: teach_labels(G, states.teacher, S, meta, pol, cfg.radius, cfg)),
             ("go", cfg.go_speed is not None, lambda: go_labels(mu0, S, G, meta, pol, cfg.radius, cfg)),
             ("cruise", cfg.cruise_clear is not None, lambda: cruise_labels(mu0, S, G, meta, pol, cfg.radius, cfg)),
             ("pace", cfg.pace_near is not None,
@@ -510,7 +564,7 @@ HISTORY_COLUMNS = ("epoch", "labelled_train", "labelled_hold_out", "gap_train", 
                    "drift_v", "drift_w", "seconds")
 #: the extra labels in the order they are made (each where the ones before leave the state
 #: free; ``distill``), and the two columns each adds where the distillation has it
-LABEL_KINDS = ("go", "cruise", "pace", "arrive", "anchor")
+LABEL_KINDS = ("teach", "go", "cruise", "pace", "arrive", "anchor")
 
 
 def label_columns(name: str) -> tuple:
@@ -547,6 +601,7 @@ _LABEL_OPTIONS = (
     ("pace_clearance", "least distance [m] of a pace label's robot from every static obstacle"),
     ("pace_goal", "least goal distance [m] of a pace label"),
     ("pace_margin", "speed [m/s] by which the teacher's v must pass the mean's for a pace label"),
+    ("teach_clear", "range [m] every beam of the newest frame must read for a teach label"),
     ("arrive_bearing", "least goal bearing [rad] of an arrive label"),
 )
 
@@ -563,6 +618,11 @@ _OPTIONAL_LABELS = (
     ("pace_near", "M", "range [m] of the pace labels: where a return is nearer (robots only, goal ahead) and "
                        "the states' teacher (drl-maca demos --teacher nh-orca) drives faster, its speed "
                        "(default: none)"),
+    ("teach_goal", "M", "least goal distance [m] of the teach labels: the states' teacher's whole action "
+                        "where it gives one (drl-maca demos --teacher swirl), first of the extra labels "
+                        "(default: none)"),
+    ("teach_near", "M", "a teach label needs a return nearer than M [m] in the newest frame (default: any "
+                        "state)"),
     ("arrive_goal", "M", "range [m] of the arrive labels: where the goal is nearer and more than arrive-bearing "
                          "off the heading, stand and turn to it (default: none)"),
     ("anchor_goal", "M", "keep the model's own means, weighted as labels, where the goal is nearer than M "
