@@ -52,7 +52,7 @@ help:
 	@echo "make reproduce-corridor  models/stage2_eleventh: the tenth taught the planner's corridor passes (CORRIDOR_FROM=models/stage2_tenth: from the shipped tenth, ~32 min)"
 	@echo "make reproduce-distill  models/stage2_seventeenth: the eleventh with the safety shield folded in, six rounds (DISTILL_FROM=models/stage2_eleventh: from the shipped eleventh, ~60-80 min)"
 	@echo "make reproduce-direct-distill  models/stage2_direct_distilled: the 2-hour model with the shield folded in, three bf16 rounds (DIRECT_DISTILL_FROM=models/stage2_direct: from the shipped 2-hour model, ~11 min)"
-	@echo "make reproduce-pace  the default models/stage2: the seventeenth distilled in three more rounds with NH-ORCA's speed where robots meet (round 2: models/stage2_eighteenth) and a settling round (PACE_FROM=models/stage2_seventeenth: from the shipped seventeenth, ~20 min)"
+	@echo "make reproduce-pace  the default models/stage2: the seventeenth distilled in eight more rounds, four with NH-ORCA's speed where robots meet, four settling (round 2: models/stage2_eighteenth, round 4: models/stage2_nineteenth; PACE_FROM=models/stage2_seventeenth: from the shipped seventeenth, ~35 min)"
 	@echo "make clean   remove build outputs (build/ install/ log/ out/ caches); keeps .venv"
 	@echo "make distclean  clean and also remove .venv"
 
@@ -308,30 +308,33 @@ reproduce-direct-distill: $(if $(filter runs/shipped/stage2_direct,$(DIRECT_DIST
 	@echo "distilled; to ship: cp -r runs/shipped/stage2_direct_distilled models/"
 
 # Pace labels (the eighteenth release, models/stage2_eighteenth, session 45: rounds 1-2; the
-# default models/stage2 since session 46, the nineteenth release: rounds 3-4): the seventeenth
-# (reproduce-distill's last round, models/stage2_seventeenth) distilled in three more rounds with
-# NH-ORCA's speed where robots meet, then a settling round. Rounds 1-3 each record the model's own
-# states with NH-ORCA's action on the ground truth beside each (`drl-maca demos --teacher
-# nh-orca`: privileged labels, never an input) on the crowded groups, two circles and the
-# corridor family, one file per group (group i of a round seeded SEED + 100 i), and distil the
+# nineteenth, models/stage2_nineteenth, session 46: rounds 3-4; the default models/stage2 since
+# session 47, the twentieth release: rounds 5-8): the seventeenth (reproduce-distill's last round,
+# models/stage2_seventeenth) distilled in two pace rounds, a third pace round and a settling round,
+# a fourth pace round and three settling rounds. The pace rounds (1, 2, 3 and 5) each record the
+# model's own states with NH-ORCA's action on the ground truth beside each (`drl-maca demos
+# --teacher nh-orca`: privileged labels, never an input) on the crowded groups, two circles and
+# the corridor family, one file per group (group i of a round seeded SEED + 100 i), and distil the
 # model on them with round 6's labels
 # plus pace labels (NH-ORCA's v where a return is within 3 m, no static obstacle within 2 m and
 # the goal farther than 1 m, where it is faster; the model's own turn) and the arrival anchored
-# (the model's means weighted where the goal is within 1 m); round 2 also with arrive labels
-# (stand and turn to a goal within 0.3 m and more than 1 rad off the heading), and so does round 3;
-# round 4 (PACE_SETTLE, below) settles round 3 without pace labels. Fit under bf16
-# (docs/experiments.md, "Session 45" and "Session 46"). PACE_FROM is the seventeenth: by default
+# (the model's means weighted where the goal is within 1 m); from round 2 also with arrive labels
+# (stand and turn to a goal within 0.3 m and more than 1 rad off the heading). The settling rounds
+# (4, 6, 7 and 8: PACE_SETTLE, below) settle the round before without pace labels. Fit under bf16
+# (docs/experiments.md, "Session 45" to "Session 47"). PACE_FROM is the seventeenth: by default
 # the copy `reproduce-distill` ships (which runs every recipe above first, hours);
 # PACE_FROM=models/stage2_seventeenth runs this recipe alone from the shipped copy (the shipped
 # models were made so on 2-core AMD EPYCs with AVX-512 BF16: rounds 1-2 in session 45, ~6 min a
-# round; rounds 3-4 in session 46, 7 min 45 s together). Resumable as the recipes above.
+# round; rounds 3-4 in session 46, 7 min 45 s together; rounds 5-8 in session 47). Resumable as
+# the recipes above.
 PACE_FROM ?= runs/shipped/stage2_seventeenth
 PACE_STATES := runs/pace_states
 PACE_CROWD := train_random_dense:15 train_group_swap:12 train_random:15 train_converge:12 train_circle:12 train_circle_even:20
 PACE_CORRIDOR := train_squeeze_corridor:6 train_blocked_corridor:6 train_lane_block:4
 PACE_OPTS := $(DISTILL_CRUISE) --pace-near 3.0 --anchor-goal 1.0 --bf16 --measure-every 0
-# Round 4 settles round 3 (session 46): the distillation's own round (distill_round: the crowded
-# and the corridor-family groups, no teacher) with every label of round 3 but the pace labels.
+# A settling round (session 46: round 4 settles round 3; session 47: rounds 6-8 settle round 5):
+# the distillation's own round (distill_round: the crowded and the corridor-family groups, no
+# teacher) with every label of the pace round before but the pace labels.
 PACE_SETTLE := $(DISTILL_CRUISE) --bf16 --measure-every 0 --anchor-goal 1.0 --arrive-goal 0.3
 # $(call pace_file,ROUND,GROUP): a round's state file of one group; pace_files: of GROUPS, comma-separated
 pace_file = $(PACE_STATES)/$(1)_$(subst :,_,$(2)).npz
@@ -359,7 +362,15 @@ reproduce-pace: $(if $(filter runs/shipped/stage2_seventeenth,$(PACE_FROM)),repr
 	$(call pace_round,runs/shipped/stage2_eighteenth,r3,48000,48500,runs/stage2_pace3,--arrive-goal 0.3)
 	"$(VENV)/bin/drl-maca" ship-model runs/stage2_pace3 runs/shipped/stage2_pace3 --keep-value
 	$(call distill_round,runs/shipped/stage2_pace3,_p4,51000,51500,runs/stage2_pace4,$(PACE_SETTLE))
-	"$(VENV)/bin/drl-maca" ship-model runs/stage2_pace4 runs/shipped/stage2 --keep-value
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2_pace4 runs/shipped/stage2_nineteenth --keep-value
+	$(call pace_round,runs/shipped/stage2_nineteenth,r5,61000,61500,runs/stage2_pace5,--arrive-goal 0.3)
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2_pace5 runs/shipped/stage2_pace5 --keep-value
+	$(call distill_round,runs/shipped/stage2_pace5,_p6,62000,62500,runs/stage2_pace6,$(PACE_SETTLE))
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2_pace6 runs/shipped/stage2_pace6 --keep-value
+	$(call distill_round,runs/shipped/stage2_pace6,_p7,63000,63500,runs/stage2_pace7,$(PACE_SETTLE))
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2_pace7 runs/shipped/stage2_pace7 --keep-value
+	$(call distill_round,runs/shipped/stage2_pace7,_p8,64000,64500,runs/stage2_pace8,$(PACE_SETTLE))
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2_pace8 runs/shipped/stage2 --keep-value
 	@echo "distilled; to ship: cp -r runs/shipped/stage2 models/"
 
 clean:

@@ -1298,27 +1298,34 @@ def _pace_recipe():
     """``(rounds, dists, ships)`` of ``make -n reproduce-pace PACE_FROM=models/stage2_seventeenth``
     (each round's ``demos`` commands and the ``ship-model`` commands as their words after the
     tool, the ``distill`` commands parsed), after checking that by default it starts from the copy ``reproduce-distill`` ships
-    and that its tools are three pace rounds (nine recordings, one per group) then one settling
-    round (two recordings)."""
+    and that its tools are three pace rounds (nine recordings, one per group), one settling round
+    (two recordings), a fourth pace round and three more settling rounds."""
     from drl_maca.rl import distill as distill_mod
 
     cmds, tools = _chained_recipe("reproduce-pace", "PACE_FROM", "reproduce-distill", "runs/stage2_distill6",
                                   "runs/shipped/stage2_seventeenth", "models/stage2_seventeenth")
-    assert tools == (["demos"] * 9 + ["distill", "ship-model"]) * 3 + ["demos", "demos", "distill", "ship-model"]
+    pace, settle = ["demos"] * 9 + ["distill", "ship-model"], ["demos", "demos", "distill", "ship-model"]
+    assert tools == pace * 3 + settle + pace + settle * 3
     demos = [c[2:] for c in cmds if c[1:2] == ["demos"]]
     dists = [distill_mod.build_parser().parse_args(c[2:]) for c in cmds if c[1:2] == ["distill"]]
     ships = [c[2:] for c in cmds if c[1:2] == ["ship-model"]]
-    return [demos[0:9], demos[9:18], demos[18:27], demos[27:]], dists, ships
+    ends = np.cumsum([9, 9, 9, 2, 9, 2, 2, 2])
+    return [demos[a:b] for a, b in zip([0, *ends[:-1]], ends)], dists, ships
 
 
-def test_make_reproduce_pace_is_three_pace_rounds_and_a_settling_round():
-    """`make reproduce-pace`: each round records its model's own states (rounds 1-3: one file per
-    group, the crowded groups, two circles and the corridor family, with NH-ORCA's labels beside
-    them, `--teacher nh-orca`; round 4: the distillation's own two files of the crowded and the
-    corridor-family groups, no teacher) on new episodes and distils that model on them: round 6's
-    go and cruise labels, the arrival anchored, bf16; pace labels in rounds 1-3, arrive labels
-    from round 2. Round 2 is shipped as the eighteenth, round 4 as the default; each round starts
-    from the ship of the round before."""
+#: the pace rounds of `make reproduce-pace` (0-based; the others settle the round before)
+PACE_ROUNDS = (0, 1, 2, 4)
+
+
+def test_make_reproduce_pace_is_four_pace_rounds_and_four_settling_rounds():
+    """`make reproduce-pace`: each round records its model's own states (the pace rounds 1-3 and
+    5: one file per group, the crowded groups, two circles and the corridor family, with NH-ORCA's
+    labels beside them, `--teacher nh-orca`; the settling rounds 4 and 6-8: the distillation's own
+    two files of the crowded and the corridor-family groups, no teacher) on new episodes and
+    distils that model on them: round 6's go and cruise labels, the arrival anchored, bf16; pace
+    labels in the pace rounds, arrive labels from round 2. Round 2 is shipped as the eighteenth,
+    round 4 as the nineteenth, round 8 as the default; each round starts from the ship of the
+    round before."""
     from drl_maca.rl import distill as distill_mod
 
     rounds, dists, ships = _pace_recipe()
@@ -1326,35 +1333,44 @@ def test_make_reproduce_pace_is_three_pace_rounds_and_a_settling_round():
     assert [d.model for d in dists] == ["models/stage2_seventeenth"] + [s[1] for s in ships[:-1]]
     assert ships == [[d.out, s[1], "--keep-value"] for d, s in zip(dists, ships)]
     assert [s[1] for s in ships] == ["runs/shipped/stage2_pace1", "runs/shipped/stage2_eighteenth",
-                                     "runs/shipped/stage2_pace3", "runs/shipped/stage2"]
+                                     "runs/shipped/stage2_pace3", "runs/shipped/stage2_nineteenth",
+                                     "runs/shipped/stage2_pace5", "runs/shipped/stage2_pace6",
+                                     "runs/shipped/stage2_pace7", "runs/shipped/stage2"]
     for k, (dist, mine) in enumerate(zip(dists, rounds)):
+        paced = k in PACE_ROUNDS
         assert all(_opt(d, "--policy") == dist.model and "--all-steps" in d for d in mine)
-        assert all(("--teacher" in d and _opt(d, "--teacher") == "nh-orca") == (k < 3) for d in mine)
+        assert all(("--teacher" in d and _opt(d, "--teacher") == "nh-orca") == paced for d in mine)
         assert dist.states.split(",") == [_opt(d, "--out") for d in mine]
         cfg = distill_mod.config_from_args(dist)
         assert (cfg.go_speed, cfg.cruise_clear, cfg.anchor_goal, cfg.bf16, cfg.measure_every) == (0.5, 2.0, 1.0, True, 0)
-        assert cfg.pace_near == (3.0 if k < 3 else None) and cfg.arrive_goal == (None if k == 0 else 0.3)
-    for mine in rounds[1:3]:  # the pace rounds: the same groups
-        assert [_opt(d, "--scenario") for d in mine] == [_opt(d, "--scenario") for d in rounds[0]]
-    # the settling round: the distillation recipe's own groups
+        assert cfg.pace_near == (3.0 if paced else None) and cfg.arrive_goal == (None if k == 0 else 0.3)
+        assert cfg.teach_goal is None
+    for k in PACE_ROUNDS[1:]:  # the pace rounds: the same groups
+        assert [_opt(d, "--scenario") for d in rounds[k]] == [_opt(d, "--scenario") for d in rounds[0]]
+    # the settling rounds: the distillation recipe's own groups
     default, _ = _chained_recipe("reproduce-distill", "DISTILL_FROM", "reproduce-corridor",
                                  "runs/stage2_corridor3", "runs/shipped/stage2_eleventh", "models/stage2_eleventh")
     default_demos = [c[2:] for c in default if c[1:2] == ["demos"]]
-    assert [_scenario_words(c) for c in rounds[3]] == [_scenario_words(c) for c in default_demos[:2]]
+    for k in set(range(len(rounds))) - set(PACE_ROUNDS):
+        assert [_scenario_words(c) for c in rounds[k]] == [_scenario_words(c) for c in default_demos[:2]]
     # new episodes every round: no (group, seed) twice, no file twice
     pairs = [(tuple(_scenario_words(d)), _opt(d, "--seed")) for d in demos]
-    assert len(set(pairs)) == len(pairs) == len({_opt(d, "--out") for d in demos}) == 29
+    assert len(set(pairs)) == len(pairs) == len({_opt(d, "--out") for d in demos}) == 44
 
 
 @pytest.mark.parametrize("name, k, base, lineage_up", [
     ("stage2_eighteenth", 1, "stage2_seventeenth", ["runs/stage2_pace2", "runs/shipped/stage2_pace1"]),
-    ("stage2", 3, "stage2_eighteenth", ["runs/stage2_pace4", "runs/shipped/stage2_pace3"])])
+    ("stage2_nineteenth", 3, "stage2_eighteenth", ["runs/stage2_pace4", "runs/shipped/stage2_pace3"]),
+    ("stage2", 7, "stage2_nineteenth", ["runs/stage2_pace8", "runs/shipped/stage2_pace7", "runs/shipped/stage2_pace6",
+                                        "runs/shipped/stage2_pace5"])])
 def test_shipped_pace_models_are_what_make_reproduce_pace_repeats(name, k, base, lineage_up):
-    """models/stage2_eighteenth (session 45, the default until session 46) is round 2 of `make
-    reproduce-pace` from the shipped seventeenth, models/stage2 (the nineteenth release, session
-    46) its round 4 from the eighteenth: each recorded its settings, states and sources, its
-    lineage runs through the model it starts from (kept in models/), the critic is kept, the
-    statistics of the ranges, goal and velocity are the seventeenth's, the labels were fitted."""
+    """models/stage2_eighteenth (session 45, the default of session 45) is round 2 of `make
+    reproduce-pace` from the shipped seventeenth, models/stage2_nineteenth (session 46, the
+    default of session 46) its round 4 from the eighteenth, models/stage2 (the twentieth release,
+    session 47) its round 8 from the nineteenth: each recorded its settings, states and sources,
+    its lineage runs through the rounds since the model it starts from (kept in models/), the
+    critic is kept, the statistics of the ranges, goal and velocity are the seventeenth's, the
+    labels were fitted."""
     from drl_maca.rl import distill as distill_mod
 
     rounds, dists, ships = _pace_recipe()
@@ -1371,10 +1387,11 @@ def test_shipped_pace_models_are_what_make_reproduce_pace_repeats(name, k, base,
     assert [(s["policy"], s["seed"], s.get("teacher")) for s in d["states_source"]] == [
         (dist.model, int(_opt(x, "--seed")), _opt(x, "--teacher") if "--teacher" in x else None) for x in mine]
     assert m.meta["init_model"] == dist.model
-    # the model's lineage: its own round, the round before (shipped), then the model it starts from
-    lineage = m.meta["lineage"]
-    assert [x["model"] for x in lineage[:2]] == lineage_up and lineage[1]["shipped_from"] == ships[k - 1][0]
-    assert lineage[2]["shipped_from"] == start.meta["shipped_from"] and lineage[3:] == start.meta["lineage"][1:]
+    # the model's lineage: its own round, the rounds since the model it starts from (shipped), then that model
+    lineage, up = m.meta["lineage"], len(lineage_up)
+    assert [x["model"] for x in lineage[:up]] == lineage_up
+    assert [x["shipped_from"] for x in lineage[1:up]] == [ships[k - j][0] for j in range(1, up)]
+    assert lineage[up]["shipped_from"] == start.meta["shipped_from"] and lineage[up + 1:] == start.meta["lineage"][1:]
     assert m.meta["lineage_total"]["robot_steps"] == sum(x["robot_steps"] for x in lineage)
     assert m.value is not None and m.value.inverse and m.laser == start.laser
     seventeenth = load_model(ROOT / "models" / "stage2_seventeenth")
