@@ -28,7 +28,8 @@ def test_the_bulge_by_hand():
     assert sw.offset(20, 0.12) == pytest.approx(0.34 / (2 * math.sin(math.pi / 20)))
     assert sw.offset(20, 0.12) == pytest.approx(1.0867, abs=1e-4)
     assert SwirlController(min_offset=0.05).offset(4, 0.12) == pytest.approx(0.2404, abs=1e-4)
-    for bad in ({"margin": 0.0}, {"min_offset": -1.0}, {"lookahead": float("nan")}, {"centre_tolerance": "x"}):
+    for bad in ({"margin": 0.0}, {"min_offset": -1.0}, {"lookahead": float("nan")}, {"centre_tolerance": "x"},
+                {"margin": True}):
         with pytest.raises(ValueError, match=next(iter(bad))):
             SwirlController(**bad)
     assert make_controller("swirl").name == "swirl"

@@ -142,7 +142,7 @@ class SwirlController(Controller):
                  centre_tolerance: float = 0.5):
         for key, val in (("margin", margin), ("min_offset", min_offset), ("lookahead", lookahead),
                          ("centre_tolerance", centre_tolerance)):
-            if not (isinstance(val, (int, float)) and math.isfinite(val) and val > 0):
+            if isinstance(val, bool) or not (isinstance(val, (int, float)) and math.isfinite(val) and val > 0):
                 raise ValueError(f"SwirlController {key} must be a distance > 0 [m], got {val!r}")
         self.margin, self.min_offset = float(margin), float(min_offset)
         self.lookahead, self.centre_tolerance = float(lookahead), float(centre_tolerance)

@@ -89,7 +89,8 @@ class DemoSet:
             a = getattr(self, key)
             if a.shape != (n, 2):
                 raise ValueError(f"DemoSet.{key} must be ({n}, 2) for {n} samples, got shape {a.shape}")
-        for key in ["scans"] + [k for k in keys if k != "teacher"] + (["clearance"] if self.clearance is not None else []):
+        finite = ["scans", "goal", "vel", "action"] + (["clearance"] if self.clearance is not None else [])
+        for key in finite:  # the teacher's rows may be NaN NaN (no label), checked below
             if not np.isfinite(getattr(self, key)).all():
                 raise ValueError(f"DemoSet.{key} holds NaN or infinite values")
         if self.teacher is not None:
