@@ -355,6 +355,14 @@ def test_shipped_eleventh_model_is_what_make_reproduce_corridor_repeats():
         "train_blocked_corridor,train_lane_block,train_squeeze_corridor", 300.0)
 
 
+def _recorded_settings(distilled: dict) -> dict:
+    """A distilled model's recorded ``DistillConfig`` settings (``training.distill``) with every
+    field added since it was made at its default (what the field's absence meant then)."""
+    from drl_maca.rl import distill as distill_mod
+
+    return {**dataclasses.asdict(distill_mod.DistillConfig()), **distilled["settings"]}
+
+
 def _check_distill_recipe(cmds, tools, rounds, model, base, go, cruise, first_ship, last_ship):
     """The checks of a recipe of distillation rounds (``make -n``'s commands and their drl-maca
     tools) and of the model it shipped (``model``, from ``base``; paths in the repository): each
@@ -390,11 +398,9 @@ def _check_distill_recipe(cmds, tools, rounds, model, base, go, cruise, first_sh
     d = m.meta["distill"]
     assert [x.go_speed for x in dists] == go  # go labels
     assert [x.cruise_clear for x in dists] == cruise  # cruise labels
-    # its command's settings; one added after the model was made (bf16, measure_every: session
-    # 44) was its default then
-    want = dataclasses.asdict(distill_mod.config_from_args(dists[-1]))
-    defaults = dataclasses.asdict(distill_mod.DistillConfig())
-    assert {**{k: defaults[k] for k in want if k not in d["settings"]}, **d["settings"]} == want
+    # its command's settings; those added after the model was made (bf16, measure_every: session
+    # 44; the teach labels: session 47) were their defaults then
+    assert _recorded_settings(d) == dataclasses.asdict(distill_mod.config_from_args(dists[-1]))
     assert d["states"] == dists[-1].states.split(",") and len(d["states_sha256"]) == 64
     sources = d["states_source"]  # one per state file, in order
     assert [(s["policy"], s["seed"], s["repeats"], s["all_steps"]) for s in sources] == [
@@ -1378,11 +1384,9 @@ def test_shipped_pace_models_are_what_make_reproduce_pace_repeats(name, k, base,
     m = load_model(ROOT / "models" / name)
     start = load_model(ROOT / "models" / base)
     d = m.meta["distill"]
-    # its command's settings; one added after the model was made (the teach labels: session 47)
-    # was its default then
-    want = dataclasses.asdict(distill_mod.config_from_args(dist))
-    defaults = dataclasses.asdict(distill_mod.DistillConfig())
-    assert {**{k: defaults[k] for k in want if k not in d["settings"]}, **d["settings"]} == want
+    # its command's settings; those added after the model was made (the teach labels: session 47)
+    # were their defaults then
+    assert _recorded_settings(d) == dataclasses.asdict(distill_mod.config_from_args(dist))
     assert d["states"] == dist.states.split(",") and d["samples"] == m.meta["robot_steps"]
     assert [(s["policy"], s["seed"], s.get("teacher")) for s in d["states_source"]] == [
         (dist.model, int(_opt(x, "--seed")), _opt(x, "--teacher") if "--teacher" in x else None) for x in mine]
