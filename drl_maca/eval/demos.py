@@ -63,9 +63,10 @@ class _Labelled:
         self.teacher.reset(sim, seed)
 
     def act(self, obs, state):
-        self.label = np.asarray(self.teacher.act(obs, state), dtype=np.float64)
-        if not getattr(self.teacher, "applies", True):  # a teacher with no advice here (the swirl
-            self.label = np.full_like(self.label, np.nan)  # outside an antipodal circle): no label
+        if getattr(self.teacher, "applies", True):
+            self.label = np.asarray(self.teacher.act(obs, state), dtype=np.float64)
+        else:  # a teacher with no advice here (the swirl outside an antipodal circle): no label
+            self.label = np.full((len(state.pos), 2), np.nan)
         return self.inner.act(obs, state)
 
 

@@ -389,8 +389,8 @@ def teach_labels(goal, teacher, scans, laser: dict, policy, radius: float, confi
     the goal (N, 2) (distance [m], angle [rad]) is farther than ``teach_goal`` (with
     ``teach_near``: the newest frame has a return nearer than that; with ``teach_clear``: none
     nearer than that), the teacher's action, clipped to the bounds, as the shield would let it
-    be executed on ``scans`` (:func:`shield_labels`; ``laser`` as there). The teacher steers by ground truth; the student learns what it can of that from
-    its own scans."""
+    be executed on ``scans`` (:func:`shield_labels`; ``laser`` as there). The teacher steers by
+    ground truth; the student learns what it can of that from its own scans."""
     cfg = config
     targets = np.zeros((len(goal), 2))
     if cfg.teach_goal is None:
