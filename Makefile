@@ -39,7 +39,7 @@ $(info note: ROS_DISTRO=$(ROS_DISTRO) is sourced in this shell; make uses the ve
 unexport PYTHONPATH LD_LIBRARY_PATH CMAKE_PREFIX_PATH COLCON_PREFIX_PATH
 endif
 
-.PHONY: help venv test demo bench reproduce reproduce-stage1 reproduce-direct reproduce-crowd reproduce-corridor reproduce-distill reproduce-direct-distill reproduce-pace clean distclean
+.PHONY: help venv test demo bench reproduce reproduce-stage1 reproduce-direct reproduce-crowd reproduce-corridor reproduce-distill reproduce-direct-distill reproduce-pace reproduce-direct-pace clean distclean
 
 help:
 	@echo "make demo    run the demo (creates .venv on first use)"
@@ -53,6 +53,7 @@ help:
 	@echo "make reproduce-distill  models/stage2_seventeenth: the eleventh with the safety shield folded in, six rounds (DISTILL_FROM=models/stage2_eleventh: from the shipped eleventh, ~60-80 min)"
 	@echo "make reproduce-direct-distill  models/stage2_direct_distilled: the 2-hour model with the shield folded in, three bf16 rounds (DIRECT_DISTILL_FROM=models/stage2_direct: from the shipped 2-hour model, ~11 min)"
 	@echo "make reproduce-pace  the default models/stage2: the seventeenth distilled in eight more rounds, four with NH-ORCA's speed where robots meet, four settling (round 2: models/stage2_eighteenth, round 4: models/stage2_nineteenth; PACE_FROM=models/stage2_seventeenth: from the shipped seventeenth, ~35 min)"
+	@echo "make reproduce-direct-pace  models/stage2_direct_paced: the 2-hour model distilled, one round with NH-ORCA's speed where robots meet and three short settling rounds (DIRECT_PACE_FROM=models/stage2_direct_distilled: from the shipped copy, ~10 min)"
 	@echo "make clean   remove build outputs (build/ install/ log/ out/ caches); keeps .venv"
 	@echo "make distclean  clean and also remove .venv"
 
@@ -254,14 +255,14 @@ reproduce-corridor: $(if $(filter runs/shipped/stage2_tenth,$(CORRIDOR_FROM)),re
 DISTILL_FROM ?= runs/shipped/stage2_eleventh
 DISTILL_STATES := runs/distill_states
 DISTILL_CROWD := --scenario train_random_dense:15 --scenario train_group_swap:12 --scenario train_random:15 --scenario train_converge:12
-# One round: $(call distill_round,MODEL,STATES SUFFIX,CROWD SEED,CORRIDOR SEED,OUT[,DISTILL OPTIONS]):
-# MODEL's own states on the crowded and the corridor-family groups, then MODEL distilled on them
-# into OUT.
+# One round: $(call distill_round,MODEL,STATES SUFFIX,CROWD SEED,CORRIDOR SEED,OUT[,DISTILL OPTIONS[,REPEATS]]):
+# MODEL's own states on the crowded and the corridor-family groups (REPEATS episodes each,
+# default 25), then MODEL distilled on them into OUT.
 define distill_round
 test -f $(DISTILL_STATES)/crowd$(2).npz || "$(VENV)/bin/drl-maca" demos --policy $(1) --all-steps \
-  $(DISTILL_CROWD) --repeats 25 --seed $(3) --out $(DISTILL_STATES)/crowd$(2).npz
+  $(DISTILL_CROWD) --repeats $(if $(7),$(7),25) --seed $(3) --out $(DISTILL_STATES)/crowd$(2).npz
 test -f $(DISTILL_STATES)/corridor$(2).npz || "$(VENV)/bin/drl-maca" demos --policy $(1) --all-steps \
-  $(CORRIDOR_GROUPS) --repeats 25 --seed $(4) --out $(DISTILL_STATES)/corridor$(2).npz
+  $(CORRIDOR_GROUPS) --repeats $(if $(7),$(7),25) --seed $(4) --out $(DISTILL_STATES)/corridor$(2).npz
 test -f $(5)/model.json || "$(VENV)/bin/drl-maca" distill --model $(1) \
   --states $(DISTILL_STATES)/crowd$(2).npz,$(DISTILL_STATES)/corridor$(2).npz --out $(5)$(if $(6), $(6))
 endef
@@ -372,6 +373,27 @@ reproduce-pace: $(if $(filter runs/shipped/stage2_seventeenth,$(PACE_FROM)),repr
 	$(call distill_round,runs/shipped/stage2_pace7,_p8,64000,64500,runs/stage2_pace8,$(PACE_SETTLE))
 	"$(VENV)/bin/drl-maca" ship-model runs/stage2_pace8 runs/shipped/stage2 --keep-value
 	@echo "distilled; to ship: cp -r runs/shipped/stage2 models/"
+
+# The 2-hour model paced (models/stage2_direct_paced, session 48; not the default): the 2-hour
+# model distilled (reproduce-direct-distill's last round, models/stage2_direct_distilled) in
+# reproduce-pace's first pace round (its groups, options and states' names, `d1`, seeds 48000 +
+# 100 i / 48500 + 100 i: session 46 ran this round) and three short settling rounds
+# (distill_round with PACE_SETTLE on 12 episodes of each group instead of 25: half the states,
+# half the fit, so that the lineage stays within the 2 hours). DIRECT_PACE_FROM is the 2-hour
+# model distilled: by default the copy `reproduce-direct-distill` ships (which runs
+# reproduce-direct first); DIRECT_PACE_FROM=models/stage2_direct_distilled runs this recipe alone
+# from the shipped copy (docs/experiments.md, "Session 48"). Resumable as the recipes above.
+DIRECT_PACE_FROM ?= runs/shipped/stage2_direct_distilled
+reproduce-direct-pace: $(if $(filter runs/shipped/stage2_direct_distilled,$(DIRECT_PACE_FROM)),reproduce-direct-distill,$(STAMP))
+	$(call pace_round,$(DIRECT_PACE_FROM),d1,48000,48500,runs/stage2_direct_pace1)
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2_direct_pace1 runs/shipped/stage2_direct_pace1 --keep-value
+	$(call distill_round,runs/shipped/stage2_direct_pace1,_dh1,72000,72500,runs/stage2_direct_settle1,$(PACE_SETTLE),12)
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2_direct_settle1 runs/shipped/stage2_direct_settle1 --keep-value
+	$(call distill_round,runs/shipped/stage2_direct_settle1,_dh2,73000,73500,runs/stage2_direct_settle2,$(PACE_SETTLE),12)
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2_direct_settle2 runs/shipped/stage2_direct_settle2 --keep-value
+	$(call distill_round,runs/shipped/stage2_direct_settle2,_dh3,74000,74500,runs/stage2_direct_settle3,$(PACE_SETTLE),12)
+	"$(VENV)/bin/drl-maca" ship-model runs/stage2_direct_settle3 runs/shipped/stage2_direct_paced --keep-value
+	@echo "distilled; to ship: cp -r runs/shipped/stage2_direct_paced models/"
 
 clean:
 	rm -rf build install log out .pytest_cache *.egg-info

@@ -33,6 +33,9 @@ def test_the_bulge_by_hand():
         with pytest.raises(ValueError, match=next(iter(bad))):
             SwirlController(**bad)
     assert make_controller("swirl").name == "swirl"
+    assert make_controller("swirl-replan").name == "swirl-replan" and make_controller("swirl-replan").replan
+    with pytest.raises(ValueError, match="replan"):
+        SwirlController(replan=1)
 
 
 def test_the_arcs_by_hand():
@@ -56,6 +59,46 @@ def test_the_arcs_by_hand():
     act = sw.act(obs, GroundTruth.from_sim(sim))
     assert act[i, 0] == pytest.approx(math.cos(0.2302), abs=0.01)
     assert act[i, 1] == pytest.approx(2 * math.sin(0.2302) / 0.6, abs=0.04)
+
+
+def test_the_replanned_arc_by_hand():
+    """``replan``: the aim lies on the circle through the robot, the bulge point and the goal.
+    Robot 0 of the 4-robot circle (start (4, 0), goal (-4, 0), h 0.5 m: the bulge point (0,
+    -0.5), the left of a robot heading -x being -y) put at (2, 0.3): the centre c of that circle
+    solves the two perpendicular bisectors, x + 0.4 y = 0.96 (of (2, 0.3) and (0, -0.5)) and
+    -8 x + y = 15.75 (of (0, -0.5) and (-4, 0)), so c = (-1.2714, 5.5786); the aim is 0.6 m round
+    it clockwise (the robot, the bulge point and the goal lie at falling angles about c). Past
+    the midpoint (x < 0) the aim is the goal; on the line through the bulge point and the goal
+    ((4, -1)), the bulge point."""
+    sim = MultiRobotSim([get_generator("circle", num_robots=4)], seed=0, mode="eval")
+    sim.reset()
+    sw = SwirlController(replan=True)
+    sw.reset(sim, 0)
+    i = int(np.argmin(np.linalg.norm(sim.state.pos - [4.0, 0.0], axis=1)))
+    np.testing.assert_allclose(sw.bulge[i], [0.0, -0.5], atol=0.02)
+    # the start's jitter moves the bulge point and goal by ~1 cm: set them exactly for the hand numbers
+    sw.bulge[i], sw.goal[i], sw.mid[i], sw.along[i] = [0.0, -0.5], [-4.0, 0.0], [0.0, 0.0], [-1.0, 0.0]
+    p = sim.state.pos.astype(np.float64).copy()
+    p[i] = [2.0, 0.3]
+    centre = np.array([-1.2714, 5.5786])
+    rad = np.linalg.norm(p[i] - centre)
+    np.testing.assert_allclose([np.linalg.norm(q - centre) for q in ([0.0, -0.5], [-4.0, 0.0])], rad, atol=1e-3)
+    ang = math.atan2(*(p[i] - centre)[::-1]) - 0.6 / rad
+    np.testing.assert_allclose(sw.replanned_aim(p)[i], centre + rad * np.array([math.cos(ang), math.sin(ang)]),
+                               atol=1e-3)
+    p[i] = [-0.5, 0.2]
+    np.testing.assert_allclose(sw.replanned_aim(p)[i], [-4.0, 0.0])
+    p[i] = [4.0, -1.0]  # on the line through (0, -0.5) and (-4, 0)
+    np.testing.assert_allclose(sw.replanned_aim(p)[i], [0.0, -0.5])
+
+
+@pytest.mark.parametrize("replan", [False, True])
+def test_replanned_everyone_arrives_on_the_evaluation_circles(replan):
+    """Re-planned or not, every robot of the 12-robot evaluation circle arrives without a
+    collision within a few control steps of the straight-line time (real simulator, seed 0)."""
+    res = run_episode(SwirlController(replan=replan), get_generator("circle", num_robots=12), 0)
+    assert res.metrics["outcomes"] == "1" * 12
+    assert 0.0 < aggregate([res.metrics])["extra_time_mean"] < 0.4
 
 
 @pytest.mark.parametrize("n", [4, 20])
@@ -145,6 +188,17 @@ def test_teach_labels_by_hand():
     assert teach_labels(goal, teacher, scans, laser, model.policy, 0.12, anywhere)[1].tolist() == \
         [True, False, False, True, True, True]
     assert not teach_labels(goal, teacher, scans, laser, model.policy, 0.12, DistillConfig())[1].any()
+    # the turn only: the model's own v (0.3 m/s here) with the teacher's w, the same states
+    turn = DistillConfig(teach_goal=1.0, teach_near=4.0, teach_clear=0.3, teach_turn=True)
+    means = np.tile([0.3, -0.2], (6, 1))
+    t_tgt, t_msk = teach_labels(goal, teacher, scans, laser, model.policy, 0.12, turn, means=means)
+    assert t_msk.tolist() == msk.tolist()
+    np.testing.assert_allclose(t_tgt[0], [0.3, 0.4], rtol=1e-6)
+    np.testing.assert_allclose(t_tgt[5], [0.3, 0.0], atol=1e-6)  # 0.3 m/s: the shield lets it
+    with pytest.raises(ValueError, match="means"):
+        teach_labels(goal, teacher, scans, laser, model.policy, 0.12, turn)
+    with pytest.raises(ValueError, match="DistillConfig.teach_turn"):
+        DistillConfig(teach_turn=1)
     for bad in ({"teach_goal": -1.0}, {"teach_near": 0.0}, {"teach_clear": float("nan")}):
         with pytest.raises(ValueError, match=f"DistillConfig.{next(iter(bad))}"):
             DistillConfig(**bad)
@@ -180,5 +234,8 @@ def test_the_results_page_names_the_teach_labels():
     text = _distill_text({"init_model": "m", "distill": {"settings": on, "samples": 10}})
     assert ("the goal was farther than 1.0 m, a return within 3.9 m, nothing within 1.5 m, driving as it would "
             "(teach labels)") in text
+    turn = asdict(DistillConfig(teach_goal=1.0, teach_turn=True))
+    assert "farther than 1.0 m, turning as it would at the model's own speed (teach labels)" in \
+        _distill_text({"init_model": "m", "distill": {"settings": turn, "samples": 10}})
     off = _distill_text({"init_model": "m", "distill": {"settings": asdict(DistillConfig()), "samples": 10}})
     assert "teach labels" not in off and off.startswith(" Made by `drl-maca distill` from `m`")

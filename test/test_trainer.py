@@ -486,6 +486,73 @@ def test_shipped_direct_distilled_model_is_what_make_reproduce_direct_distill_re
         ["--bf16", "--measure-every", "0"]  # its options, and the fast fit
 
 
+def test_shipped_direct_paced_model_is_what_make_reproduce_direct_pace_repeats():
+    """models/stage2_direct_paced (session 48) is what `make reproduce-direct-pace` makes from the
+    shipped 2-hour model distilled (DIRECT_PACE_FROM=models/stage2_direct_distilled; by default
+    from the copy `reproduce-direct-distill` ships): `make reproduce-pace`'s first pace round (its
+    groups, repeats, teacher and options) on that model's own states, then three settling rounds
+    (the distillation's two files of the crowded and the corridor-family groups on 12 episodes of
+    each, not 25; PACE_SETTLE's labels), each on the round before's own states and new episodes.
+    Its settings, states and lineage are those rounds', the statistics of the ranges, goal and
+    velocity the 2-hour model distilled's, the critic kept, the labels fitted; its training from
+    scratch fits in the issue's 2 hours."""
+    from drl_maca.rl import distill as distill_mod
+
+    cmds, tools = _chained_recipe("reproduce-direct-pace", "DIRECT_PACE_FROM", "reproduce-direct-distill",
+                                  "runs/stage2_direct_distill_bf3", "runs/shipped/stage2_direct_distilled",
+                                  "models/stage2_direct_distilled")
+    assert tools == ["demos"] * 9 + ["distill", "ship-model"] + ["demos", "demos", "distill", "ship-model"] * 3
+    demos = [c[2:] for c in cmds if c[1:2] == ["demos"]]
+    dists = [distill_mod.build_parser().parse_args(c[2:]) for c in cmds if c[1:2] == ["distill"]]
+    ships = [c[2:] for c in cmds if c[1:2] == ["ship-model"]]
+    rounds = [demos[:9]] + [demos[9 + 2 * k:11 + 2 * k] for k in range(3)]
+    assert [d.model for d in dists] == ["models/stage2_direct_distilled"] + [x[1] for x in ships[:-1]]
+    assert ships == [[d.out, x[1], "--keep-value"] for d, x in zip(dists, ships)]
+    assert ships[-1][1] == "runs/shipped/stage2_direct_paced"
+    for dist, mine in zip(dists, rounds):
+        assert all(_opt(d, "--policy") == dist.model and "--all-steps" in d for d in mine)
+        assert dist.states.split(",") == [_opt(d, "--out") for d in mine]
+    # round 1: reproduce-pace's round 1 on the 2-hour model distilled (other files, other seeds)
+    pace_rounds, pace_dists, _ = _pace_recipe()
+    assert [(_scenario_words(a), _opt(a, "--repeats"), _opt(a, "--teacher")) for a in rounds[0]] == \
+        [(_scenario_words(b), _opt(b, "--repeats"), _opt(b, "--teacher")) for b in pace_rounds[0]]
+    assert distill_mod.config_from_args(dists[0]) == distill_mod.config_from_args(pace_dists[0])
+    # the settling rounds: the distillation recipe's groups on 12 episodes, PACE_SETTLE's labels
+    default, _ = _chained_recipe("reproduce-distill", "DISTILL_FROM", "reproduce-corridor",
+                                 "runs/stage2_corridor3", "runs/shipped/stage2_eleventh", "models/stage2_eleventh")
+    default_demos = [c[2:] for c in default if c[1:2] == ["demos"]]
+    for k in (1, 2, 3):
+        assert [_scenario_words(c) for c in rounds[k]] == [_scenario_words(c) for c in default_demos[:2]]
+        assert [_opt(c, "--repeats") for c in rounds[k]] == ["12", "12"]
+        assert distill_mod.config_from_args(dists[k]) == distill_mod.config_from_args(pace_dists[3])  # PACE_SETTLE
+    pairs = [(tuple(_scenario_words(d)), _opt(d, "--seed")) for d in demos]
+    assert len(set(pairs)) == len(pairs) == len({_opt(d, "--out") for d in demos}) == 15
+
+    m = load_model(ROOT / "models" / "stage2_direct_paced")
+    base = load_model(ROOT / "models" / "stage2_direct_distilled")
+    d = m.meta["distill"]
+    assert _recorded_settings(d) == dataclasses.asdict(distill_mod.config_from_args(dists[-1]))
+    assert d["states"] == dists[-1].states.split(",") and d["samples"] == m.meta["robot_steps"]
+    assert [(x["policy"], x["seed"], x["repeats"]) for x in d["states_source"]] == [
+        (dists[-1].model, int(_opt(x, "--seed")), 12) for x in rounds[-1]]
+    assert m.meta["init_model"] == dists[-1].model
+    lineage = m.meta["lineage"]
+    assert [x["model"] for x in lineage[:5]] == [dists[-1].out] + [x.model for x in dists[::-1][:-1]] + [
+        "models/stage2_direct_distilled"]
+    assert [x["shipped_from"] for x in lineage[1:4]] == [x.out for x in dists[::-1][1:]]
+    assert lineage[4]["shipped_from"] == base.meta["shipped_from"] and lineage[5:] == base.meta["lineage"][1:]
+    assert m.meta["lineage_total"]["robot_steps"] == sum(x["robot_steps"] for x in lineage)
+    assert m.meta["lineage_total"]["wall_time_s"] < 2 * 3600  # the issue's aim (1 h 59.8 min, session 48)
+    assert m.value is not None and m.value.inverse and m.laser == base.laser
+    for g in ("scan", "goal", "vel"):
+        np.testing.assert_array_equal(m.normalizer.mean(g), base.normalizer.mean(g))
+    hist = d["history"]
+    assert [h["epoch"] for h in hist] == [0, 5] and hist[0]["gap_anchor"] == 0.0
+    assert hist[-1]["gap_train"] < hist[0]["gap_train"]
+    for label in ("go", "arrive"):  # the labels fitted
+        assert hist[0][f"{label}_labelled"] > 0 and hist[-1][f"gap_{label}"] < hist[0][f"gap_{label}"]
+
+
 def test_yield_config_is_the_corridor_config_with_the_crowded_groups_taught_by_the_conflict_planner():
     """config/ppo_fast_stage2_yield.yaml (session 36's candidates, not shipped): the corridor
     recipe's settings with the dense random group added, the three crowded groups free of the

@@ -12,7 +12,8 @@ ended) are ignored by the simulator; controllers return zeros there.
 * :class:`ORCAController` -- holonomic ORCA (pyrvo's own velocity) + a heading controller.
 * :class:`StraightController` -- turn to the goal and drive at full speed (the sanity floor).
 * :class:`SwirlController` -- every robot on a fixed arc to its goal, all turning the same way
-  (privileged, avoids nobody: a reference for the antipodal circles and a distillation teacher).
+  (privileged, avoids nobody: a reference for the antipodal circles and a distillation teacher);
+  ``swirl-replan``: the arc re-planned at every step from where the robot is.
 
 :func:`make_controller` builds one from a ``--policy`` string.
 """
@@ -28,7 +29,7 @@ import numpy as np
 from .nh_orca import (NHORCAParams, NHORCAState, ORCAGroup, circle_polygon, nh_orca_step,
                       polygon_segments, scenario_obstacles, unicycle_world_velocity)
 
-BASELINES = ("nh-orca", "orca", "straight", "swirl")
+BASELINES = ("nh-orca", "orca", "straight", "swirl", "swirl-replan")
 
 
 @dataclass
@@ -131,6 +132,12 @@ class SwirlController(Controller):
     can do on the evaluation circles (the paper's extra times), and a privileged teacher for
     ``drl-maca distill --teach-goal`` (``drl-maca demos --teacher swirl``).
 
+    With ``replan`` (``swirl-replan``; session 48) the arc is re-planned at every step: until the
+    robot passes its trip's midpoint (along the start-goal line) it follows the circle through
+    where it is, the *bulge point* ``h`` left of the midpoint and its goal; after the midpoint it
+    drives straight at its goal. As a teacher of states the student drove to (off the fixed arc)
+    it says how to go on from there instead of how to get back onto the arc.
+
     :attr:`applies` says, after :meth:`reset`, whether the scenario is such a circle: every
     controlled robot of each group has its trip's midpoint within ``centre_tolerance`` of the
     group's mean midpoint, its trip's length within ``centre_tolerance`` of their mean and longer
@@ -139,13 +146,17 @@ class SwirlController(Controller):
     name = "swirl"
 
     def __init__(self, margin: float = 0.1, min_offset: float = 0.5, lookahead: float = 0.6,
-                 centre_tolerance: float = 0.5):
+                 centre_tolerance: float = 0.5, replan: bool = False):
         for key, val in (("margin", margin), ("min_offset", min_offset), ("lookahead", lookahead),
                          ("centre_tolerance", centre_tolerance)):
             if isinstance(val, bool) or not (isinstance(val, (int, float)) and math.isfinite(val) and val > 0):
                 raise ValueError(f"SwirlController {key} must be a distance > 0 [m], got {val!r}")
+        if not isinstance(replan, bool):
+            raise ValueError(f"SwirlController replan must be True or False, got {replan!r}")
         self.margin, self.min_offset = float(margin), float(min_offset)
         self.lookahead, self.centre_tolerance = float(lookahead), float(centre_tolerance)
+        self.replan = replan
+        self.name = "swirl-replan" if replan else "swirl"
         self.applies = False
 
     def offset(self, n: int, radius: float) -> float:
@@ -159,6 +170,7 @@ class SwirlController(Controller):
         n = len(start)
         self.goal, self.centre = goal.copy(), np.zeros((n, 2))
         self.arc_radius, self.direction, self.h = np.ones(n), np.zeros(n), np.zeros(n)
+        self.mid, self.along, self.bulge = np.zeros((n, 2)), np.zeros((n, 2)), np.zeros((n, 2))
         applies = True
         for g in np.unique(sim.group):
             rows = np.flatnonzero((sim.group == g) & sim.controlled)
@@ -176,15 +188,41 @@ class SwirlController(Controller):
             ra = (0.25 * c * c + h * h) / (2.0 * h)
             self.centre[rows] = mid - left * (ra - h)[:, None]  # the arc's centre, opposite the bulge
             self.arc_radius[rows], self.h[rows] = ra, h
+            self.mid[rows], self.along[rows], self.bulge[rows] = mid, u, mid + left * h
             r0 = start[rows] - self.centre[rows]
             self.direction[rows] = np.sign(r0[:, 0] * u[:, 1] - r0[:, 1] * u[:, 0])  # about the centre
         self.applies = applies
 
+    def replanned_aim(self, p: np.ndarray) -> np.ndarray:
+        """(N, 2) pure-pursuit aims of ``replan``: ``lookahead`` along the circle through ``p``,
+        the bulge point and the goal (travelling from ``p`` past the bulge point to the goal);
+        the goal once past the midpoint; the bulge point where the three are (nearly) in line."""
+        a, b, c = p, self.bulge, self.goal
+        ab, ac = b - a, c - a
+        cross = ab[:, 0] * ac[:, 1] - ab[:, 1] * ac[:, 0]
+        line = np.abs(cross) < 1e-9 + 1e-6 * np.linalg.norm(ab, axis=1) * np.linalg.norm(ac, axis=1)
+        den = np.where(line, 1.0, 2.0 * cross)
+        sab, sac = (ab * ab).sum(1), (ac * ac).sum(1)
+        centre = a + np.stack([ac[:, 1] * sab - ab[:, 1] * sac, ab[:, 0] * sac - ac[:, 0] * sab], axis=1) / den[:, None]
+        rad = np.maximum(np.linalg.norm(a - centre, axis=1), 1e-9)
+        # the way round from p that meets the bulge point before the goal: clockwise where the
+        # bulge point lies left of the chord p -> goal (cross < 0), counter-clockwise where right
+        turn = np.where(cross < 0, -1.0, 1.0)
+        ang = np.arctan2(*(a - centre).T[::-1]) + turn * self.lookahead / rad
+        aim = centre + rad[:, None] * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+        aim[line] = b[line]
+        past = ((p - self.mid) * self.along).sum(1) >= 0.0
+        aim[past] = self.goal[past]
+        return aim
+
     def act(self, obs, state: GroundTruth) -> np.ndarray:
         p = np.asarray(state.pos, dtype=np.float64)
-        r = p - self.centre
-        ang = np.arctan2(r[:, 1], r[:, 0]) + self.direction * self.lookahead / self.arc_radius
-        aim = self.centre + self.arc_radius[:, None] * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+        if self.replan:
+            aim = self.replanned_aim(p)
+        else:
+            r = p - self.centre
+            ang = np.arctan2(r[:, 1], r[:, 0]) + self.direction * self.lookahead / self.arc_radius
+            aim = self.centre + self.arc_radius[:, None] * np.stack([np.cos(ang), np.sin(ang)], axis=1)
         near = np.linalg.norm(self.goal - p, axis=1) < self.lookahead
         aim[near] = self.goal[near]
         d = aim - p
@@ -197,7 +235,7 @@ class SwirlController(Controller):
 
     def settings(self) -> dict:
         return {"name": self.name, "margin": self.margin, "min_offset": self.min_offset,
-                "lookahead": self.lookahead, "centre_tolerance": self.centre_tolerance}
+                "lookahead": self.lookahead, "centre_tolerance": self.centre_tolerance, "replan": self.replan}
 
 
 @dataclass(frozen=True)
@@ -625,6 +663,8 @@ def make_controller(spec: str, seed: int = 0, deterministic: bool = True, thread
         return StraightController()
     if key.lower() == "swirl":
         return SwirlController()
+    if key.lower() == "swirl-replan":
+        return SwirlController(replan=True)
     from drl_maca.rl.model_io import model_exists
 
     if not model_exists(key):

@@ -267,7 +267,9 @@ def _distill_text(meta: dict) -> str:
         view = f", a return within {near} m" if near is not None else ""
         clear = f", nothing within {st.get('teach_clear')} m" if st.get("teach_clear") else ""
         labels_text += (f", and where the privileged teacher recorded with the states gave an action, the goal was "
-                        f"farther than {st['teach_goal']} m{view}{clear}, driving as it would (teach labels)")
+                        f"farther than {st['teach_goal']} m{view}{clear}, "
+                        + ("turning as it would at the model's own speed" if st.get("teach_turn") else "driving as it would")
+                        + " (teach labels)")
     labels_text += (f", and where it stalled beside a surface with the way ahead clear, driving on at {go} m/s "
                     "as far as the shield lets it (go labels)") if go is not None else ""
     cruise = st.get("cruise_clear")

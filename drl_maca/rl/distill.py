@@ -142,6 +142,9 @@ class DistillConfig:
     """... and every beam of the newest frame to read at least this range [m] (0: any): the
     teacher's course where others are in view but not near, the model's own reactions near them
     (the teacher avoids nobody)."""
+    teach_turn: bool = False
+    """Teach the teacher's turn only (session 48): the target is ``(the model's own mean v, the
+    teacher's w)``, so the student keeps its own pace and takes the teacher's way round."""
     arrive_goal: Optional[float] = None
     """Range [m] of the *arrive* labels (session 45; None: none): where the goal is nearer than
     this and more than ``arrive_bearing`` off the heading, the target stands and turns to it,
@@ -205,6 +208,7 @@ class DistillConfig:
         need(self.teach_near is None or (number(self.teach_near) and self.teach_near > 0), "teach_near",
              "must be None or a range > 0 [m]")
         need(number(self.teach_clear) and self.teach_clear >= 0, "teach_clear", "must be a range >= 0 [m]")
+        need(isinstance(self.teach_turn, bool), "teach_turn", "must be True or False")
         need(self.arrive_goal is None or (number(self.arrive_goal) and self.arrive_goal > 0), "arrive_goal",
              "must be None or a distance > 0 [m]")
         need(number(self.arrive_bearing) and 0 <= self.arrive_bearing < math.pi, "arrive_bearing",
@@ -383,20 +387,25 @@ def pace_labels(means, scans, goal, teacher, clearance, laser: dict, policy, rad
 
 
 def teach_labels(goal, teacher, scans, laser: dict, policy, radius: float, config: DistillConfig,
-                 chunk: int = _BLOCK):
+                 chunk: int = _BLOCK, means=None):
     """``(targets (N, 2), mask (N,))``: *teach* labels (``config.teach_goal``; session 47): where
     the recorded teacher's action (``teacher`` (N, 2), NaN rows where it gave none) is given and
     the goal (N, 2) (distance [m], angle [rad]) is farther than ``teach_goal`` (with
     ``teach_near``: the newest frame has a return nearer than that; with ``teach_clear``: none
     nearer than that), the teacher's action, clipped to the bounds, as the shield would let it
-    be executed on ``scans`` (:func:`shield_labels`; ``laser`` as there). The teacher steers by
-    ground truth; the student learns what it can of that from its own scans."""
+    be executed on ``scans`` (:func:`shield_labels`; ``laser`` as there). With ``teach_turn``
+    the action's v is the model's own mean's (``means`` (N, 2), needed then). The teacher steers
+    by ground truth; the student learns what it can of that from its own scans."""
     cfg = config
     targets = np.zeros((len(goal), 2))
     if cfg.teach_goal is None:
         return targets, np.zeros(len(goal), dtype=bool)
-    act = np.asarray(teacher, dtype=np.float64)
+    act = np.array(teacher, dtype=np.float64)
     mask = np.isfinite(act).all(axis=1) & (goal[:, 0] > cfg.teach_goal)
+    if cfg.teach_turn:
+        if means is None:
+            raise ValueError("teach_turn needs the model's own means (the v of its targets)")
+        act[:, 0] = np.asarray(means, dtype=np.float64)[:, 0]
     near = math.inf if cfg.teach_near is None else cfg.teach_near
     for k in range(0, len(goal), chunk):
         sl = slice(k, k + chunk)
@@ -483,7 +492,7 @@ def distill(loaded, states, config: DistillConfig = DistillConfig(), log=None):
     labelled = msk.copy()
     for name, on, make in (
             ("teach", cfg.teach_goal is not None,
-             lambda: teach_labels(G, states.teacher, S, meta, pol, cfg.radius, cfg)),
+             lambda: teach_labels(G, states.teacher, S, meta, pol, cfg.radius, cfg, means=mu0)),
             ("go", cfg.go_speed is not None, lambda: go_labels(mu0, S, G, meta, pol, cfg.radius, cfg)),
             ("cruise", cfg.cruise_clear is not None, lambda: cruise_labels(mu0, S, G, meta, pol, cfg.radius, cfg)),
             ("pace", cfg.pace_near is not None,
@@ -658,6 +667,9 @@ def build_parser() -> argparse.ArgumentParser:
     for field, text in _LABEL_OPTIONS:
         p.add_argument("--" + field.replace("_", "-"), type=float, default=getattr(d, field),
                        help=f"{text} (default {getattr(d, field):g})")
+    p.add_argument("--teach-turn", action="store_true",
+                   help="teach labels take the teacher's turn only, with the model's own speed (default: "
+                        "the teacher's whole action)")
     p.add_argument("--bf16", action="store_true",
                    help="fit under CPU bfloat16 autocast (~2x faster with AVX-512 BF16 / AMX; other weights)")
     p.add_argument("--measure-every", type=int, default=d.measure_every, metavar="EPOCHS",
@@ -672,6 +684,7 @@ def config_from_args(args) -> DistillConfig:
     return DistillConfig(weight=args.weight, epochs=args.epochs, lr=args.lr, batch=args.batch,
                          hold_out=args.hold_out, inverse_floor=None if args.no_inverse else args.inverse_floor,
                          radius=args.radius, seed=args.seed, bf16=args.bf16, measure_every=args.measure_every,
+                         teach_turn=args.teach_turn,
                          **{f: getattr(args, f) for f, _, _ in _OPTIONAL_LABELS},
                          **{f: getattr(args, f) for f, _ in _LABEL_OPTIONS})
 
