@@ -197,8 +197,12 @@ def test_teach_labels_by_hand():
     np.testing.assert_allclose(t_tgt[5], [0.3, 0.0], atol=1e-6)  # 0.3 m/s: the shield lets it
     with pytest.raises(ValueError, match="means"):
         teach_labels(goal, teacher, scans, laser, model.policy, 0.12, turn)
+    with pytest.raises(ValueError, match="one \\(v, w\\) row per teacher row"):
+        teach_labels(goal, teacher, scans, laser, model.policy, 0.12, turn, means=means[:3])
     with pytest.raises(ValueError, match="DistillConfig.teach_turn"):
-        DistillConfig(teach_turn=1)
+        DistillConfig(teach_goal=1.0, teach_turn=1)
+    with pytest.raises(ValueError, match="give teach_goal"):
+        DistillConfig(teach_turn=True)
     for bad in ({"teach_goal": -1.0}, {"teach_near": 0.0}, {"teach_clear": float("nan")}):
         with pytest.raises(ValueError, match=f"DistillConfig.{next(iter(bad))}"):
             DistillConfig(**bad)

@@ -209,6 +209,8 @@ class DistillConfig:
              "must be None or a range > 0 [m]")
         need(number(self.teach_clear) and self.teach_clear >= 0, "teach_clear", "must be a range >= 0 [m]")
         need(isinstance(self.teach_turn, bool), "teach_turn", "must be True or False")
+        need(not self.teach_turn or self.teach_goal is not None, "teach_turn",
+             "changes the teach labels: give teach_goal (--teach-goal M) too")
         need(self.arrive_goal is None or (number(self.arrive_goal) and self.arrive_goal > 0), "arrive_goal",
              "must be None or a distance > 0 [m]")
         need(number(self.arrive_bearing) and 0 <= self.arrive_bearing < math.pi, "arrive_bearing",
@@ -403,9 +405,11 @@ def teach_labels(goal, teacher, scans, laser: dict, policy, radius: float, confi
     act = np.array(teacher, dtype=np.float64)
     mask = np.isfinite(act).all(axis=1) & (goal[:, 0] > cfg.teach_goal)
     if cfg.teach_turn:
-        if means is None:
-            raise ValueError("teach_turn needs the model's own means (the v of its targets)")
-        act[:, 0] = np.asarray(means, dtype=np.float64)[:, 0]
+        means = None if means is None else np.asarray(means, dtype=np.float64)
+        if means is None or means.shape != act.shape:
+            raise ValueError(f"teach_turn needs the model's own means (the v of its targets), one (v, w) row per "
+                             f"teacher row {act.shape}, got {None if means is None else means.shape}")
+        act[:, 0] = means[:, 0]
     near = math.inf if cfg.teach_near is None else cfg.teach_near
     for k in range(0, len(goal), chunk):
         sl = slice(k, k + chunk)
