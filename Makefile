@@ -53,7 +53,7 @@ help:
 	@echo "make reproduce-distill  models/stage2_seventeenth: the eleventh with the safety shield folded in, six rounds (DISTILL_FROM=models/stage2_eleventh: from the shipped eleventh, ~60-80 min)"
 	@echo "make reproduce-direct-distill  models/stage2_direct_distilled: the 2-hour model with the shield folded in, three bf16 rounds (DIRECT_DISTILL_FROM=models/stage2_direct: from the shipped 2-hour model, ~11 min)"
 	@echo "make reproduce-pace  the default models/stage2: the seventeenth distilled in eight more rounds, four with NH-ORCA's speed where robots meet, four settling (round 2: models/stage2_eighteenth, round 4: models/stage2_nineteenth; PACE_FROM=models/stage2_seventeenth: from the shipped seventeenth, ~35 min)"
-	@echo "make reproduce-direct-pace  models/stage2_direct_paced: the 2-hour model distilled, one round with NH-ORCA's speed where robots meet and three short settling rounds (DIRECT_PACE_FROM=models/stage2_direct_distilled: from the shipped copy, ~10 min)"
+	@echo "make reproduce-direct-pace  models/stage2_direct_paced: the 2-hour model distilled, one round with NH-ORCA's speed where robots meet and three short settling rounds (DIRECT_PACE_FROM=models/stage2_direct_distilled: from the shipped copy, ~15 min; 5 min with the pace round made)"
 	@echo "make clean   remove build outputs (build/ install/ log/ out/ caches); keeps .venv"
 	@echo "make distclean  clean and also remove .venv"
 
@@ -376,8 +376,9 @@ reproduce-pace: $(if $(filter runs/shipped/stage2_seventeenth,$(PACE_FROM)),repr
 
 # The 2-hour model paced (models/stage2_direct_paced, session 48; not the default): the 2-hour
 # model distilled (reproduce-direct-distill's last round, models/stage2_direct_distilled) in
-# reproduce-pace's first pace round (its groups, options and states' names, `d1`, seeds 48000 +
-# 100 i / 48500 + 100 i: session 46 ran this round) and three short settling rounds
+# reproduce-pace's first pace round (its groups and options; states `d1`, seeds 48000 + 100 i /
+# 48500 + 100 i, the seeds of reproduce-pace's round 3 on another model: session 46 ran this
+# round) and three short settling rounds
 # (distill_round with PACE_SETTLE on 12 episodes of each group instead of 25: half the states,
 # half the fit, so that the lineage stays within the 2 hours). DIRECT_PACE_FROM is the 2-hour
 # model distilled: by default the copy `reproduce-direct-distill` ships (which runs
