@@ -661,10 +661,8 @@ def make_controller(spec: str, seed: int = 0, deterministic: bool = True, thread
         return ORCAController(nh_params)
     if key.lower() == "straight":
         return StraightController()
-    if key.lower() == "swirl":
-        return SwirlController()
-    if key.lower() == "swirl-replan":
-        return SwirlController(replan=True)
+    if key.lower() in ("swirl", "swirl-replan"):
+        return SwirlController(replan=key.lower() == "swirl-replan")
     from drl_maca.rl.model_io import model_exists
 
     if not model_exists(key):
