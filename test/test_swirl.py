@@ -1,6 +1,8 @@
 """The privileged swirl (drl_maca.eval.policies.SwirlController): its bulge by hand, its arcs by
 hand, what it does on the evaluation circles (real simulator), where it applies, and its labels
-for ``drl-maca demos --teacher swirl`` and ``drl-maca distill --teach-goal`` (teach labels)."""
+for ``drl-maca demos --teacher swirl`` and ``drl-maca distill --teach-goal`` (teach labels); the
+swirl inside NH-ORCA (``SwirlORCAController``, ``swirl-orca``): its preferred velocity by hand,
+the circles, an agent on the arc, its labels."""
 import math
 
 import numpy as np
@@ -243,3 +245,85 @@ def test_the_results_page_names_the_teach_labels():
         _distill_text({"init_model": "m", "distill": {"settings": turn, "samples": 10}})
     off = _distill_text({"init_model": "m", "distill": {"settings": asdict(DistillConfig()), "samples": 10}})
     assert "teach labels" not in off and off.startswith(" Made by `drl-maca distill` from `m`")
+
+
+def test_nh_orca_step_takes_a_given_preferred_velocity():
+    """``nh_orca_step(pref=...)``: a lone robot facing +x with nothing around keeps the given
+    preferred velocity (0.8, 0) as its holonomic velocity and drives 0.8 m/s straight on (not the
+    goal's direction: the goal is behind it); a pref of the wrong shape or with NaN is refused."""
+    from drl_maca.eval.nh_orca import NHORCAParams, NHORCAState, ORCAGroup, nh_orca_step
+
+    params = NHORCAParams(max_error=0.08)
+    group = ORCAGroup(1, [], params, 0.1, 1.0)
+    state = NHORCAState(eps=np.full(1, 0.08), last_w=np.zeros(1))
+    one = np.ones(1, bool)
+    args = (group, params, state, np.zeros((1, 2)), np.zeros(1), np.zeros((1, 2)), np.full(1, 0.12),
+            np.array([[-5.0, 0.0]]), one, one, np.zeros((0, 4)), 1.0, 1.0)
+    act, vh = nh_orca_step(*args, pref=np.array([[0.8, 0.0]]))
+    np.testing.assert_allclose(vh, [[0.8, 0.0]], atol=1e-5)
+    np.testing.assert_allclose(act, [[0.8, 0.0]], atol=1e-5)
+    for bad in (np.zeros((2, 2)), np.array([[np.nan, 0.0]])):
+        with pytest.raises(ValueError, match="pref"):
+            nh_orca_step(*args, pref=bad)
+
+
+def test_swirl_orca_prefers_the_swirl_at_full_speed():
+    """``SwirlORCAController.preferred``: v_max towards the re-planned swirl's aim, by hand for a
+    robot of the 4-robot circle at its start (4, 0) going to (-4, 0): the bulge point is (0, -0.5)
+    (0.5 m to its left), so the aim lies below the x axis and the preferred velocity has unit
+    length and points left of straight on; its settings name the swirl inside."""
+    from drl_maca.eval.policies import SwirlORCAController
+
+    so = make_controller("swirl-orca")
+    assert isinstance(so, SwirlORCAController) and so.name == "swirl-orca" and so.swirl.replan
+    sim = MultiRobotSim([get_generator("circle", num_robots=4, jitter=0.0)], seed=0, mode="eval")
+    sim.reset()
+    so.reset(sim, 0)
+    assert so.applies
+    st = sim.state
+    pref = so.preferred(GroundTruth.from_sim(sim))
+    np.testing.assert_allclose(np.linalg.norm(pref, axis=1), 1.0)
+    i = int(np.argmax(st.pos[:, 0]))  # the robot at (4, 0)
+    np.testing.assert_allclose(so.swirl.bulge[i], [0.0, -0.5], atol=1e-6)
+    assert pref[i, 0] < -0.9 and pref[i, 1] < -0.05
+    assert so.settings()["swirl"]["replan"] is True and so.settings()["name"] == "swirl-orca"
+
+
+@pytest.mark.parametrize("n", [4, 20])
+def test_swirl_orca_on_the_evaluation_circles(n):
+    """Where everyone swirls NH-ORCA has almost nothing to do: every robot of the 4- and 20-robot
+    evaluation circles arrives, nobody collides, and the extra time is the swirl's within a few
+    tenths of a second (real simulator, seed 0; NH-ORCA alone takes 0.67 / 4.45 s on average)."""
+    res = run_episode(make_controller("swirl-orca"), get_generator("circle", num_robots=n), 0)
+    assert res.metrics["outcomes"] == "1" * n
+    assert 0.0 < aggregate([res.metrics])["extra_time_mean"] < (0.25 if n == 4 else 1.2)
+
+
+def test_swirl_orca_gives_way_to_an_agent_on_the_arc():
+    """The 4-robot circle (radius 4 m, no jitter) with a non-cooperative disc standing on robot
+    0's bulge point (0, -0.5): the plain swirl avoids nobody and robot 0 hits it; the swirl
+    inside NH-ORCA takes every robot round it to its goal (real simulator)."""
+    from drl_maca.sim.scenario import RobotSpec, Scenario
+
+    robots = [RobotSpec(start=(4 * math.cos(a), 4 * math.sin(a), a + math.pi), goal=(-4 * math.cos(a), -4 * math.sin(a)))
+              for a in (k * math.pi / 2 for k in range(4))]
+    robots.append(RobotSpec(start=(0.0, -0.5, 0.0), goal=(1.0, -0.5), noncooperative=True, speed=0.0))
+    scene = Scenario("blocked_arc", robots, time_limit=30.0)
+    plain = run_episode(SwirlController(margin=0.2, replan=True), scene, 0).metrics
+    so = run_episode(make_controller("swirl-orca"), scene, 0).metrics
+    assert plain["outcomes"] == "2111." and plain["robot_collisions"] == 1
+    assert so["outcomes"] == "1111." and so["robot_collisions"] == 0
+
+
+def test_swirl_orca_labels_circles_only(tmp_path):
+    """``teacher="swirl-orca"``: finite labels within the bounds on a training circle, NaN NaN on
+    the group swap (as the swirl: it applies to antipodal circles only)."""
+    spec = ControllerSpec(MODEL)
+    circ, _ = collect_demos(spec, [ScenarioSpec("train_circle_even", 6)], 1, seed=49000, workers=1,
+                            all_steps=True, teacher="swirl-orca")
+    swap, _ = collect_demos(spec, [ScenarioSpec("train_group_swap", 12)], 1, seed=49100, workers=1,
+                            all_steps=True, teacher="swirl-orca")
+    assert circ.meta["teacher"] == "swirl-orca" and np.isfinite(circ.teacher).all()
+    assert (circ.teacher[:, 0] >= 0).all() and (circ.teacher[:, 0] <= 1.0 + 1e-6).all()
+    assert (np.abs(circ.teacher[:, 1]) <= 1.0 + 1e-6).all()
+    assert np.isnan(swap.teacher).all()

@@ -45,7 +45,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", action="append", required=True, metavar="P",
                    help="a model directory, nh-orca, orca, straight, swirl (every robot on an arc to its "
                    "goal, all turning the same way: privileged, avoids nobody; a reference for the circles) or "
-                   "swirl-replan (the same arc re-planned at every step from where the robot is); "
+                   "swirl-replan (the same arc re-planned at every step from where the robot is), "
+                   "swirl-orca (NH-ORCA with the re-planned swirl as every robot's preferred velocity: it "
+                   "gives way to whoever does not swirl); "
                    "repeat to compare several; "
                    "planner:DIR drives the model through a privileged lookahead planner for the corridor "
                    "family, yield:DIR through one for conflicts of any kind (drl_maca.eval.planner: true "
@@ -168,7 +170,8 @@ def _method_names(policies: Sequence[str], shielded: bool = False, recovering: b
     +yield for ``planner:DIR`` / ``yield:DIR``), the full path where two names collide."""
     from .planner import planner_kind, planner_model
 
-    fixed = {"nh-orca": "NH-ORCA", "orca": "ORCA", "straight": "Straight", "swirl": "Swirl", "swirl-replan": "Swirl-replan"}
+    fixed = {"nh-orca": "NH-ORCA", "orca": "ORCA", "straight": "Straight", "swirl": "Swirl", "swirl-replan": "Swirl-replan",
+             "swirl-orca": "Swirl-ORCA"}
     names = []
     for p in policies:
         tail = "" if p.lower() in fixed else ("+shield" if shielded else "") + ("+recovery" if recovering else "")

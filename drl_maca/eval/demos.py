@@ -26,7 +26,7 @@ import numpy as np
 
 
 #: the privileged teachers ``drl-maca demos --teacher`` can label the states with
-TEACHERS = ("nh-orca", "swirl", "swirl-replan")
+TEACHERS = ("nh-orca", "swirl", "swirl-replan", "swirl-orca")
 
 
 def obstacle_clearance(scenario, pos) -> np.ndarray:
@@ -160,7 +160,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "the planned steps of planner:DIR / yield:DIR, every step of any other controller.")
     p.add_argument("--policy", required=True, metavar="P",
                    help="planner:DIR or yield:DIR (the privileged corridor / conflict planner around a model: "
-                        "its plans' steps), a model directory, nh-orca, orca, straight, swirl or swirl-replan (every step)")
+                        "its plans' steps), a model directory, nh-orca, orca, straight, swirl, swirl-replan or swirl-orca "
+                        "(every step)")
     p.add_argument("--scenario", action="append", default=[], metavar="NAME[:N]",
                    help="a registered scenario generator, N robots (default: its own count); repeatable")
     p.add_argument("--scenario-file", action="append", default=[], metavar="F.yaml",
@@ -179,8 +180,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also label every recorded state with this privileged controller's action on the ground "
                         "truth (it never drives) and the robot's distance to the nearest static obstacle: the "
                         "pace labels of drl-maca distill --pace-near (nh-orca), the teach labels of --teach-goal "
-                        "(swirl, or swirl-replan with its arc re-planned at every step: on antipodal circles only, "
-                        "NaN elsewhere) (default: none)")
+                        "(swirl, swirl-replan with its arc re-planned at every step, or swirl-orca, NH-ORCA around "
+                        "the re-planned swirl: on antipodal circles only, NaN elsewhere) (default: none)")
     p.add_argument("--out", required=True, metavar="FILE.npz", help="the demonstration file to write")
     return p
 

@@ -508,18 +508,24 @@ def surface_gaps(pos, radius, obstacles_segments: np.ndarray) -> np.ndarray:
 
 def nh_orca_step(group: ORCAGroup, params: NHORCAParams, state: NHORCAState, pos, heading, vel,
                  radius, goal, cooperative, controlled, obstacle_segments, v_max: float,
-                 w_max: float, rng=None):
+                 w_max: float, rng=None, pref=None):
     """One NH-ORCA decision for the robots of one group.
 
     Args (n robots of the group): pos (n,2); heading (n,); vel (n,2) world-frame velocity of
     every robot as the others see it; radius (n,) bounding radii; goal (n,2); cooperative (n,)
     bool: robot runs ORCA too (reciprocates); controlled (n,) bool: compute an action for it;
-    obstacle_segments (M,4) for the ε adaptation.
+    obstacle_segments (M,4) for the ε adaptation; pref (n,2) world-frame preferred velocities
+    [m/s] in place of :func:`preferred_velocity`'s (None: those).
     Returns actions (n, 2) (zeros for robots not controlled) and the holonomic velocities (n,2).
     """
     n = len(pos)
-    robot_gaps = surface_gaps(pos, radius, np.zeros((0, 4)))
-    pref = preferred_velocity(pos, goal, params, v_max, rng, robot_gaps)
+    if pref is None:
+        robot_gaps = surface_gaps(pos, radius, np.zeros((0, 4)))
+        pref = preferred_velocity(pos, goal, params, v_max, rng, robot_gaps)
+    else:
+        pref = np.asarray(pref, dtype=np.float64)
+        if pref.shape != (n, 2) or not np.isfinite(pref).all():
+            raise ValueError(f"nh_orca_step: pref must be finite ({n}, 2) velocities [m/s], got shape {pref.shape}")
     gaps = surface_gaps(pos, radius, obstacle_segments)
     if params.holonomic:
         eps = np.zeros(n)

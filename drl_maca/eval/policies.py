@@ -14,6 +14,8 @@ ended) are ignored by the simulator; controllers return zeros there.
 * :class:`SwirlController` -- every robot on a fixed arc to its goal, all turning the same way
   (privileged, avoids nobody: a reference for the antipodal circles and a distillation teacher);
   ``swirl-replan``: the arc re-planned at every step from where the robot is.
+* :class:`SwirlORCAController` -- NH-ORCA with the re-planned swirl as every robot's preferred
+  velocity (privileged: the swirl where everyone swirls, avoidance of whoever does not).
 
 :func:`make_controller` builds one from a ``--policy`` string.
 """
@@ -29,7 +31,7 @@ import numpy as np
 from .nh_orca import (NHORCAParams, NHORCAState, ORCAGroup, circle_polygon, nh_orca_step,
                       polygon_segments, scenario_obstacles, unicycle_world_velocity)
 
-BASELINES = ("nh-orca", "orca", "straight", "swirl", "swirl-replan")
+BASELINES = ("nh-orca", "orca", "straight", "swirl", "swirl-replan", "swirl-orca")
 
 
 @dataclass
@@ -215,8 +217,10 @@ class SwirlController(Controller):
         aim[past] = self.goal[past]
         return aim
 
-    def act(self, obs, state: GroundTruth) -> np.ndarray:
-        p = np.asarray(state.pos, dtype=np.float64)
+    def aim(self, pos) -> np.ndarray:
+        """(N, 2) the pure-pursuit aims of the robots at ``pos`` (N, 2): ``lookahead`` along
+        their arcs (re-planned with ``replan``), their goals within ``lookahead`` of them."""
+        p = np.asarray(pos, dtype=np.float64)
         if self.replan:
             aim = self.replanned_aim(p)
         else:
@@ -225,7 +229,11 @@ class SwirlController(Controller):
             aim = self.centre + self.arc_radius[:, None] * np.stack([np.cos(ang), np.sin(ang)], axis=1)
         near = np.linalg.norm(self.goal - p, axis=1) < self.lookahead
         aim[near] = self.goal[near]
-        d = aim - p
+        return aim
+
+    def act(self, obs, state: GroundTruth) -> np.ndarray:
+        p = np.asarray(state.pos, dtype=np.float64)
+        d = self.aim(p) - p
         bearing = (np.arctan2(d[:, 1], d[:, 0]) - state.theta + math.pi) % (2.0 * math.pi) - math.pi
         dist = np.maximum(np.linalg.norm(d, axis=1), 1e-6)
         act = np.stack([state.v_max * np.maximum(np.cos(bearing), 0.0),
@@ -598,12 +606,17 @@ class NHORCAController(Controller):
             segs.append(polygon_segments(circle_polygon(c[0], c[1], c[2])))
         return np.concatenate(segs, axis=0).reshape(-1, 4)
 
+    def preferred(self, state: GroundTruth):
+        """(N, 2) world-frame preferred velocities in place of NH-ORCA's own, or None (its own)."""
+        return None
+
     def act(self, obs, state: GroundTruth) -> np.ndarray:
         if not self._groups or [id(sc) for sc in state.scenarios] != self._scenario_ids:
-            raise RuntimeError("NHORCAController: call reset(sim) after every sim.reset() (the scenarios changed)")
+            raise RuntimeError(f"{type(self).__name__}: call reset(sim) after every sim.reset() (the scenarios changed)")
         n = len(state.pos)
         act = np.zeros((n, 2))
         drive = state.active & state.controlled
+        pref = self.preferred(state)
         for g, idx in enumerate(self._index):
             if not np.any(drive[idx]):
                 continue
@@ -611,12 +624,46 @@ class NHORCAController(Controller):
                 self._groups[g], self.params, self._states[g], state.pos[idx], state.theta[idx],
                 state.vel[idx], state.radius[idx], state.goal[idx], cooperative=drive[idx],
                 controlled=drive[idx], obstacle_segments=self._segments[g], v_max=state.v_max,
-                w_max=state.w_max, rng=self._rng)
+                w_max=state.w_max, rng=self._rng, pref=None if pref is None else pref[idx])
             act[idx] = a
         return act
 
     def settings(self) -> dict:
         return {"name": self.name, **self.params.to_dict()}
+
+
+class SwirlORCAController(NHORCAController):
+    """NH-ORCA around the re-planned swirl (``swirl-orca``; privileged; not in the paper;
+    session 49): every robot's preferred velocity is the swirl's (:class:`SwirlController` with
+    ``replan``: full speed towards its pure-pursuit aim, its goal at the end), and NH-ORCA keeps it clear of whoever is not where the swirl would
+    have them. Where every robot swirls, nobody's preferred velocity is in anybody's way and it
+    drives the swirl; where some do not (a student that does not swirl yet, an agent that
+    crosses), it avoids them. As a teacher (``drl-maca demos --teacher swirl-orca``) it labels
+    antipodal circles only, as the swirl does (:attr:`applies`). NH-ORCA's symmetry-breaking
+    rotation and noise (``pref_rotation``, ``pref_noise``) do not apply: the swirl breaks the
+    symmetry."""
+
+    name = "swirl-orca"
+
+    def __init__(self, params: Optional[NHORCAParams] = None, swirl: Optional[SwirlController] = None):
+        super().__init__(params or NHORCAParams(max_error=0.08))
+        self.swirl = swirl or SwirlController(margin=0.2, replan=True)
+        if not isinstance(self.swirl, SwirlController):
+            raise ValueError(f"SwirlORCAController swirl must be a SwirlController, got {type(self.swirl).__name__}")
+        self.applies = False
+
+    def reset(self, sim, seed: int = 0) -> None:
+        super().reset(sim, seed)
+        self.swirl.reset(sim, seed)
+        self.applies = self.swirl.applies
+
+    def preferred(self, state: GroundTruth) -> np.ndarray:
+        p = np.asarray(state.pos, dtype=np.float64)
+        d = self.swirl.aim(p) - p
+        return d * (float(state.v_max) / np.maximum(np.linalg.norm(d, axis=1), 1e-9))[:, None]
+
+    def settings(self) -> dict:
+        return {**super().settings(), "name": self.name, "swirl": self.swirl.settings()}
 
 
 class ORCAController(NHORCAController):
@@ -661,6 +708,8 @@ def make_controller(spec: str, seed: int = 0, deterministic: bool = True, thread
         return ORCAController(nh_params)
     if key.lower() == "straight":
         return StraightController()
+    if key.lower() == "swirl-orca":
+        return SwirlORCAController(nh_params)
     if key.lower() in ("swirl", "swirl-replan"):
         return SwirlController(replan=key.lower() == "swirl-replan")
     from drl_maca.rl.model_io import model_exists

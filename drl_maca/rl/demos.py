@@ -21,7 +21,9 @@ robot (privileged: a label for ``drl-maca distill``'s pace labels, never an inpu
 where the scenario has none); ``meta["teacher"]`` names the teacher. With ``--teacher swirl``
 (session 47) ``teacher`` is the privileged swirl's action (every robot of an antipodal circle on
 an arc bulging to its left: :class:`~drl_maca.eval.policies.SwirlController`), a label for the
-teach labels, and NaN NaN in every state of a scenario that is not such a circle.
+teach labels, and NaN NaN in every state of a scenario that is not such a circle; so are
+``swirl-replan`` (session 48: the arc re-planned at every step) and ``swirl-orca`` (session 49:
+NH-ORCA with the re-planned swirl as every robot's preferred velocity, which gives way).
 """
 from __future__ import annotations
 
