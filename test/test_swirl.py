@@ -139,19 +139,28 @@ def test_it_applies_only_to_antipodal_circles():
     assert not applies(short)
 
 
+def _circle_and_swap_labels(teacher: str, seed: int):
+    """One episode of the 6-robot training circle and one of the group swap recorded with the
+    test model and ``teacher``'s labels (seeds ``seed`` and ``seed + 100``); checks that the
+    circle's labels are finite actions within the bounds and the swap's all NaN NaN."""
+    spec = ControllerSpec(MODEL)
+    circ, _ = collect_demos(spec, [ScenarioSpec("train_circle_even", 6)], 1, seed=seed, workers=1,
+                            all_steps=True, teacher=teacher)
+    swap, _ = collect_demos(spec, [ScenarioSpec("train_group_swap", 12)], 1, seed=seed + 100, workers=1,
+                            all_steps=True, teacher=teacher)
+    assert circ.meta["teacher"] == teacher and np.isfinite(circ.teacher).all()
+    assert (circ.teacher[:, 0] >= 0).all() and (circ.teacher[:, 0] <= 1.0 + 1e-6).all()
+    assert (np.abs(circ.teacher[:, 1]) <= 1.0 + 1e-6).all()
+    assert np.isnan(swap.teacher).all()
+    return circ, swap
+
+
 def test_recorded_as_a_teacher_it_labels_circles_and_leaves_the_rest_nan(tmp_path):
     """``teacher="swirl"``: on a training circle with the evaluation's symmetry every recorded row
     holds the swirl's action (finite, within the bounds); on the group swap every row is NaN NaN
     (no label); the file keeps both through save / load and a join, while half-NaN rows and
     infinite values are refused."""
-    spec = ControllerSpec(MODEL)
-    circ, _ = collect_demos(spec, [ScenarioSpec("train_circle_even", 6)], 1, seed=47000, workers=1,
-                            all_steps=True, teacher="swirl")
-    swap, _ = collect_demos(spec, [ScenarioSpec("train_group_swap", 12)], 1, seed=47100, workers=1,
-                            all_steps=True, teacher="swirl")
-    assert circ.meta["teacher"] == "swirl" and np.isfinite(circ.teacher).all()
-    assert (circ.teacher[:, 0] >= 0).all() and (circ.teacher[:, 0] <= 1.0 + 1e-6).all()
-    assert np.isnan(swap.teacher).all()
+    circ, swap = _circle_and_swap_labels("swirl", 47000)
     both = DemoSet.load(DemoSet.concat([circ, swap]).save(tmp_path / "both.npz"))
     assert np.isfinite(both.teacher[:len(circ)]).all() and np.isnan(both.teacher[len(circ):]).all()
     half = circ.teacher.copy()
@@ -315,15 +324,11 @@ def test_swirl_orca_gives_way_to_an_agent_on_the_arc():
     assert so["outcomes"] == "1111." and so["robot_collisions"] == 0
 
 
-def test_swirl_orca_labels_circles_only(tmp_path):
+def test_swirl_orca_labels_circles_only():
     """``teacher="swirl-orca"``: finite labels within the bounds on a training circle, NaN NaN on
-    the group swap (as the swirl: it applies to antipodal circles only)."""
-    spec = ControllerSpec(MODEL)
-    circ, _ = collect_demos(spec, [ScenarioSpec("train_circle_even", 6)], 1, seed=49000, workers=1,
-                            all_steps=True, teacher="swirl-orca")
-    swap, _ = collect_demos(spec, [ScenarioSpec("train_group_swap", 12)], 1, seed=49100, workers=1,
-                            all_steps=True, teacher="swirl-orca")
-    assert circ.meta["teacher"] == "swirl-orca" and np.isfinite(circ.teacher).all()
-    assert (circ.teacher[:, 0] >= 0).all() and (circ.teacher[:, 0] <= 1.0 + 1e-6).all()
-    assert (np.abs(circ.teacher[:, 1]) <= 1.0 + 1e-6).all()
-    assert np.isnan(swap.teacher).all()
+    the group swap (as the swirl: it applies to antipodal circles only); they are not the plain
+    swirl's (it gives way to the student's robots, which do not swirl)."""
+    circ, _ = _circle_and_swap_labels("swirl-orca", 49000)
+    plain, _ = _circle_and_swap_labels("swirl-replan", 49000)
+    np.testing.assert_array_equal(circ.scans, plain.scans)  # the same states: the teacher never drives
+    assert np.abs(circ.teacher - plain.teacher).max() > 0.1
