@@ -332,3 +332,23 @@ def test_swirl_orca_labels_circles_only():
     plain, _ = _circle_and_swap_labels("swirl-replan", 49000)
     np.testing.assert_array_equal(circ.scans, plain.scans)  # the same states: the teacher never drives
     assert np.abs(circ.teacher - plain.teacher).max() > 0.1
+
+
+def test_eval_cli_keeps_swirl_orca_s_own_settings_unless_nh_is_given(tmp_path):
+    """``drl-maca eval --policy swirl-orca`` runs with its own defaults (tracking error at most
+    0.08 m) beside NH-ORCA's (0.15 m); with ``--nh`` every controller takes NHORCAParams' defaults
+    with the overrides (the results file's settings say which)."""
+    import json
+
+    from drl_maca.eval.cli import main
+
+    def settings(out, *extra):
+        assert main(["--policy", "swirl-orca", "--policy", "nh-orca", "--scenario", "circle:4", "--repeats", "1",
+                     "--no-plots", "--out", str(out), *extra]) == 0
+        return json.loads((out / "results.json").read_text())["settings"]["methods"]
+
+    own = settings(tmp_path / "own")
+    assert own["Swirl-ORCA"]["max_error"] == 0.08 and own["NH-ORCA"]["max_error"] == 0.15
+    given = settings(tmp_path / "given", "--nh", "time_horizon=2")
+    assert given["Swirl-ORCA"]["max_error"] == given["NH-ORCA"]["max_error"] == 0.15
+    assert given["Swirl-ORCA"]["time_horizon"] == given["NH-ORCA"]["time_horizon"] == 2.0

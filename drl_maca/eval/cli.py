@@ -73,8 +73,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stochastic", action="store_true",
                    help="learned policies sample their actions instead of taking the mean")
     p.add_argument("--nh", action="append", default=[], metavar="KEY=VALUE",
-                   help="override an NH-ORCA / ORCA setting (drl_maca.eval.nh_orca.NHORCAParams), "
-                        "e.g. --nh pref_rotation=0.2")
+                   help="override an NH-ORCA / ORCA / swirl-orca setting (drl_maca.eval.nh_orca.NHORCAParams), "
+                        "e.g. --nh pref_rotation=0.2; with any --nh the others are NHORCAParams' defaults "
+                        "(swirl-orca's own max_error 0.08 included: give it again)")
     add_scanner_arguments(p, "the learned policies re-project its scans to their model's laser "
                              "origin, as policy_node does with scanner_x (the baselines use ground "
                              "truth and are unaffected)")
@@ -98,6 +99,8 @@ def _parse_robots(text: Optional[str]) -> Optional[List[int]]:
 
 
 def _parse_nh(items: Sequence[str]):
+    """``--nh KEY=VALUE`` items -> NHORCAParams, or None without any (each controller's own
+    defaults: swirl-orca's differ from NH-ORCA's)."""
     import dataclasses
 
     from .nh_orca import NHORCAParams
@@ -117,7 +120,7 @@ def _parse_nh(items: Sequence[str]):
             kw[k] = v.strip().lower() in ("1", "true", "yes", "on")
         else:
             kw[k] = typ(float(v)) if typ is int else typ(v)
-    return NHORCAParams(**kw)
+    return NHORCAParams(**kw) if items else None
 
 
 def _cases(args, robots):

@@ -635,10 +635,12 @@ class NHORCAController(Controller):
 class SwirlORCAController(NHORCAController):
     """NH-ORCA around the re-planned swirl (``swirl-orca``; privileged; not in the paper;
     session 49): every robot's preferred velocity is the swirl's (:class:`SwirlController` with
-    ``replan``: full speed towards its pure-pursuit aim, its goal at the end), and NH-ORCA keeps it clear of whoever is not where the swirl would
-    have them. Where every robot swirls, nobody's preferred velocity is in anybody's way and it
-    drives the swirl; where some do not (a student that does not swirl yet, an agent that
-    crosses), it avoids them. As a teacher (``drl-maca demos --teacher swirl-orca``) it labels
+    ``replan``: full speed towards its pure-pursuit aim, its goal at the end), and NH-ORCA keeps
+    it clear of whoever is not where the swirl would have them. Where every robot swirls,
+    nobody's preferred velocity is in anybody's way and it drives the swirl; where some do not
+    (a student that does not swirl yet, an agent that crosses), it avoids them. Its defaults
+    (chosen on the circles, session 49): NH-ORCA's tracking error at most 0.08 m (0.15 widens
+    every robot so much that the circles crawl) and the swirl's margin 0.2 m. As a teacher (``drl-maca demos --teacher swirl-orca``) it labels
     antipodal circles only, as the swirl does (:attr:`applies`). NH-ORCA's symmetry-breaking
     rotation and noise (``pref_rotation``, ``pref_noise``) do not apply: the swirl breaks the
     symmetry."""
