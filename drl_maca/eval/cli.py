@@ -172,9 +172,8 @@ def _method_names(policies: Sequence[str], shielded: bool = False, recovering: b
     learned policies drive through the shield, +recovery with the stall recovery, +planner /
     +yield for ``planner:DIR`` / ``yield:DIR``), the full path where two names collide."""
     from .planner import planner_kind, planner_model
+    from .policies import BASELINE_NAMES as fixed
 
-    fixed = {"nh-orca": "NH-ORCA", "orca": "ORCA", "straight": "Straight", "swirl": "Swirl", "swirl-replan": "Swirl-replan",
-             "swirl-orca": "Swirl-ORCA"}
     names = []
     for p in policies:
         tail = "" if p.lower() in fixed else ("+shield" if shielded else "") + ("+recovery" if recovering else "")

@@ -31,7 +31,10 @@ import numpy as np
 from .nh_orca import (NHORCAParams, NHORCAState, ORCAGroup, circle_polygon, nh_orca_step,
                       polygon_segments, scenario_obstacles, unicycle_world_velocity)
 
-BASELINES = ("nh-orca", "orca", "straight", "swirl", "swirl-replan", "swirl-orca")
+#: the ``--policy`` names of the controllers that are not a model directory, and their names in reports
+BASELINE_NAMES = {"nh-orca": "NH-ORCA", "orca": "ORCA", "straight": "Straight", "swirl": "Swirl",
+                  "swirl-replan": "Swirl-replan", "swirl-orca": "Swirl-ORCA"}
+BASELINES = tuple(BASELINE_NAMES)
 
 
 @dataclass
@@ -640,10 +643,10 @@ class SwirlORCAController(NHORCAController):
     nobody's preferred velocity is in anybody's way and it drives the swirl; where some do not
     (a student that does not swirl yet, an agent that crosses), it avoids them. Its defaults
     (chosen on the circles, session 49): NH-ORCA's tracking error at most 0.08 m (0.15 widens
-    every robot so much that the circles crawl) and the swirl's margin 0.2 m. As a teacher (``drl-maca demos --teacher swirl-orca``) it labels
-    antipodal circles only, as the swirl does (:attr:`applies`). NH-ORCA's symmetry-breaking
-    rotation and noise (``pref_rotation``, ``pref_noise``) do not apply: the swirl breaks the
-    symmetry."""
+    every robot so much that the circles crawl) and the swirl's margin 0.2 m. As a teacher
+    (``drl-maca demos --teacher swirl-orca``) it labels antipodal circles only, as the swirl
+    does (:attr:`applies`). NH-ORCA's symmetry-breaking rotation and noise (``pref_rotation``,
+    ``pref_noise``) do not apply: the swirl breaks the symmetry."""
 
     name = "swirl-orca"
 
